@@ -1,0 +1,3 @@
+# ssc::formats knows bytes on disk: SSCNet .bin/.png, .npy, the F-TSDF, the
+# class taxonomy, the frozen-weights format (.sscm) and checkpoint readers.
+ssc_add_library(formats PUBLIC_DEPS OpenMP::OpenMP_CXX PRIVATE_DEPS PNG::PNG ZLIB::ZLIB cereal::cereal)

@@ -1,0 +1,31 @@
+// F-TSDF exactly as SSCNet computes it (protocol section 4).
+#pragma once
+#include <array>
+
+#include "ssc/formats/sscnet.h"
+#include "ssc/formats/volume.h"
+
+namespace ssc {
+
+enum class TsdfVariant {
+  sscnet,   // SSCNet's: untouched voxels start at 1.0 (-> F-TSDF 0.001 after the flip)
+  edgenet,  // EdgeNet/SPAwN preprocessing: untouched voxels start at 0
+};
+
+struct TsdfOptions {
+  GridDims dims = kGrid240;
+  float voxel_size = 0.02f;
+  int truncation_voxels = 12;  // 0.24 m at 0.02 m
+  TsdfVariant variant = TsdfVariant::sscnet;
+  bool flip = true;
+};
+
+struct TsdfResult {
+  FloatVolume tsdf;       // flipped (the network input) unless options.flip = false
+  FloatVolume unflipped;  // needed for label downsampling and loss weights
+};
+
+TsdfResult compute_tsdf(const DepthImage& depth, const Intrinsics& intrinsics, const Pose& pose,
+                        const std::array<float, 3>& origin, const TsdfOptions& options = {});
+
+}  // namespace ssc

@@ -1,0 +1,37 @@
+// Dense voxel volumes in SSCNet's linear order.
+#pragma once
+#include <cstdint>
+#include <vector>
+
+namespace ssc {
+
+// Grid size in voxels. SSCNet's linear index is (z*y_size + y)*x_size + x
+// (x fastest); grid y is height. As a C-order array the shape is (z, y, x).
+struct GridDims {
+  int x = 0, y = 0, z = 0;
+  int64_t count() const { return int64_t(x) * y * z; }
+  int64_t index(int ix, int iy, int iz) const { return (int64_t(iz) * y + iy) * x + ix; }
+  bool contains(int ix, int iy, int iz) const {
+    return ix >= 0 && iy >= 0 && iz >= 0 && ix < x && iy < y && iz < z;
+  }
+  friend bool operator==(const GridDims&, const GridDims&) = default;
+};
+
+inline constexpr GridDims kGrid240{240, 144, 240};  // 0.02 m voxels, the SSCNet input grid
+inline constexpr GridDims kGrid60{60, 36, 60};      // 0.08 m voxels, the label / output grid
+
+template <class T>
+struct Volume {
+  GridDims dims;
+  std::vector<T> data;
+
+  Volume() = default;
+  Volume(GridDims d, T fill) : dims(d), data(static_cast<size_t>(d.count()), fill) {}
+  T& at(int x, int y, int z) { return data[static_cast<size_t>(dims.index(x, y, z))]; }
+  const T& at(int x, int y, int z) const { return data[static_cast<size_t>(dims.index(x, y, z))]; }
+};
+
+using LabelVolume = Volume<uint8_t>;  // class ids; 255 = outside the room
+using FloatVolume = Volume<float>;    // F-TSDF, codes, probabilities
+
+}  // namespace ssc
