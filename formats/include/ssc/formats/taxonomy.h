@@ -9,7 +9,8 @@
 
 namespace ssc {
 
-// SSCNet's map indexed by raw id 0..36 (255 stays 255).
+// SSCNet's map indexed by raw id 0..36 (255 stays 255; ids 37..254, which no
+// SSCNet file holds, map to 255).
 uint8_t map36to12(uint8_t raw);
 void map36to12_inplace(LabelVolume& labels);
 
@@ -33,6 +34,15 @@ struct Taxonomy {
 
 // Label downsampling 240 -> 60 with SSCNet's rule and tie-breaking (protocol
 // section 6); input in 12-class ids.
+// Any grid divisible by `factor`; for each block SSCNet's mode rule: if more
+// than 0.95 f^3 voxels are 0 or 255 the label is the mode of all values, else
+// the mode of the values in 1..254; ties go to the first value in the block
+// loop order (x outer, y, z inner); a mode needs a value seen twice, else 0.
 LabelVolume downsample_labels(const LabelVolume& fine12, int factor = 4);
+
+// The training/evaluation labels of a scene: raw 36-class ids -> 12 classes,
+// downsampled by `factor` (1 = keep the 240 grid, 4 = 60), cast to `rank`.
+LabelVolume scene_labels(const LabelVolume& raw36, int factor, int rank,
+                         const Taxonomy& taxonomy = Taxonomy::default_taxonomy());
 
 }  // namespace ssc

@@ -25,7 +25,18 @@ struct TsdfResult {
   FloatVolume unflipped;  // needed for label downsampling and loss weights
 };
 
+// The intrinsics' width/height must match the depth image (0 = take the
+// image's). Throws ssc::Error for bad options (grid, voxel size, truncation).
 TsdfResult compute_tsdf(const DepthImage& depth, const Intrinsics& intrinsics, const Pose& pose,
                         const std::array<float, 3>& origin, const TsdfOptions& options = {});
+
+}  // namespace ssc
+
+namespace ssc {
+
+// The unflipped TSDF averaged over each factor^3 block, as SSCNet's
+// DownsampleLabel computes it (double sum in x, y, z block order, / f^3, to
+// float). A 60-voxel is "occluded" for the loss weights when this is < -0.5.
+FloatVolume block_mean_tsdf(const FloatVolume& unflipped, int factor = 4);
 
 }  // namespace ssc
