@@ -46,7 +46,7 @@ struct ModelMetadata {
   TsdfVariant tsdf_variant = TsdfVariant::sscnet;
   GridDims output_grid = kGrid60;
 
-  Taxonomy taxonomy = Taxonomy::default_taxonomy();  // all ranks, class names, palette
+  Taxonomy taxonomy;  // all ranks, class names, palette (convert/train fill it from Taxonomy::default_taxonomy())
   std::vector<int32_t> cgs_ranks;                    // coarse ranks present in the graph; empty for base models
 
   // Training provenance.
