@@ -1,9 +1,7 @@
 # ssc::trainer knows gradients, schedules and training data.
 ssc_add_library(trainer PUBLIC_DEPS ssc::engine PRIVATE_DEPS embree Eigen3::Eigen)
 # The trainer reuses the engine's internal kernels and tensors (same project).
-if(TARGET ssc_trainer AND NOT SSC_TRAINER_INTERFACE)
-  get_target_property(_type ssc_trainer TYPE)
-  if(NOT _type STREQUAL "INTERFACE_LIBRARY")
-    target_include_directories(ssc_trainer PRIVATE ${PROJECT_SOURCE_DIR}/engine/src)
-  endif()
+get_target_property(_trainer_type ssc_trainer TYPE)
+if(NOT _trainer_type STREQUAL "INTERFACE_LIBRARY")
+  target_include_directories(ssc_trainer PRIVATE ${PROJECT_SOURCE_DIR}/engine/src)
 endif()
