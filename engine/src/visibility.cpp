@@ -35,58 +35,72 @@ inline bool valid_depth(float d) { return d > 0.0f && std::isfinite(d); }
 
 }  // namespace
 
-DepthMesh build_depth_mesh(const DepthImage& depth, const Intrinsics& in, const MaskOptions& o) {
+namespace {
+
+// Triangulates the quads whose flag is set (all quads when `quads` is empty).
+// Quad (u, v) spans pixels u..u+1, v..v+1 and is flagged at quads[v*w + u].
+DepthMesh triangulate(const DepthImage& depth, const Intrinsics& in, const MaskOptions& o,
+                      const std::vector<uint8_t>& quads) {
   const int w = depth.width, h = depth.height;
   if (w <= 0 || h <= 0 || depth.metres.size() != size_t(w) * size_t(h)) fail(label_for(o), "depth buffer does not match its size");
   DepthMesh mesh;
   std::vector<uint32_t> index(size_t(w) * size_t(h), 0xFFFFFFFFu);
-  for (int v = 0; v < h; ++v)
-    for (int u = 0; u < w; ++u) {
-      const float d = depth.metres[size_t(v) * size_t(w) + size_t(u)];
-      if (!valid_depth(d)) continue;
-      index[size_t(v) * size_t(w) + size_t(u)] = uint32_t(mesh.vertices.size() / 3);
+  const auto at = [&](int u, int v) { return depth.metres[size_t(v) * size_t(w) + size_t(u)]; };
+  const auto vertex = [&](int u, int v) {
+    uint32_t& id = index[size_t(v) * size_t(w) + size_t(u)];
+    if (id == 0xFFFFFFFFu) {
+      const float d = at(u, v);
+      id = uint32_t(mesh.vertices.size() / 3);
       mesh.vertices.push_back((float(u) - in.cx) * d / in.fx);
       mesh.vertices.push_back((float(v) - in.cy) * d / in.fy);
       mesh.vertices.push_back(d);
     }
-  const auto at = [&](int u, int v) { return depth.metres[size_t(v) * size_t(w) + size_t(u)]; };
+    return id;
+  };
   const auto connected = [&](float a, float b, float c) {
     const float lo = std::min({a, b, c}), hi = std::max({a, b, c});
     return hi - lo <= o.edge_relative * lo + o.edge_absolute;
   };
-  mesh.triangles.reserve(size_t(w) * size_t(h) * 6);
+  const auto tri = [&](int ua, int va, int ub, int vb, int uc, int vc) {
+    if (!connected(at(ua, va), at(ub, vb), at(uc, vc))) return;
+    const uint32_t a = vertex(ua, va), b = vertex(ub, vb), c = vertex(uc, vc);
+    mesh.triangles.push_back(a);
+    mesh.triangles.push_back(b);
+    mesh.triangles.push_back(c);
+  };
+  if (quads.empty()) mesh.triangles.reserve(size_t(w) * size_t(h) * 6);
   for (int v = 0; v + 1 < h; ++v)
     for (int u = 0; u + 1 < w; ++u) {
+      if (!quads.empty() && !quads[size_t(v) * size_t(w) + size_t(u)]) continue;
       // Quad corners: a (u,v) b (u+1,v) c (u,v+1) d (u+1,v+1).
       const float da = at(u, v), db = at(u + 1, v), dc = at(u, v + 1), dd = at(u + 1, v + 1);
       const bool va = valid_depth(da), vb = valid_depth(db), vc = valid_depth(dc), vd = valid_depth(dd);
-      const uint32_t ia = index[size_t(v) * size_t(w) + size_t(u)], ib = index[size_t(v) * size_t(w) + size_t(u + 1)];
-      const uint32_t ic = index[size_t(v + 1) * size_t(w) + size_t(u)], id = index[size_t(v + 1) * size_t(w) + size_t(u + 1)];
-      const auto tri = [&](uint32_t p, uint32_t q, uint32_t r) {
-        mesh.triangles.push_back(p);
-        mesh.triangles.push_back(q);
-        mesh.triangles.push_back(r);
-      };
       if (va && vb && vc && vd) {
         // Split along the diagonal whose depths agree better (follows creases).
         if (std::fabs(da - dd) <= std::fabs(db - dc)) {
-          if (connected(da, db, dd)) tri(ia, ib, id);
-          if (connected(da, dd, dc)) tri(ia, id, ic);
+          tri(u, v, u + 1, v, u + 1, v + 1);
+          tri(u, v, u + 1, v + 1, u, v + 1);
         } else {
-          if (connected(da, db, dc)) tri(ia, ib, ic);
-          if (connected(db, dd, dc)) tri(ib, id, ic);
+          tri(u, v, u + 1, v, u, v + 1);
+          tri(u + 1, v, u + 1, v + 1, u, v + 1);
         }
       } else if (va && vb && vd) {
-        if (connected(da, db, dd)) tri(ia, ib, id);
+        tri(u, v, u + 1, v, u + 1, v + 1);
       } else if (va && vd && vc) {
-        if (connected(da, dd, dc)) tri(ia, id, ic);
+        tri(u, v, u + 1, v + 1, u, v + 1);
       } else if (va && vb && vc) {
-        if (connected(da, db, dc)) tri(ia, ib, ic);
+        tri(u, v, u + 1, v, u, v + 1);
       } else if (vb && vd && vc) {
-        if (connected(db, dd, dc)) tri(ib, id, ic);
+        tri(u + 1, v, u + 1, v + 1, u, v + 1);
       }
     }
   return mesh;
+}
+
+}  // namespace
+
+DepthMesh build_depth_mesh(const DepthImage& depth, const Intrinsics& in, const MaskOptions& o) {
+  return triangulate(depth, in, o, {});
 }
 
 int ceiling_row(const LabelVolume& labels) {
@@ -137,108 +151,143 @@ FloatVolume compute_mask_codes(const DepthImage& depth, const Intrinsics& in, co
       if (g.contains(ix, iy, iz)) surface[size_t(g.index(ix, iy, iz))] = 1;
     }
 
-  const DepthMesh mesh = build_depth_mesh(depth, in, o);
-  RayScene scene(BuildQuality::medium);
-  scene.add_mesh(mesh.vertices, mesh.triangles, 0);
-  scene.commit();
-
   const int ceil_y = ceiling_row(labels);
   FloatVolume codes(g, mask_code::free_space);
   const int w = depth.width, h = depth.height;
   const auto pix = [&](int u, int v) { return depth.metres[size_t(v) * size_t(w) + size_t(u)]; };
 
-  // One z slice per iteration, statically split: every voxel's code depends on
-  // that voxel alone, so the result does not depend on the thread count.
-#pragma omp parallel
-  {
-    std::vector<Ray> rays;
-    std::vector<RayHit> hits;
-    std::vector<uint32_t> which;
-    std::vector<float> zcam;
-    rays.reserve(size_t(g.x) * size_t(g.y));
-#pragma omp for schedule(static)
-    for (int z = 0; z < g.z; ++z) {
-      rays.clear();
-      which.clear();
-      zcam.clear();
-      for (int y = 0; y < g.y; ++y)
-        for (int x = 0; x < g.x; ++x) {
-          const size_t i = size_t(g.index(x, y, z));
-          float& code = codes.data[i];
-          const uint8_t l = labels.data[i];
-          if (l == 255) {
-            code = mask_code::outside_room;
-            continue;
-          }
-          if (y > ceil_y) {
-            code = mask_code::above_ceiling;
-            continue;
-          }
-          if (surface[i]) {
-            code = mask_code::surface;
-            continue;
-          }
-          // Voxel centre, world then camera frame (p_cam = R^T (p_w - t)).
-          const float wx = (float(z) + 0.5f) * unit + origin[0] - tx;
-          const float wy = (float(x) + 0.5f) * unit + origin[1] - ty;
-          const float wz = (float(y) + 0.5f) * unit + origin[2] - tz;
-          const float cx = r00 * wx + r10 * wy + r20 * wz;
-          const float cy = r01 * wx + r11 * wy + r21 * wz;
-          const float cz = r02 * wx + r12 * wy + r22 * wz;
-          if (!(cz > 0.0f)) {
-            code = mask_code::out_of_view;
-            continue;
-          }
-          const float ru = std::round(in.fx * cx / cz + in.cx), rv = std::round(in.fy * cy / cz + in.cy);
-          if (!(ru >= 0.0f && rv >= 0.0f && ru <= float(w - 1) && rv <= float(h - 1))) {
-            code = mask_code::out_of_view;
-            continue;
-          }
-          Ray r;
-          r.dir[0] = cx;
-          r.dir[1] = cy;
-          r.dir[2] = cz;
-          r.tnear = 0.0f;
-          rays.push_back(r);
-          which.push_back(uint32_t(i));
-          zcam.push_back(cz);
-        }
-      hits.resize(rays.size());
-      scene.intersect(rays, hits);  // serial inside this parallel region
-      for (size_t k = 0; k < rays.size(); ++k) {
-        float& code = codes.data[which[k]];
-        const RayHit& hit = hits[k];
-        if (hit.hit()) {
-          // The voxel centre is at t = 1: anything nearer occludes it.
-          code = hit.t < 1.0f ? mask_code::occluded : mask_code::free_space;
+  // Pass 1, one z slice per iteration (static split; every voxel's code depends
+  // on that voxel alone, so nothing depends on the thread count). A ray from the
+  // camera through a voxel centre that projects to (pu, pv) can only meet the
+  // triangles of the pixel quad containing (pu, pv) (the mesh is a height field
+  // over the image), and a triangle's depth along the ray lies between its
+  // corners' depths. So when the voxel is nearer than every valid corner of that
+  // quad it is free, when it is farther than every corner and the nearest pixel
+  // is valid it is occluded, whatever the ray would hit. Only the voxels in
+  // between (near the observed surface or a depth edge) and those whose nearest
+  // pixel has no depth need the ray itself; they are cast in pass 2 against a
+  // mesh of just the quads they need.
+  struct Pending {
+    uint32_t voxel;
+    float dir[3];
+  };
+  std::vector<std::vector<Pending>> pending(size_t(g.z));
+#pragma omp parallel for schedule(static)
+  for (int z = 0; z < g.z; ++z) {
+    std::vector<Pending>& mine = pending[size_t(z)];
+    for (int y = 0; y < g.y; ++y)
+      for (int x = 0; x < g.x; ++x) {
+        const size_t i = size_t(g.index(x, y, z));
+        float& code = codes.data[i];
+        const uint8_t l = labels.data[i];
+        if (l == 255) {
+          code = mask_code::outside_room;
           continue;
         }
-        // No mesh on this ray: the voxel projects into a hole, next to an
-        // image border, or into a dropped discontinuity triangle.
-        const float cz = zcam[k];
-        const float pu = in.fx * rays[k].dir[0] / cz + in.cx, pv = in.fy * rays[k].dir[1] / cz + in.cy;
-        const int ru = int(std::lround(pu)), rv = int(std::lround(pv));
-        const float dn = pix(ru, rv);
-        if (!valid_depth(dn)) {
-          code = mask_code::missing_depth;
+        if (y > ceil_y) {
+          code = mask_code::above_ceiling;
           continue;
         }
-        const int u0 = std::clamp(int(std::floor(pu)), 0, w - 1), v0 = std::clamp(int(std::floor(pv)), 0, h - 1);
-        const int u1 = std::min(u0 + 1, w - 1), v1 = std::min(v0 + 1, h - 1);
-        float lo = dn, hi = dn;
-        for (float dv : {pix(u0, v0), pix(u1, v0), pix(u0, v1), pix(u1, v1)})
-          if (valid_depth(dv)) {
-            lo = std::min(lo, dv);
-            hi = std::max(hi, dv);
+        if (surface[i]) {
+          code = mask_code::surface;
+          continue;
+        }
+        // Voxel centre, world then camera frame (p_cam = R^T (p_w - t)).
+        const float wx = (float(z) + 0.5f) * unit + origin[0] - tx;
+        const float wy = (float(x) + 0.5f) * unit + origin[1] - ty;
+        const float wz = (float(y) + 0.5f) * unit + origin[2] - tz;
+        const float cx = r00 * wx + r10 * wy + r20 * wz;
+        const float cy = r01 * wx + r11 * wy + r21 * wz;
+        const float cz = r02 * wx + r12 * wy + r22 * wz;
+        if (!(cz > 0.0f)) {
+          code = mask_code::out_of_view;
+          continue;
+        }
+        const float pu = in.fx * cx / cz + in.cx, pv = in.fy * cy / cz + in.cy;
+        const float ru = std::round(pu), rv = std::round(pv);
+        if (!(ru >= 0.0f && rv >= 0.0f && ru <= float(w - 1) && rv <= float(h - 1))) {
+          code = mask_code::out_of_view;
+          continue;
+        }
+        const float dn = pix(int(ru), int(rv));
+        if (valid_depth(dn)) {
+          const int u0 = std::clamp(int(std::floor(pu)), 0, w - 1), v0 = std::clamp(int(std::floor(pv)), 0, h - 1);
+          const int u1 = std::min(u0 + 1, w - 1), v1 = std::min(v0 + 1, h - 1);
+          float lo = dn, hi = dn;
+          for (float dv : {pix(u0, v0), pix(u1, v0), pix(u0, v1), pix(u1, v1)})
+            if (valid_depth(dv)) {
+              lo = std::min(lo, dv);
+              hi = std::max(hi, dv);
+            }
+          if (cz < lo) {
+            code = mask_code::free_space;
+            continue;
           }
-        // Along the ray, depth scales with z_cam: compare z with the neighbours'
-        // depths; between them (a silhouette) the nearest pixel decides, as in
-        // SSCNet's TSDF rule.
-        if (cz < lo) code = mask_code::free_space;
-        else if (cz > hi) code = mask_code::occluded;
-        else code = (dn - cz) >= 0.0f ? mask_code::free_space : mask_code::occluded;
+          if (cz > hi) {
+            code = mask_code::occluded;
+            continue;
+          }
+        }
+        mine.push_back(Pending{uint32_t(i), {cx, cy, cz}});
       }
+  }
+
+  // Pass 2: the rays, in voxel order, against the quads they can meet.
+  size_t total = 0;
+  for (const auto& p : pending) total += p.size();
+  if (total == 0) return codes;
+  std::vector<Ray> rays(total);
+  std::vector<uint32_t> which(total);
+  std::vector<uint8_t> quads(size_t(w) * size_t(h), 0);
+  size_t k = 0;
+  for (const auto& list : pending)
+    for (const Pending& p : list) {
+      rays[k].dir[0] = p.dir[0];
+      rays[k].dir[1] = p.dir[1];
+      rays[k].dir[2] = p.dir[2];
+      rays[k].tnear = 0.0f;
+      which[k] = p.voxel;
+      // The quad containing the projection, and its neighbours, so that a ray
+      // on a quad border still sees the triangles on both sides.
+      const float pu = in.fx * p.dir[0] / p.dir[2] + in.cx, pv = in.fy * p.dir[1] / p.dir[2] + in.cy;
+      const int u0 = int(std::floor(pu)), v0 = int(std::floor(pv));
+      for (int dv = -1; dv <= 1; ++dv)
+        for (int du = -1; du <= 1; ++du) {
+          const int qu = u0 + du, qv = v0 + dv;
+          if (qu >= 0 && qv >= 0 && qu + 1 < w && qv + 1 < h) quads[size_t(qv) * size_t(w) + size_t(qu)] = 1;
+        }
+      ++k;
     }
+  pending.clear();
+  pending.shrink_to_fit();
+  const DepthMesh mesh = triangulate(depth, in, o, quads);
+  RayScene scene(BuildQuality::medium);
+  scene.add_mesh(mesh.vertices, mesh.triangles, 0);
+  scene.commit();
+  std::vector<RayHit> hits(total);
+  scene.intersect(rays, hits);
+#pragma omp parallel for schedule(static)
+  for (int64_t j = 0; j < int64_t(total); ++j) {
+    float& code = codes.data[which[size_t(j)]];
+    const RayHit& hit = hits[size_t(j)];
+    if (hit.hit()) {
+      // The voxel centre is at t = 1: anything nearer occludes it.
+      code = hit.t < 1.0f ? mask_code::occluded : mask_code::free_space;
+      continue;
+    }
+    // No triangle on this ray: the voxel projects into a hole, next to an
+    // image border, or into a dropped discontinuity triangle.
+    const Ray& r = rays[size_t(j)];
+    const float cz = r.dir[2];
+    const float pu = in.fx * r.dir[0] / cz + in.cx, pv = in.fy * r.dir[1] / cz + in.cy;
+    const float dn = pix(int(std::round(pu)), int(std::round(pv)));
+    if (!valid_depth(dn)) {
+      code = mask_code::missing_depth;
+      continue;
+    }
+    // Between the quad's depths (a silhouette): the nearest pixel decides, as in
+    // SSCNet's TSDF rule.
+    code = (dn - cz) >= 0.0f ? mask_code::free_space : mask_code::occluded;
   }
   return codes;
 }
