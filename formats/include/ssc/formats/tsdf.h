@@ -1,6 +1,7 @@
 // F-TSDF exactly as SSCNet computes it (protocol section 4).
 #pragma once
 #include <array>
+#include <string>
 
 #include "ssc/formats/sscnet.h"
 #include "ssc/formats/volume.h"
@@ -18,7 +19,13 @@ struct TsdfOptions {
   int truncation_voxels = 12;  // 0.24 m at 0.02 m
   TsdfVariant variant = TsdfVariant::sscnet;
   bool flip = true;
+  bool clamp = true;        // the flip's 0.001 floor (SGC drops it: clamp = false)
+  float min_depth = 0.5f;   // pixels outside [min_depth, max_depth] leave voxels untouched
+  float max_depth = 8.0f;
 };
+
+// Parses "sscnet" / "edgenet"; anything else is an ssc::Error.
+TsdfVariant parse_tsdf_variant(const std::string& name);
 
 struct TsdfResult {
   FloatVolume tsdf;       // flipped (the network input) unless options.flip = false
@@ -29,6 +36,10 @@ struct TsdfResult {
 // image's). Throws ssc::Error for bad options (grid, voxel size, truncation).
 TsdfResult compute_tsdf(const DepthImage& depth, const Intrinsics& intrinsics, const Pose& pose,
                         const std::array<float, 3>& origin, const TsdfOptions& options = {});
+// The same into `out`, reusing its storage when the grid size is unchanged
+// (streaming use: saves the page faults of two fresh 33 MB volumes a frame).
+void compute_tsdf_into(TsdfResult& out, const DepthImage& depth, const Intrinsics& intrinsics, const Pose& pose,
+                       const std::array<float, 3>& origin, const TsdfOptions& options = {});
 
 }  // namespace ssc
 

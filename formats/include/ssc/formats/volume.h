@@ -1,5 +1,6 @@
 // Dense voxel volumes in SSCNet's linear order.
 #pragma once
+#include <cstddef>
 #include <cstdint>
 #include <vector>
 

@@ -1,0 +1,141 @@
+#include "edt.h"
+
+#include <algorithm>
+#include <limits>
+
+#include "ssc/formats/error.h"
+
+namespace ssc::detail {
+
+namespace {
+
+// One line of the lower envelope of parabolas (q - v)^2 + f[v]. f values of
+// kEdtFar are absent. Writes min_v (j - v)^2 + f[v], or kEdtFar past `cap`.
+// v/zb are scratch of size n and n + 1.
+void envelope_line(const uint16_t* f, int n, uint16_t* out, int cap, int* v, double* zb) {
+  int k = -1;
+  for (int q = 0; q < n; ++q) {
+    if (f[q] == kEdtFar) continue;
+    const int64_t fq = int64_t(f[q]) + int64_t(q) * q;
+    double s = -std::numeric_limits<double>::infinity();
+    while (k >= 0) {
+      const int p = v[k];
+      // Intersection of the parabolas from p and q; exact integers, so equal
+      // rationals round to equal doubles and the envelope is exact.
+      s = double(fq - (int64_t(f[p]) + int64_t(p) * p)) / double(2 * (q - p));
+      if (s <= zb[k]) {
+        --k;
+        s = -std::numeric_limits<double>::infinity();
+        continue;
+      }
+      break;
+    }
+    ++k;
+    v[k] = q;
+    zb[k] = s;
+  }
+  if (k < 0) {
+    std::fill(out, out + n, kEdtFar);
+    return;
+  }
+  zb[k + 1] = std::numeric_limits<double>::infinity();
+  int m = 0;
+  for (int j = 0; j < n; ++j) {
+    while (zb[m + 1] < double(j)) ++m;
+    const int64_t d = int64_t(j - v[m]) * (j - v[m]) + f[v[m]];
+    out[j] = d > cap ? kEdtFar : static_cast<uint16_t>(d);
+  }
+}
+
+}  // namespace
+
+std::vector<uint16_t> squared_edt(const std::vector<uint8_t>& mask, GridDims dims, int cap) {
+  std::vector<uint16_t> g;
+  squared_edt(mask, dims, cap, g);
+  return g;
+}
+
+void squared_edt(const std::vector<uint8_t>& mask, GridDims dims, int cap, std::vector<uint16_t>& g) {
+  if (cap < 0 || cap >= kEdtFar) throw Error("squared_edt: cap out of range");
+  const int X = dims.x, Y = dims.y, Z = dims.z;
+  const int64_t N = dims.count();
+  if (mask.size() != size_t(N)) throw Error("squared_edt: mask size does not match the grid");
+  g.resize(static_cast<size_t>(N));  // every element is written by pass 1
+  // Pass 1 along x: distance to the nearest mask voxel in the row, by two scans.
+  int limit = 0;  // largest 1-D distance whose square is <= cap
+  while (int64_t(limit + 1) * (limit + 1) <= cap) ++limit;
+#pragma omp parallel for schedule(static)
+  for (int64_t row = 0; row < int64_t(Y) * Z; ++row) {
+    const uint8_t* m = mask.data() + row * X;
+    uint16_t* o = g.data() + row * X;
+    int last = -1000000;
+    for (int x = 0; x < X; ++x) {
+      if (m[x]) last = x;
+      o[x] = static_cast<uint16_t>(std::min(x - last, limit + 1));
+    }
+    last = 1000000;
+    for (int x = X - 1; x >= 0; --x) {
+      if (m[x]) last = x;
+      const int d = std::min<int>(o[x], std::min(last - x, limit + 1));
+      o[x] = d > limit ? kEdtFar : static_cast<uint16_t>(d * d);
+    }
+  }
+  // Pass 2 along y, one z slice per iteration.
+  const int maxn = std::max(Y, Z);
+#pragma omp parallel
+  {
+    std::vector<uint16_t> col(static_cast<size_t>(maxn)), res(static_cast<size_t>(maxn));
+    std::vector<int> v(static_cast<size_t>(maxn));
+    std::vector<double> zb(static_cast<size_t>(maxn) + 1);
+#pragma omp for schedule(static)
+    for (int z = 0; z < Z; ++z) {
+      uint16_t* slice = g.data() + int64_t(z) * X * Y;
+      for (int x = 0; x < X; ++x) {
+        bool any = false;
+        for (int y = 0; y < Y; ++y) {
+          col[size_t(y)] = slice[int64_t(y) * X + x];
+          any |= col[size_t(y)] != kEdtFar;
+        }
+        if (!any) continue;  // the column stays far
+        envelope_line(col.data(), Y, res.data(), cap, v.data(), zb.data());
+        for (int y = 0; y < Y; ++y) slice[int64_t(y) * X + x] = res[size_t(y)];
+      }
+    }
+  }
+  // Pass 3 along z, one y row per iteration; columns gathered in tiles of x
+  // so that each read touches whole cache lines.
+  constexpr int kTile = 32;
+#pragma omp parallel
+  {
+    std::vector<uint16_t> tile(static_cast<size_t>(Z) * kTile), res(static_cast<size_t>(Z));
+    std::vector<uint16_t> col(static_cast<size_t>(Z));
+    std::vector<int> v(static_cast<size_t>(Z));
+    std::vector<double> zb(static_cast<size_t>(Z) + 1);
+#pragma omp for schedule(static)
+    for (int y = 0; y < Y; ++y) {
+      for (int x0 = 0; x0 < X; x0 += kTile) {
+        const int w = std::min(kTile, X - x0);
+        for (int z = 0; z < Z; ++z) {
+          const uint16_t* src = g.data() + (int64_t(z) * Y + y) * X + x0;
+          std::copy(src, src + w, tile.data() + size_t(z) * kTile);
+        }
+        for (int i = 0; i < w; ++i) {
+          bool any = false;
+          for (int z = 0; z < Z; ++z) {
+            col[size_t(z)] = tile[size_t(z) * kTile + size_t(i)];
+            any |= col[size_t(z)] != kEdtFar;
+          }
+          if (!any) continue;
+          envelope_line(col.data(), Z, res.data(), cap, v.data(), zb.data());
+          for (int z = 0; z < Z; ++z) tile[size_t(z) * kTile + size_t(i)] = res[size_t(z)];
+        }
+        for (int z = 0; z < Z; ++z) {
+          uint16_t* dst = g.data() + (int64_t(z) * Y + y) * X + x0;
+          std::copy(tile.data() + size_t(z) * kTile, tile.data() + size_t(z) * kTile + w, dst);
+        }
+      }
+    }
+  }
+}
+
+}  // namespace ssc::detail

@@ -1,0 +1,200 @@
+// F-TSDF exactly as SSCNet's ComputeTSDF (depth2Grid + SquaredDistanceTransform)
+// and tsdfTransform compute it: float32 arithmetic in the same order, with the
+// +-12 cube search replaced by an exact distance transform (same numbers).
+#include "ssc/formats/tsdf.h"
+
+#include <algorithm>
+#include <cmath>
+#include <vector>
+#include <string>
+
+#include "edt.h"
+#include "ssc/formats/error.h"
+
+namespace ssc {
+
+namespace {
+
+// roundf (halves away from zero) without a libm call; exact for every float:
+// v - trunc(v) is exact, and |v| >= 2^23 is already an integer.
+inline float round_half_away(float v) {
+  if (!(std::fabs(v) < 8388608.0f)) return v;  // integers, inf and NaN stay
+  const float t = static_cast<float>(static_cast<int32_t>(v));
+  const float frac = v - t;
+  if (frac >= 0.5f) return t + 1.0f;
+  if (frac <= -0.5f) return t - 1.0f;
+  return t;
+}
+
+void check_options(const TsdfOptions& o) {
+  const GridDims d = o.dims;
+  if (d.x < 1 || d.y < 1 || d.z < 1 || d.x > 2048 || d.y > 2048 || d.z > 2048 || d.count() > (int64_t(1) << 31))
+    throw Error("tsdf: grid " + std::to_string(d.x) + "x" + std::to_string(d.y) + "x" + std::to_string(d.z) +
+                " is out of range (each side 1..2048, at most 2^31 voxels)");
+  if (!std::isfinite(o.voxel_size) || !(o.voxel_size > 0.0f) || o.voxel_size > 10.0f)
+    throw Error("tsdf: voxel size must be in (0, 10] metres");
+  if (o.truncation_voxels < 1 || o.truncation_voxels > 255)
+    throw Error("tsdf: truncation must be 1..255 voxels, got " + std::to_string(o.truncation_voxels));
+  if (!std::isfinite(o.min_depth) || !std::isfinite(o.max_depth) || !(o.min_depth <= o.max_depth))
+    throw Error("tsdf: depth range must be finite with min <= max");
+}
+
+}  // namespace
+
+TsdfResult compute_tsdf(const DepthImage& depth, const Intrinsics& intrinsics, const Pose& pose,
+                        const std::array<float, 3>& origin, const TsdfOptions& options) {
+  TsdfResult result;
+  compute_tsdf_into(result, depth, intrinsics, pose, origin, options);
+  return result;
+}
+
+void compute_tsdf_into(TsdfResult& result, const DepthImage& depth, const Intrinsics& intrinsics, const Pose& pose,
+                       const std::array<float, 3>& origin, const TsdfOptions& options) {
+  check_options(options);
+  check_pose("tsdf", pose);
+  for (float o : origin)
+    if (!std::isfinite(o)) throw Error("tsdf: voxel origin holds a NaN or infinite value");
+  const int W = depth.width, H = depth.height;
+  if (W < 1 || H < 1 || depth.metres.size() != size_t(W) * size_t(H))
+    throw Error("tsdf: depth image size does not match its pixel count");
+  if ((intrinsics.width != 0 && intrinsics.width != W) || (intrinsics.height != 0 && intrinsics.height != H))
+    throw Error("tsdf: depth image is " + std::to_string(W) + "x" + std::to_string(H) + " but the intrinsics are for " +
+                std::to_string(intrinsics.width) + "x" + std::to_string(intrinsics.height));
+  if (!(intrinsics.fx > 0) || !(intrinsics.fy > 0) || !std::isfinite(intrinsics.cx) || !std::isfinite(intrinsics.cy) ||
+      !std::isfinite(intrinsics.fx) || !std::isfinite(intrinsics.fy))
+    throw Error("tsdf: intrinsics must be finite with positive focal lengths");
+  for (float d : depth.metres)
+    if (!std::isfinite(d) || d < 0.0f) throw Error("tsdf: depth holds NaN, inf or a negative value");
+
+  const GridDims dims = options.dims;
+  const int X = dims.x, Y = dims.y, Z = dims.z;
+  const float unit = options.voxel_size;
+  const float fx = intrinsics.fx, fy = intrinsics.fy, cx = intrinsics.cx, cy = intrinsics.cy;
+  const float* P = pose.data();
+  const float* dm = depth.metres.data();
+
+  // depth2Grid: every pixel (no depth filter; a zero-depth pixel lands on the
+  // camera centre) marks the voxel holding its back-projected point.
+  // Scratch reused across calls on the same thread: fresh pages cost more
+  // than the computation (first-touch page faults).
+  // (Plain references, so that the OpenMP threads below use this thread's buffers.)
+  thread_local std::vector<uint8_t> surface_storage;
+  std::vector<uint8_t>& surface = surface_storage;
+  surface.assign(static_cast<size_t>(dims.count()), 0);
+  for (int py = 0; py < H; ++py) {
+    for (int px = 0; px < W; ++px) {
+      const float d = dm[size_t(py) * size_t(W) + size_t(px)];
+      const float c0 = (float(px) - cx) * d / fx;
+      const float c1 = (float(py) - cy) * d / fy;
+      const float c2 = d;
+      float b0 = P[0] * c0 + P[1] * c1 + P[2] * c2;
+      float b1 = P[4] * c0 + P[5] * c1 + P[6] * c2;
+      float b2 = P[8] * c0 + P[9] * c1 + P[10] * c2;
+      b0 = b0 + P[3];
+      b1 = b1 + P[7];
+      b2 = b2 + P[11];
+      const float fz = std::floor((b0 - origin[0]) / unit);
+      const float fxv = std::floor((b1 - origin[1]) / unit);
+      const float fyv = std::floor((b2 - origin[2]) / unit);
+      // Range-check in float before converting (SSCNet's int cast of a huge
+      // value would be undefined here).
+      if (!(fxv >= 0.0f && fxv < float(X) && fyv >= 0.0f && fyv < float(Y) && fz >= 0.0f && fz < float(Z))) continue;
+      surface[size_t(dims.index(int(fxv), int(fyv), int(fz)))] = 1;
+    }
+  }
+
+  const int T = options.truncation_voxels;
+  thread_local std::vector<uint16_t> d2_storage;
+  std::vector<uint16_t>& d2 = d2_storage;
+  detail::squared_edt(surface, dims, T * T - 1, d2);
+
+  const float untouched = options.variant == TsdfVariant::edgenet ? 0.0f : 1.0f;
+  // Every voxel is written below, so existing storage of the right size is reused as is.
+  const size_t n = static_cast<size_t>(dims.count());
+  result.unflipped.dims = dims;
+  result.unflipped.data.resize(n);
+  result.tsdf.dims = dims;
+  if (options.flip) result.tsdf.data.resize(n);
+  float* out = result.unflipped.data.data();
+  float* flipped = options.flip ? result.tsdf.data.data() : nullptr;
+  const float search_region = float(T);
+  const float min_depth = options.min_depth, max_depth = options.max_depth;
+  const bool clamp = options.clamp;
+
+  // b1 = x * unit + origin[1] - t[1] depends on x alone.
+  std::vector<float> b1x(static_cast<size_t>(X));
+  for (int x = 0; x < X; ++x) b1x[size_t(x)] = (float(x) * unit + origin[1]) - P[7];
+
+#pragma omp parallel
+  {
+    std::vector<float> rxs(static_cast<size_t>(X)), rys(static_cast<size_t>(X)), czs(static_cast<size_t>(X));
+#pragma omp for schedule(static)
+    for (int z = 0; z < Z; ++z) {
+      // Voxel min corner in world coordinates (grid x, y, z = world Y, Z, X),
+      // then into the camera: the same float operations in the same order as
+      // SSCNet, with the terms that do not depend on x hoisted out of the row.
+      const float b0 = (float(z) * unit + origin[0]) - P[3];
+      const float a0 = P[0] * b0, a1 = P[1] * b0, a2 = P[2] * b0;
+      for (int y = 0; y < Y; ++y) {
+        const float b2 = (float(y) * unit + origin[2]) - P[11];
+        const float e0 = P[8] * b2, e1 = P[9] * b2, e2 = P[10] * b2;
+        // Vectorisable: projection of the whole row.
+        for (int x = 0; x < X; ++x) {
+          const float b1 = b1x[size_t(x)];
+          const float c0 = (a0 + P[4] * b1) + e0;
+          const float c1 = (a1 + P[5] * b1) + e1;
+          const float c2 = (a2 + P[6] * b1) + e2;
+          rxs[size_t(x)] = fx * (c0 / c2) + cx;
+          rys[size_t(x)] = fy * (c1 / c2) + cy;
+          czs[size_t(x)] = c2;
+        }
+        const size_t row = size_t(dims.index(0, y, z));
+        for (int x = 0; x < X; ++x) {
+          const size_t idx = row + size_t(x);
+          float v = untouched;
+          if (surface[idx]) {
+            v = 0.0f;
+          } else if (const float c2 = czs[size_t(x)]; c2 > 0.0f) {
+            const float rx = round_half_away(rxs[size_t(x)]), ry = round_half_away(rys[size_t(x)]);
+            if (rx >= 0.0f && rx < float(W) && ry >= 0.0f && ry < float(H)) {
+              const float pd = dm[size_t(ry) * size_t(W) + size_t(rx)];
+              if (pd >= min_depth && pd <= max_depth) {  // else untouched, incl. missing depth
+                const float diff = pd - c2;
+                // SSCNet compares the float difference with the double 0.0001.
+                const float sign = (double(std::fabs(diff)) < 0.0001) ? 1.0f : diff / std::fabs(diff);
+                v = sign;
+                const uint16_t dd = d2[idx];
+                if (dd != detail::kEdtFar) {
+                  // sqrtf of the integer squared distance / 12, as SSCNet's
+                  // cube search; only distances below the truncation are kept.
+                  const float t = std::sqrt(float(dd)) / search_region;
+                  if (t < 1.0f) v = t * sign;
+                }
+              }
+            }
+          }
+          out[idx] = v;
+          if (flipped) {
+            // tsdfTransform: sign 1 near zero, else v/|v|; double max(0.001, 1.0 - |v|).
+            const float s = (double(std::fabs(v)) < 0.001) ? 1.0f : v / std::fabs(v);
+            const double mag = clamp ? std::max(0.001, 1.0 - double(std::fabs(v))) : 1.0 - double(std::fabs(v));
+            flipped[idx] = static_cast<float>(double(s) * mag);
+          }
+        }
+      }
+    }
+  }
+  if (!options.flip) result.tsdf.data = result.unflipped.data;
+}
+
+}  // namespace ssc
+
+namespace ssc {
+
+TsdfVariant parse_tsdf_variant(const std::string& name) {
+  if (name == "sscnet") return TsdfVariant::sscnet;
+  if (name == "edgenet") return TsdfVariant::edgenet;
+  throw Error("unknown TSDF variant '" + name + "' (expected sscnet or edgenet)");
+}
+
+}  // namespace ssc
