@@ -1,7 +1,8 @@
 # ssc_add_library(NAME formats DEPS ...): one library per top-level folder.
 # Sources are every .cpp under <folder>/src (a new file needs no CMake edit);
 # the public headers live in <folder>/include/ssc.
-set(SSC_WARNINGS -Wall -Wextra -Wpedantic -Wshadow=local -Wno-unknown-pragmas)
+# -Wno-restrict: GCC 12 false positive on std::string concatenation at -O3 (GCC PR 105329).
+set(SSC_WARNINGS -Wall -Wextra -Wpedantic -Wshadow=local -Wno-unknown-pragmas -Wno-restrict)
 
 function(ssc_add_library name)
   cmake_parse_arguments(ARG "" "" "PUBLIC_DEPS;PRIVATE_DEPS" ${ARGN})
