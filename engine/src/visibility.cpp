@@ -4,6 +4,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdio>
 
 #include "ssc/formats/error.h"
 #include "ssc/raycast.h"
@@ -321,6 +322,18 @@ FloatVolume compute_eval_codes(const DepthImage& depth, const Intrinsics& in, co
   o.dims = scene.labels.dims;
   if (resolution != o.dims.x && (o.dims.x % resolution != 0 || resolution <= 0))
     fail(label_for(o), "resolution " + std::to_string(resolution) + " does not divide the grid width " + std::to_string(o.dims.x));
+  check_inputs(depth, in, scene.pose, scene.origin, o);
+  if (o.min_room_agreement > 0) {
+    const double share = depth_room_agreement(depth, in, scene.pose, scene.origin, scene.labels, o.voxel_size);
+    if (share < o.min_room_agreement) {
+      char buf[200];
+      std::snprintf(buf, sizeof buf,
+                    "depth does not match the ground truth: only %.1f%% of its valid pixels fall inside the room "
+                    "(at least %.0f%% expected)",
+                    100.0 * share, 100.0 * o.min_room_agreement);
+      fail(label_for(o), buf);
+    }
+  }
   FloatVolume full = compute_mask_codes(depth, in, scene.pose, scene.origin, scene.labels, o);
   if (resolution == o.dims.x) return full;
   return downsample_codes(full, o.dims.x / resolution);

@@ -35,6 +35,10 @@ struct MaskOptions {
   // (a depth discontinuity, not a surface).
   float edge_relative = 0.05f;
   float edge_absolute = 0.01f;
+  // compute_eval_codes refuses a depth frame of which fewer than this share of
+  // valid pixels back-project into the room (see depth_room_agreement): a
+  // depth frame that belongs to another scene or pose. 0 turns the check off.
+  double min_room_agreement = 0.5;
   // Name used in error messages (e.g. the depth file).
   std::string name;
 };
