@@ -17,6 +17,13 @@ option(SSC_BUILD_TESTS "Build the doctest suite" ON)
 option(SSC_BUILD_BENCHMARKS "Build the benchmarks" ON)
 option(SSC_SANITIZE "Build with AddressSanitizer and UndefinedBehaviorSanitizer" OFF)
 
+# ccache, when present, shares compiled objects between build directories.
+find_program(SSC_CCACHE ccache)
+if(SSC_CCACHE AND NOT CMAKE_CXX_COMPILER_LAUNCHER)
+  set(CMAKE_C_COMPILER_LAUNCHER ${SSC_CCACHE})
+  set(CMAKE_CXX_COMPILER_LAUNCHER ${SSC_CCACHE})
+endif()
+
 include(GNUInstallDirs)
 include(cmake/ssc_helpers.cmake)
 

@@ -13,7 +13,7 @@ case "$mode" in
 esac
 
 packages=(
-  build-essential cmake ninja-build pkg-config
+  build-essential cmake ninja-build pkg-config ccache
   libeigen3-dev libembree-dev libcereal-dev doctest-dev libpng-dev zlib1g-dev libcli11-dev
   python3-torch python3-numpy   # golden tests and the PyTorch peer benchmark only
 )
