@@ -2,6 +2,7 @@
 
     /usr/bin/python3 tools/pytorch/make_golden.py --arch cgs-sscnet --ranks 1,2,3 \
         --seed 7 --out DIR [--grid 48,32,40]
+    /usr/bin/python3 tools/pytorch/make_golden.py --batch FILE   # one case per line
 
 writes into DIR:
     model.pt           state_dict (torch.save, zip format)
@@ -101,6 +102,20 @@ def save_npy(path, a):
 
 
 def main(argv):
+    if argv and argv[0] == "--batch":
+        # One golden case per line of the file (the arguments above), all in one
+        # interpreter: importing torch is the slow part.
+        if len(argv) != 2:
+            raise SystemExit("usage: make_golden.py --batch FILE")
+        with open(argv[1]) as f:
+            for line in f:
+                if line.strip():
+                    one(line.split())
+        return
+    one(argv)
+
+
+def one(argv):
     ap = argparse.ArgumentParser(description="Golden data for one architecture")
     ap.add_argument("--arch", required=True, choices=ssc_models.ARCHITECTURES)
     ap.add_argument("--ranks", default="1,2,3")

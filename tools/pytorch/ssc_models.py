@@ -12,7 +12,7 @@ state_dict keys and shapes are exactly the graph's parameter names
     out["fine"], out["rank1"], ...
 
 Runs with Debian's python3-torch (/usr/bin/python3). As a script:
-    python3 ssc_models.py describe [--arch A] [--ranks 1,2,3]
+    python3 ssc_models.py describe [--arch A]... [--ranks 1,2,3]...
 prints, per architecture, the parameter count and every state_dict tensor.
 """
 import argparse
@@ -305,14 +305,15 @@ def main(argv):
     sub = ap.add_subparsers(dest="cmd", required=True)
     d = sub.add_parser("describe", help="parameter count and state_dict tensors per architecture")
     d.add_argument("--arch", choices=ARCHITECTURES, action="append")
-    d.add_argument("--ranks", default="1,2,3")
+    d.add_argument("--ranks", action="append", help="CGS ranks, e.g. 1,3 (repeatable; default 1,2,3)")
     args = ap.parse_args(argv)
-    ranks = parse_ranks(args.ranks)
-    for arch in args.arch or ARCHITECTURES:
-        m = build(arch, ranks)
-        print("arch %s params %d" % (arch, parameter_count(m)))
-        for k, v in m.state_dict().items():
-            print("tensor %s %s %s" % (k, str(v.dtype).replace("torch.", ""), ",".join(str(s) for s in v.shape) or "-"))
+    for rank_text in args.ranks or ["1,2,3"]:
+        ranks = parse_ranks(rank_text)
+        for arch in args.arch or ARCHITECTURES:
+            m = build(arch, ranks)
+            print("arch %s ranks %s params %d" % (arch, rank_text, parameter_count(m)))
+            for k, v in m.state_dict().items():
+                print("tensor %s %s %s" % (k, str(v.dtype).replace("torch.", ""), ",".join(str(s) for s in v.shape) or "-"))
 
 
 if __name__ == "__main__":
