@@ -192,45 +192,59 @@ TEST_CASE("masks_on_the_nyu_sample_agree_with_the_tsdf_sign_rule_where_it_is_una
   CHECK(n[0] > 10000);
   CHECK(n[1] > 100000);
   CHECK(n[2] > 100000);
-  // SSCNet's TSDF-sign rule (protocol 4.3), restricted to voxels where it is
-  // unambiguous: min corner and centre project to the same pixel, whose 5x5
-  // neighbourhood is valid, in [0.5, 8] m and free of depth edges, and the voxel
-  // lies more than 0.1 m off the observed depth.
+  // SSCNet's TSDF-sign rule (protocol 4.3: the voxel's min corner, the rounded
+  // pixel, sign(d - z)), restricted to voxels where it is unambiguous: the
+  // pixel's 5x5 neighbourhood is valid, in [0.5, 8] m and free of depth edges
+  // (spread < 5%), and the voxel lies more than 0.1 m off the observed depth.
+  // SSCNet samples the min corner, ssc the centre; they project up to a few
+  // pixels apart, so the strict set asks the same of the centre's pixel too.
   const Pose& P = s->bin.pose;
   const auto& o = s->bin.origin;
   const auto d_at = [&](int u, int v) { return s->depth.metres[size_t(v) * 640 + size_t(u)]; };
-  int64_t compared = 0, agree = 0;
+  // Sign of (d - z) at a grid point if unambiguous there, else 0.
+  const auto sign_at = [&](float gx, float gy, float gz) {
+    const float wx = gz * 0.02f + o[0] - P[3], wy = gx * 0.02f + o[1] - P[7], wz = gy * 0.02f + o[2] - P[11];
+    const float cx = P[0] * wx + P[4] * wy + P[8] * wz, cy = P[1] * wx + P[5] * wy + P[9] * wz,
+                cz = P[2] * wx + P[6] * wy + P[10] * wz;
+    if (cz <= 0) return 0;
+    const int pu = int(std::lround(518.8579f * cx / cz + 320.0f)), pv = int(std::lround(518.8579f * cy / cz + 240.0f));
+    if (pu < 2 || pv < 2 || pu > 637 || pv > 477) return 0;
+    const float d = d_at(pu, pv);
+    if (d < 0.5f || d > 8.0f) return 0;
+    float lo = d, hi = d;
+    for (int dv = -2; dv <= 2; ++dv)
+      for (int du = -2; du <= 2; ++du) {
+        const float e = d_at(pu + du, pv + dv);
+        lo = std::min(lo, e);
+        hi = std::max(hi, e);
+      }
+    if (lo < 0.5f || hi - lo > 0.05f * lo) return 0;
+    if (std::fabs(d - cz) < 0.1f) return 0;
+    return d > cz ? 1 : -1;
+  };
+  int64_t compared = 0, agree = 0, strict = 0, strict_agree = 0;
   for (int z = 0; z < 240; ++z)
     for (int y = 0; y < 144; ++y)
       for (int x = 0; x < 240; ++x) {
         const float code = c.at(x, y, z);
         if (code != 1.0f && code != -1.0f) continue;
-        const float wx = z * 0.02f + o[0] - P[3], wy = x * 0.02f + o[1] - P[7], wz = y * 0.02f + o[2] - P[11];
-        const float cx = P[0] * wx + P[4] * wy + P[8] * wz, cy = P[1] * wx + P[5] * wy + P[9] * wz,
-                    cz = P[2] * wx + P[6] * wy + P[10] * wz;
-        if (cz <= 0) continue;
-        const int pu = int(std::lround(518.8579f * cx / cz + 320.0f)), pv = int(std::lround(518.8579f * cy / cz + 240.0f));
-        if (pu < 2 || pv < 2 || pu > 637 || pv > 477) continue;
-        const float d = d_at(pu, pv);
-        if (d < 0.5f || d > 8.0f) continue;
-        float lo = d, hi = d;
-        for (int dv = -2; dv <= 2; ++dv)
-          for (int du = -2; du <= 2; ++du) {
-            const float e = d_at(pu + du, pv + dv);
-            lo = std::min(lo, e);
-            hi = std::max(hi, e);
-          }
-        if (lo < 0.5f || hi - lo > 0.05f * lo) continue;
-        if (std::fabs(d - cz) < 0.1f) continue;
+        const int corner = sign_at(float(x), float(y), float(z));
+        if (corner == 0) continue;
         ++compared;
-        const float sign_rule = (d - cz) > 0 ? 1.0f : -1.0f;
-        agree += sign_rule == code;
+        agree += float(corner) == code;
+        if (sign_at(x + 0.5f, y + 0.5f, z + 0.5f) != corner) continue;
+        ++strict;
+        strict_agree += float(corner) == code;
       }
-  const double share = double(agree) / double(compared);
-  std::printf("masks vs TSDF-sign rule on NYU0001_0000: %lld of %lld unambiguous voxels agree (%.4f%%)\n",
-              static_cast<long long>(agree), static_cast<long long>(compared), 100.0 * share);
+  const double share = double(agree) / double(compared), strict_share = double(strict_agree) / double(strict);
+  std::printf("masks vs TSDF-sign rule on NYU0001_0000: corner-unambiguous %lld of %lld agree (%.4f%%); "
+              "corner-and-centre-unambiguous %lld of %lld agree (%.4f%%)\n",
+              static_cast<long long>(agree), static_cast<long long>(compared), 100.0 * share,
+              static_cast<long long>(strict_agree), static_cast<long long>(strict), 100.0 * strict_share);
   CHECK(compared > 500000);
   CHECK(share > 0.999);
+  CHECK(strict > 500000);
+  CHECK(strict_share > 0.9999);
   CHECK(depth_room_agreement(s->depth, in, s->bin.pose, s->bin.origin, s->bin.labels) > 0.5);
 }
 
