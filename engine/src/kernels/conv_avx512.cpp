@@ -1,0 +1,269 @@
+// AVX-512 implementation of the conv_kernel contract (see conv_kernel.h).
+//
+// Output-stationary register blocking: a micro-tile of MR output rows x NV zmm
+// vectors of output channels lives in MR*NV accumulators (24 of the 32 zmm
+// registers) for the whole reduction over the kernel offsets and input
+// channels, and bias / residual / ReLU are applied when it is stored, so each
+// output is written once. cout is covered by blocks of 16*NV channels (16, 32,
+// 48 or 64, then one remainder block); the last vector of a block is loaded
+// and stored with a mask, so there are no scalar channel tails.
+//
+//   cout <= 16: MR=24, NV=1    cout <= 32: MR=12, NV=2
+//   cout <= 48: MR=8,  NV=3    otherwise:  MR=6,  NV=4 (64-channel blocks)
+//
+// The reduction is fed from a small "panel" on the stack: for each (kernel
+// offset k, 16-channel chunk of cin) pair, the MR input rows named by the
+// neighbour table are copied into panel[pair][row][16] (masked loads; a -1
+// entry or a padding row becomes zeros). The micro-kernel then broadcasts
+// panel elements at compile-time displacements from one base register, which
+// keeps the 24 row pointers out of the general registers, and walks the
+// packed weights [K][cin][cout] with one pointer (stride cout). Offsets where
+// every row of the micro-tile is -1 are dropped from the panel (sparse sets,
+// transposed maps). For cin == 1 the pairs are 16 consecutive offsets instead
+// (conv1_1-like layers: 7^3 offsets x 1 channel), filled with a gather.
+//
+// Row independence: every row's sum runs over its (k, i) terms in increasing
+// order; dropping an offset only removes exact zeros. So a row's result does
+// not depend on which rows share its micro-tile or call, as the contract asks.
+//
+// The ISA-specific code is compiled for AVX-512 via #pragma GCC target after
+// all standard headers, and lives in an anonymous namespace (internal
+// linkage), so no AVX-512 instance of a shared inline function can leak to
+// callers on other CPUs.
+#include <immintrin.h>
+
+#include <cstdint>
+
+#include "kernels/conv_dispatch.h"
+
+#pragma GCC push_options
+#pragma GCC target("avx512f,avx512bw,avx512vl,avx512dq,fma")
+
+namespace ssc::engine {
+namespace {
+
+constexpr int kChunk = 16;            // panel row width in floats (one zmm)
+constexpr int kPanelFloats = 6144;    // 24 KiB on the stack: fits L1 beside the weight stream
+constexpr int kMaxPairs = kPanelFloats / (6 * kChunk);
+
+struct Pair {
+  const float* w;  // packed weights at (k, i0), cout-major: w + i*cout + c
+  int n;           // reduction terms in this pair (<= 16)
+};
+
+inline int64_t min64(int64_t x, int64_t y) { return x < y ? x : y; }
+inline __mmask16 low_mask(int n) { return n >= 16 ? __mmask16(0xffff) : __mmask16((1u << n) - 1u); }
+
+// Fills the panel from reduction position (k, c) onwards; returns the number of
+// pairs and advances (k, c). c counts 16-channel chunks (or, when cin == 1,
+// the cursor is on k alone).
+template <int MR>
+struct PanelFill {
+  const ConvKernelArgs& a;
+  int64_t o0;
+  int rows;
+  int k = 0, c = 0;
+
+  bool done() const { return k >= a.K; }
+
+  int fill(float* panel, Pair* pairs, int max_pairs) {
+    if (a.cin == 1 && a.nbr) return fill_cin1(panel, pairs, max_pairs);
+    const int cin = a.cin, K = a.K;
+    const int nchunk = (cin + kChunk - 1) / kChunk;
+    int np = 0;
+    while (k < K && np < max_pairs) {
+      const float* src[MR];
+      bool any = false;
+#pragma GCC unroll 32
+      for (int t = 0; t < MR; ++t) {
+        int64_t r = -1;
+        if (t < rows) r = a.nbr ? int64_t(a.nbr[(o0 + t) * K + k]) : o0 + t;
+        src[t] = r >= 0 ? a.in + r * a.in_stride : nullptr;
+        any |= r >= 0;
+      }
+      if (!any) {
+        ++k;
+        c = 0;
+        continue;
+      }
+      for (; c < nchunk && np < max_pairs; ++c) {
+        const int n = cin - c * kChunk < kChunk ? cin - c * kChunk : kChunk;
+        const __mmask16 m = low_mask(n);
+        float* dst = panel + int64_t(np) * MR * kChunk;
+#pragma GCC unroll 32
+        for (int t = 0; t < MR; ++t) {
+          const __m512 v = src[t] ? _mm512_maskz_loadu_ps(m, src[t] + c * kChunk) : _mm512_setzero_ps();
+          _mm512_store_ps(dst + t * kChunk, v);
+        }
+        pairs[np++] = Pair{a.weights + (int64_t(k) * cin + c * kChunk) * a.cout, n};
+      }
+      if (c == nchunk) {
+        ++k;
+        c = 0;
+      }
+    }
+    return np;
+  }
+
+  // cin == 1: a pair is up to 16 consecutive offsets; row t's panel entries
+  // are in[nbr[o, k..k+15]] gathered in one instruction.
+  int fill_cin1(float* panel, Pair* pairs, int max_pairs) {
+    const int K = a.K;
+    int np = 0;
+    while (k < K && np < max_pairs) {
+      const int n = K - k < kChunk ? K - k : kChunk;
+      const __mmask16 m = low_mask(n);
+      float* dst = panel + int64_t(np) * MR * kChunk;
+      __mmask16 any = 0;
+#pragma GCC unroll 32
+      for (int t = 0; t < MR; ++t) {
+        __m512 v = _mm512_setzero_ps();
+        if (t < rows) {
+          const int32_t* e = a.nbr + (o0 + t) * K + k;
+          const __m512i idx = _mm512_maskz_loadu_epi32(m, e);
+          const __mmask16 valid = _mm512_mask_cmpge_epi32_mask(m, idx, _mm512_setzero_si512());
+          any |= valid;
+          if (a.in_stride == 1) {
+            v = _mm512_mask_i32gather_ps(v, valid, idx, a.in, 4);
+          } else {
+            alignas(64) float tmp[kChunk] = {};
+            for (int l = 0; l < n; ++l)
+              if (e[l] >= 0) tmp[l] = a.in[int64_t(e[l]) * a.in_stride];
+            v = _mm512_load_ps(tmp);
+          }
+        }
+        _mm512_store_ps(dst + t * kChunk, v);
+      }
+      if (any) pairs[np++] = Pair{a.weights + int64_t(k) * a.cout, n};
+      k += n;
+    }
+    return np;
+  }
+};
+
+// acc[t][v] += sum over the panel's pairs; the block's channels start at c0 and
+// its last vector is masked by m.
+template <int MR, int NV>
+inline __attribute__((always_inline)) void accumulate(const float* panel, const Pair* pairs, int np, int64_t cout,
+                                                      int c0, __mmask16 m, __m512 (&acc)[MR][NV]) {
+  for (int p = 0; p < np; ++p) {
+    const float* w = pairs[p].w + c0;
+    const float* b = panel + int64_t(p) * MR * kChunk;
+    const int n = pairs[p].n;
+    for (int i = 0; i < n; ++i) {
+      __m512 wv[NV];
+#pragma GCC unroll 8
+      for (int v = 0; v < NV - 1; ++v) wv[v] = _mm512_loadu_ps(w + 16 * v);
+      wv[NV - 1] = _mm512_maskz_loadu_ps(m, w + 16 * (NV - 1));
+#pragma GCC unroll 32
+      for (int t = 0; t < MR; ++t) {
+        const __m512 x = _mm512_set1_ps(b[t * kChunk + i]);
+#pragma GCC unroll 8
+        for (int v = 0; v < NV; ++v) acc[t][v] = _mm512_fmadd_ps(wv[v], x, acc[t][v]);
+      }
+      w += cout;
+    }
+  }
+}
+
+// One micro-tile (rows o0.., MR of them, `rows` real) x one channel block.
+template <int MR, int NV>
+void tile_block(const ConvKernelArgs& a, int64_t o0, int rows, int c0, int width, float* panel, Pair* pairs,
+                int max_pairs, bool panel_ready, int ready_np) {
+  const __mmask16 m = low_mask(width - 16 * (NV - 1));
+  __m512 acc[MR][NV];
+  {
+    __m512 b[NV];
+#pragma GCC unroll 8
+    for (int v = 0; v < NV; ++v) {
+      const __mmask16 mv = v == NV - 1 ? m : __mmask16(0xffff);
+      b[v] = a.bias ? _mm512_maskz_loadu_ps(mv, a.bias + c0 + 16 * v) : _mm512_setzero_ps();
+    }
+#pragma GCC unroll 32
+    for (int t = 0; t < MR; ++t)
+#pragma GCC unroll 8
+      for (int v = 0; v < NV; ++v) acc[t][v] = b[v];
+  }
+  if (panel_ready) {
+    accumulate<MR, NV>(panel, pairs, ready_np, a.cout, c0, m, acc);
+  } else {
+    PanelFill<MR> f{a, o0, rows};
+    while (!f.done()) {
+      const int np = f.fill(panel, pairs, max_pairs);
+      accumulate<MR, NV>(panel, pairs, np, a.cout, c0, m, acc);
+    }
+  }
+#pragma GCC unroll 32
+  for (int t = 0; t < MR; ++t) {
+    if (t >= rows) break;
+    float* o = a.out + (o0 + t) * a.out_stride + c0;
+    const float* r = a.residual ? a.residual + (o0 + t) * a.residual_stride + c0 : nullptr;
+#pragma GCC unroll 8
+    for (int v = 0; v < NV; ++v) {
+      const __mmask16 mv = v == NV - 1 ? m : __mmask16(0xffff);
+      __m512 x = acc[t][v];
+      if (r) x = _mm512_add_ps(x, _mm512_maskz_loadu_ps(mv, r + 16 * v));
+      if (a.relu) x = _mm512_maskz_mov_ps(_mm512_cmp_ps_mask(x, _mm512_setzero_ps(), _CMP_GT_OQ), x);  // NaN -> 0, as v > 0 ? v : 0
+      _mm512_mask_storeu_ps(o + 16 * v, mv, x);
+    }
+  }
+}
+
+template <int MR>
+void block_dispatch(int nv, const ConvKernelArgs& a, int64_t o0, int rows, int c0, int width, float* panel,
+                    Pair* pairs, int max_pairs, bool ready, int np) {
+  switch (nv) {
+    case 1: return tile_block<MR, 1>(a, o0, rows, c0, width, panel, pairs, max_pairs, ready, np);
+    case 2:
+      if constexpr (MR * 2 <= 24) return tile_block<MR, 2>(a, o0, rows, c0, width, panel, pairs, max_pairs, ready, np);
+      break;
+    case 3:
+      if constexpr (MR * 3 <= 24) return tile_block<MR, 3>(a, o0, rows, c0, width, panel, pairs, max_pairs, ready, np);
+      break;
+    case 4:
+      if constexpr (MR * 4 <= 24) return tile_block<MR, 4>(a, o0, rows, c0, width, panel, pairs, max_pairs, ready, np);
+      break;
+  }
+}
+
+template <int MR, int NV>
+void run(const ConvKernelArgs& a) {
+  alignas(64) float panel[kPanelFloats];
+  Pair pairs[kMaxPairs];
+  const int max_pairs = kPanelFloats / (MR * kChunk);
+  const int block = 16 * NV;
+  const int64_t most_pairs = (a.cin == 1 && a.nbr) ? (a.K + kChunk - 1) / kChunk
+                                                  : int64_t(a.K) * ((a.cin + kChunk - 1) / kChunk);
+  const bool fits = most_pairs <= max_pairs;
+  for (int64_t o0 = 0; o0 < a.n_out; o0 += MR) {
+    const int rows = int(min64(MR, a.n_out - o0));
+    // When the whole reduction fits one panel, fill it once and reuse it for
+    // every channel block of this micro-tile.
+    int np = 0;
+    bool ready = false;
+    if (a.cout > block && fits) {
+      PanelFill<MR> f{a, o0, rows};
+      np = f.fill(panel, pairs, max_pairs);
+      ready = f.done();
+    }
+    for (int c0 = 0; c0 < a.cout; c0 += block) {
+      const int width = int(min64(block, a.cout - c0));
+      const int nv = (width + 15) / 16;
+      block_dispatch<MR>(nv, a, o0, rows, c0, width, panel, pairs, max_pairs, ready, np);
+    }
+  }
+}
+
+}  // namespace
+
+void conv_kernel_avx512(const ConvKernelArgs& a) {
+  if (a.n_out <= 0 || a.cout <= 0) return;
+  if (a.cout <= 16) run<24, 1>(a);
+  else if (a.cout <= 32) run<12, 2>(a);
+  else if (a.cout <= 48) run<8, 3>(a);
+  else run<6, 4>(a);
+}
+
+}  // namespace ssc::engine
+
+#pragma GCC pop_options

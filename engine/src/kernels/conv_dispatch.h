@@ -1,0 +1,29 @@
+// ISA-specific implementations of the conv_kernel contract (conv_kernel.h) and
+// the run-time choice between them. Each fast kernel lives in its own file
+// compiled with a function-level target (conv_avx512.cpp, conv_avx2.cpp), so
+// the binary still runs on CPUs without those instructions; they are only
+// called when cpu_features() says the CPU has them.
+//
+// Both fast kernels use only the scratch-free, allocation-free path described
+// in conv_avx512.cpp (a small stack panel); they ignore ConvKernelArgs::scratch.
+#pragma once
+#include "kernels/conv_kernel.h"
+#include "kernels/cpu_features.h"
+
+namespace ssc::engine {
+
+using ConvKernelFn = void (*)(const ConvKernelArgs&);
+
+void conv_kernel_avx512(const ConvKernelArgs& a);  // requires isa_supported(Isa::avx512)
+void conv_kernel_avx2(const ConvKernelArgs& a);    // requires isa_supported(Isa::avx2)
+
+// The kernel for one ISA: conv_kernel_avx512, conv_kernel_avx2, or the
+// portable conv_kernel. Throws ssc::Error when the CPU lacks that ISA.
+ConvKernelFn conv_kernel_for(Isa isa);
+
+// The fast kernel for selected_isa() (hardware capped by SSC_ISA), or nullptr
+// when that is the portable path. conv_kernel() wires it in with
+//   if (const ConvKernelFn f = conv_kernel_fast()) return f(a);
+ConvKernelFn conv_kernel_fast();
+
+}  // namespace ssc::engine
