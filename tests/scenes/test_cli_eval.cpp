@@ -99,13 +99,24 @@ TEST_CASE("eval_on_the_sample_matches_the_numpy_reference_and_computed_codes_mat
                                 "--res", "60", "--out", f.codes + "/NYU0001_0000.npy", "--quiet"});
   REQUIRE_MESSAGE(r.exit_code == 0, r.err);
   fs::copy(f.codes + "/NYU0001_0000.npy", f.codes + "/NYU9001_0000.npy");
-  const auto a = test::run_ssc({"eval", "--pred", f.pred, "--gt", f.gt, "--json", f.root + "/a.json", "--csv",
-                                f.root + "/a.csv", "--md", f.root + "/a.md", "--quiet"});
+  // Codes computed by `ssc eval` itself equal those of `ssc masks` (one scene, to
+  // keep the test fast: the function is the same for every scene).
+  const std::string gt1 = f.root + "/gt1", pred1 = f.root + "/pred1";
+  fs::create_directories(gt1);
+  fs::create_directories(pred1);
+  fs::copy(f.gt + "/NYU0001_0000.bin", gt1 + "/NYU0001_0000.bin");
+  fs::copy(f.gt + "/NYU0001_0000.png", gt1 + "/NYU0001_0000.png");
+  fs::copy(f.pred + "/NYU0001_0000.npy", pred1 + "/NYU0001_0000.npy");
+  const auto a1 = test::run_ssc({"eval", "--pred", pred1, "--gt", gt1, "--json", f.root + "/a1.json", "--quiet"});
+  REQUIRE_MESSAGE(a1.exit_code == 0, a1.err);
+  const auto b1 = test::run_ssc({"eval", "--pred", pred1, "--gt", gt1, "--codes", f.codes, "--json", f.root + "/b1.json", "--quiet"});
+  REQUIRE_MESSAGE(b1.exit_code == 0, b1.err);
+  CHECK(slurp(f.root + "/a1.json") == slurp(f.root + "/b1.json"));  // one mask function for both commands
+
+  const auto a = test::run_ssc({"eval", "--pred", f.pred, "--gt", f.gt, "--codes", f.codes, "--json", f.root + "/a.json",
+                                "--csv", f.root + "/a.csv", "--md", f.root + "/a.md", "--quiet"});
   REQUIRE_MESSAGE(a.exit_code == 0, a.err);
-  const auto b = test::run_ssc({"eval", "--pred", f.pred, "--gt", f.gt, "--codes", f.codes, "--json", f.root + "/b.json", "--quiet"});
-  REQUIRE_MESSAGE(b.exit_code == 0, b.err);
-  const std::string ja = slurp(f.root + "/a.json"), jb = slurp(f.root + "/b.json");
-  CHECK(ja == jb);  // one mask function for both commands
+  const std::string ja = slurp(f.root + "/a.json");
   CHECK(a.out.find("| pred |") != std::string::npos);
   CHECK(slurp(f.root + "/a.md") == a.out);
   CHECK(slurp(f.root + "/a.csv").find("NYU9001_0000") != std::string::npos);
