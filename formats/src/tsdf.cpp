@@ -17,13 +17,47 @@ namespace {
 
 // roundf (halves away from zero) without a libm call; exact for every float:
 // v - trunc(v) is exact, and |v| >= 2^23 is already an integer.
-inline float round_half_away(float v) {
-  if (!(std::fabs(v) < 8388608.0f)) return v;  // integers, inf and NaN stay
-  const float t = static_cast<float>(static_cast<int32_t>(v));
-  const float frac = v - t;
-  if (frac >= 0.5f) return t + 1.0f;
-  if (frac <= -0.5f) return t - 1.0f;
-  return t;
+// Branch-free so that the row loop vectorises.
+__attribute__((optimize("no-trapping-math"), always_inline)) inline float round_half_away(float v) {
+  const bool small = __builtin_fabsf(v) < 8388608.0f;  // else an integer, inf or NaN: stays
+  const float vv = small ? v : 0.0f;
+  const float t = static_cast<float>(static_cast<int32_t>(vv));
+  const float frac = vv - t;
+  // Every operation unconditional, selects only (lets GCC vectorise under -ftrapping-math).
+  const float up = t + 1.0f, down = t - 1.0f;
+  float r = frac >= 0.5f ? up : t;
+  r = frac <= -0.5f ? down : r;
+  return small ? r : v;
+}
+
+// The pixel each voxel of a row sees (-1 when behind the camera or outside the
+// image) and its camera z. The same IEEE operations per lane as SSCNet's
+// scalar code: no reassociation and no contraction. no-trapping-math only lets
+// GCC evaluate both sides of the selects, which changes no value; with it the
+// loop vectorises.
+__attribute__((optimize("no-trapping-math"))) void project_row(
+    int X, const float* __restrict bx, float a0, float a1, float a2, float e0, float e1, float e2, float p4, float p5,
+    float p6, float fx, float fy, float cx, float cy, int W, int H, int32_t* __restrict pix_out,
+    float* __restrict cz_out) {
+  const float wf = float(W), hf = float(H), wl = wf - 1.0f, hl = hf - 1.0f;
+#pragma omp simd
+  for (int x = 0; x < X; ++x) {
+    const float b1 = bx[x];
+    const float c0 = (a0 + p4 * b1) + e0;
+    const float c1 = (a1 + p5 * b1) + e1;
+    const float c2 = (a2 + p6 * b1) + e2;
+    const float rx = round_half_away(fx * (c0 / c2) + cx);
+    const float ry = round_half_away(fy * (c1 / c2) + cy);
+    // Bitwise ands and clamped conversions keep the loop branch-free.
+    const int32_t valid =
+        int32_t(c2 > 0.0f) & int32_t(rx >= 0.0f) & int32_t(rx < wf) & int32_t(ry >= 0.0f) & int32_t(ry < hf);
+    float sx = rx < wl ? rx : wl, sy = ry < hl ? ry : hl;
+    sx = sx > 0.0f ? sx : 0.0f;  // NaN -> 0
+    sy = sy > 0.0f ? sy : 0.0f;
+    const int32_t p = static_cast<int32_t>(sy) * W + static_cast<int32_t>(sx);
+    pix_out[x] = valid ? p : -1;
+    cz_out[x] = c2;
+  }
 }
 
 void check_options(const TsdfOptions& o) {
@@ -127,7 +161,8 @@ void compute_tsdf_into(TsdfResult& result, const DepthImage& depth, const Intrin
 
 #pragma omp parallel
   {
-    std::vector<float> rxs(static_cast<size_t>(X)), rys(static_cast<size_t>(X)), czs(static_cast<size_t>(X));
+    std::vector<float> czs(static_cast<size_t>(X));
+    std::vector<int32_t> pix(static_cast<size_t>(X));
 #pragma omp for schedule(static)
     for (int z = 0; z < Z; ++z) {
       // Voxel min corner in world coordinates (grid x, y, z = world Y, Z, X),
@@ -138,38 +173,27 @@ void compute_tsdf_into(TsdfResult& result, const DepthImage& depth, const Intrin
       for (int y = 0; y < Y; ++y) {
         const float b2 = (float(y) * unit + origin[2]) - P[11];
         const float e0 = P[8] * b2, e1 = P[9] * b2, e2 = P[10] * b2;
-        // Vectorisable: projection of the whole row.
-        for (int x = 0; x < X; ++x) {
-          const float b1 = b1x[size_t(x)];
-          const float c0 = (a0 + P[4] * b1) + e0;
-          const float c1 = (a1 + P[5] * b1) + e1;
-          const float c2 = (a2 + P[6] * b1) + e2;
-          rxs[size_t(x)] = fx * (c0 / c2) + cx;
-          rys[size_t(x)] = fy * (c1 / c2) + cy;
-          czs[size_t(x)] = c2;
-        }
+        project_row(X, b1x.data(), a0, a1, a2, e0, e1, e2, P[4], P[5], P[6], fx, fy, cx, cy, W, H, pix.data(),
+                    czs.data());
         const size_t row = size_t(dims.index(0, y, z));
         for (int x = 0; x < X; ++x) {
           const size_t idx = row + size_t(x);
           float v = untouched;
           if (surface[idx]) {
             v = 0.0f;
-          } else if (const float c2 = czs[size_t(x)]; c2 > 0.0f) {
-            const float rx = round_half_away(rxs[size_t(x)]), ry = round_half_away(rys[size_t(x)]);
-            if (rx >= 0.0f && rx < float(W) && ry >= 0.0f && ry < float(H)) {
-              const float pd = dm[size_t(ry) * size_t(W) + size_t(rx)];
-              if (pd >= min_depth && pd <= max_depth) {  // else untouched, incl. missing depth
-                const float diff = pd - c2;
-                // SSCNet compares the float difference with the double 0.0001.
-                const float sign = (double(std::fabs(diff)) < 0.0001) ? 1.0f : diff / std::fabs(diff);
-                v = sign;
-                const uint16_t dd = d2[idx];
-                if (dd != detail::kEdtFar) {
-                  // sqrtf of the integer squared distance / 12, as SSCNet's
-                  // cube search; only distances below the truncation are kept.
-                  const float t = std::sqrt(float(dd)) / search_region;
-                  if (t < 1.0f) v = t * sign;
-                }
+          } else if (const int32_t p = pix[size_t(x)]; p >= 0) {
+            const float pd = dm[p];
+            if (pd >= min_depth && pd <= max_depth) {  // else untouched, incl. missing depth
+              const float diff = pd - czs[size_t(x)];
+              // SSCNet compares the float difference with the double 0.0001.
+              const float sign = (double(std::fabs(diff)) < 0.0001) ? 1.0f : diff / std::fabs(diff);
+              v = sign;
+              const uint16_t dd = d2[idx];
+              if (dd != detail::kEdtFar) {
+                // sqrtf of the integer squared distance / 12, as SSCNet's
+                // cube search; only distances below the truncation are kept.
+                const float t = std::sqrt(float(dd)) / search_region;
+                if (t < 1.0f) v = t * sign;
               }
             }
           }
