@@ -1,0 +1,117 @@
+// ssc::engine: compile a model graph (ssc::GraphDef + ssc::WeightMap) once into
+// an immutable Model and run it on the CPU, from as many threads as you like,
+// each with its own Workspace. See docs/engine.md.
+//
+//   ssc::Model model = ssc::Model::compile(graph, weights, info);
+//   ssc::Workspace ws;                      // one per thread; reuse it
+//   model.run(tsdf.data(), {1, 240, 144, 240}, ws);
+//   auto fine = ws.output("fine");          // [12, 36, 60, 60]... as shape()
+//   const ssc::LabelVolume& labels = ws.labels();
+#pragma once
+#include <cstddef>  // before volume.h, which uses size_t without it
+#include <cstdint>
+#include <memory>
+#include <optional>
+#include <span>
+#include <string>
+#include <vector>
+
+#include "ssc/formats/graph.h"
+#include "ssc/formats/taxonomy.h"
+#include "ssc/formats/tsdf.h"
+#include "ssc/formats/volume.h"
+
+namespace ssc {
+
+namespace engine {
+struct CompiledModel;
+struct WorkspaceState;
+}  // namespace engine
+
+// dense: every voxel of every layer is computed.
+// frustum: only the voxels needed for the evaluated region (RunOptions::region)
+//   are computed; outputs inside the region equal dense up to float rounding.
+enum class Policy { dense, frustum };
+Policy parse_policy(const std::string& name);  // "dense" | "frustum", else ssc::Error
+const char* policy_name(Policy p);
+
+struct ModelInfo {
+  std::string arch;                  // e.g. "sscnet"; informational
+  GridDims input_grid{};             // when set, run() insists on it
+  std::optional<Taxonomy> taxonomy;  // needed to refine with coarse ranks
+  // How the input F-TSDF is made (from the .sscm metadata; used by `ssc infer`).
+  float input_voxel_size = 0.02f;
+  int truncation_voxels = 12;
+  TsdfVariant tsdf_variant = TsdfVariant::sscnet;
+  GridDims output_grid{};  // informational; the true grid comes from shape inference
+};
+
+struct RunOptions {
+  Policy policy = Policy::dense;
+  // frustum: a mask at the output grid (non-zero = evaluated). Required for frustum.
+  const LabelVolume* region = nullptr;
+  // Coarse ranks used by the refinement (paper eqs. 5-7); nullopt = every rank
+  // the model predicts; empty = plain argmax of the fine logits.
+  std::optional<std::vector<int>> ranks;
+  bool labels = true;  // compute Workspace::labels()
+  int threads = 0;     // OpenMP threads for this call; 0 = the OpenMP default
+};
+
+// Dense output of one role: shape [channels, z, y, x], float32, C order.
+struct OutputView {
+  std::vector<int64_t> shape;
+  std::span<const float> values;
+};
+
+class Workspace;
+
+class Model {
+ public:
+  // Validates the graph (ops, attrs, inputs, channel counts) and the weights
+  // (present, right shapes, finite), packs the weights. Errors are ssc::Error.
+  static Model compile(const GraphDef& graph, const WeightMap& weights, ModelInfo info = {});
+  // Reads and validates a .sscm file (see ssc/formats/sscm.h) and compiles it;
+  // errors name the file.
+  static Model load(const std::string& path);
+
+  const ModelInfo& info() const;
+  int input_channels() const;
+  std::vector<std::string> output_roles() const;  // e.g. {"fine", "rank1", ...}
+  std::vector<int> ranks() const;                 // coarse ranks the model predicts
+  // Output grid for a given input grid (shape inference only).
+  GridDims output_grid(GridDims input_grid) const;
+
+  // One forward pass. input: float32 of shape [C, z, y, x] (or [1, C, z, y, x],
+  // or [z, y, x] when C = 1), C order. Results stay in `ws` until its next run.
+  void run(std::span<const float> input, const std::vector<int64_t>& shape, Workspace& ws,
+           const RunOptions& options = {}) const;
+
+ private:
+  std::shared_ptr<const engine::CompiledModel> impl_;
+};
+
+class Workspace {
+ public:
+  Workspace();
+  ~Workspace();
+  Workspace(Workspace&&) noexcept;
+  Workspace& operator=(Workspace&&) noexcept;
+  Workspace(const Workspace&) = delete;
+  Workspace& operator=(const Workspace&) = delete;
+
+  // The last run's outputs. Unknown role: ssc::Error. In frustum runs, values
+  // outside the region are 0.
+  OutputView output(const std::string& role) const;
+  // Refined labels at the output grid; 255 outside the region (frustum).
+  const LabelVolume& labels() const;
+  // Bytes held (arena + scratch + outputs), for diagnostics.
+  size_t bytes() const;
+  // How many times a new execution plan was built (same shape/policy/region reuses it).
+  int plans_built() const;
+
+ private:
+  friend class Model;
+  std::unique_ptr<engine::WorkspaceState> state_;
+};
+
+}  // namespace ssc

@@ -1,0 +1,429 @@
+// GraphDef -> CompiledModel: validation, weight packing, fusion; shape
+// inference and the frustum policy's backward pass over receptive fields.
+#include <atomic>
+#include <cmath>
+#include <set>
+#include <sstream>
+
+#include "graph/compiled.h"
+#include "kernels/conv_kernel.h"
+#include "ssc/formats/error.h"
+
+namespace ssc::engine {
+
+const char* op_kind_name(OpKind k) {
+  switch (k) {
+    case OpKind::input: return "input";
+    case OpKind::conv: return "conv3d";
+    case OpKind::deconv: return "deconv3d";
+    case OpKind::maxpool: return "maxpool3d";
+    case OpKind::affine: return "affine";
+    case OpKind::relu: return "relu";
+    case OpKind::add: return "add";
+    case OpKind::concat: return "concat";
+    case OpKind::softmax: return "softmax";
+  }
+  return "?";
+}
+
+namespace {
+
+std::string shape_str(const std::vector<int64_t>& s) {
+  std::string out = "[";
+  for (size_t i = 0; i < s.size(); ++i) out += (i ? "," : "") + std::to_string(s[i]);
+  return out + "]";
+}
+
+struct NodeCtx {
+  const GraphNode& node;
+  [[noreturn]] void fail(const std::string& what) const {
+    throw Error("graph node '" + node.name + "' (" + node.op + "): " + what);
+  }
+  int64_t attr(const std::string& name, std::optional<int64_t> fallback) const {
+    auto it = node.attrs.find(name);
+    if (it == node.attrs.end()) {
+      if (!fallback) fail("missing attribute '" + name + "'");
+      return *fallback;
+    }
+    if (auto* v = std::get_if<int64_t>(&it->second)) return *v;
+    fail("attribute '" + name + "' must be an integer");
+  }
+  double attr_double(const std::string& name, double fallback) const {
+    auto it = node.attrs.find(name);
+    if (it == node.attrs.end()) return fallback;
+    if (auto* v = std::get_if<double>(&it->second)) return *v;
+    if (auto* v = std::get_if<int64_t>(&it->second)) return double(*v);
+    fail("attribute '" + name + "' must be a number");
+  }
+  bool flag(const std::string& name, bool fallback) const {
+    const int64_t v = attr(name, fallback ? 1 : 0);
+    if (v != 0 && v != 1) fail("attribute '" + name + "' must be 0 or 1, not " + std::to_string(v));
+    return v == 1;
+  }
+  const HostTensor& param(const WeightMap& w, const std::string& suffix, const std::vector<int64_t>& shape) const {
+    const std::string name = node.name + "." + suffix;
+    auto it = w.find(name);
+    if (it == w.end()) fail("weight '" + name + "' is missing");
+    const HostTensor& t = it->second;
+    if (t.shape != shape) fail("weight '" + name + "' has shape " + shape_str(t.shape) + ", expected " + shape_str(shape));
+    int64_t n = 1;
+    for (int64_t d : shape) n *= d;
+    if (int64_t(t.values.size()) != n)
+      fail("weight '" + name + "' holds " + std::to_string(t.values.size()) + " values for shape " + shape_str(shape));
+    for (float v : t.values)
+      if (!std::isfinite(v)) fail("weight '" + name + "' contains NaN or infinity");
+    return t;
+  }
+};
+
+int64_t checked_range(const NodeCtx& c, const std::string& name, std::optional<int64_t> fallback, int64_t lo,
+                      int64_t hi) {
+  const int64_t v = c.attr(name, fallback);
+  if (v < lo || v > hi)
+    c.fail("attribute '" + name + "' = " + std::to_string(v) + " is outside " + std::to_string(lo) + ".." +
+           std::to_string(hi));
+  return v;
+}
+
+}  // namespace
+
+std::shared_ptr<CompiledModel> compile_graph(const GraphDef& graph, const WeightMap& weights, ModelInfo info) {
+  static std::atomic<uint64_t> next_id{1};
+  auto m = std::make_shared<CompiledModel>();
+  m->id = next_id.fetch_add(1);
+  m->info = std::move(info);
+  std::map<std::string, int> index;
+  std::vector<CNode> v;
+  if (graph.inputs.empty()) throw Error("graph: no inputs");
+  for (const auto& in : graph.inputs) {
+    if (!index.emplace(in, int(v.size())).second) throw Error("graph: input '" + in + "' is listed twice");
+    CNode n;
+    n.name = in;
+    n.op = OpKind::input;
+    v.push_back(std::move(n));
+  }
+  m->num_inputs = int(v.size());
+
+  for (const GraphNode& gn : graph.nodes) {
+    NodeCtx c{gn};
+    if (index.count(gn.name)) c.fail("the name is used twice");
+    CNode n;
+    n.name = gn.name;
+    if (gn.inputs.empty()) c.fail("no inputs");
+    for (const auto& in : gn.inputs) {
+      auto it = index.find(in);
+      if (it == index.end()) c.fail("input '" + in + "' is not a graph input or an earlier node");
+      n.inputs.push_back(it->second);
+    }
+    auto in_channels = [&](size_t i) -> int {
+      CNode& src = v[size_t(n.inputs[i])];
+      return src.channels;
+    };
+    auto one_input = [&] {
+      if (n.inputs.size() != 1) c.fail("takes one input, got " + std::to_string(n.inputs.size()));
+    };
+    // Graph inputs take their channel count from their first consumer.
+    auto bind_input_channels = [&](int channels) {
+      CNode& src = v[size_t(n.inputs[0])];
+      if (src.op == OpKind::input && src.channels == 0) src.channels = channels;
+      if (src.channels != channels)
+        c.fail("expects " + std::to_string(channels) + " input channels, '" + src.name + "' has " +
+               std::to_string(src.channels));
+    };
+    auto require_known_channels = [&] {
+      for (size_t i = 0; i < n.inputs.size(); ++i)
+        if (in_channels(i) == 0) c.fail("input '" + v[size_t(n.inputs[i])].name + "' has no known channel count (feed graph inputs to a conv first)");
+    };
+
+    const std::string& op = gn.op;
+    if (op == "conv3d" || op == "deconv3d") {
+      one_input();
+      const bool de = op == "deconv3d";
+      const int cin = int(checked_range(c, "cin", std::nullopt, 1, 1 << 16));
+      const int cout = int(checked_range(c, "cout", std::nullopt, 1, 1 << 16));
+      const int k = int(checked_range(c, "kernel", de ? std::optional<int64_t>(2) : std::nullopt, 1, 7));
+      const int s = int(checked_range(c, "stride", de ? 2 : 1, 1, 2));
+      const int d = int(checked_range(c, "dilation", 1, 1, 3));
+      const int p = int(checked_range(c, "padding", de ? 0 : d * (k - 1) / 2, 0, 3 * 6));
+      if (!de && k != 1 && k != 3 && k != 5 && k != 7) c.fail("kernel must be 1, 3, 5 or 7, not " + std::to_string(k));
+      bind_input_channels(cin);
+      n.op = de ? OpKind::deconv : OpKind::conv;
+      n.channels = cout;
+      n.geom = MapGeometry{k, s, d, p, de};
+      n.relu = c.flag("relu", false);
+      const bool has_bias = c.flag("bias", true);
+      const HostTensor& w = de ? c.param(weights, "weight", {cin, cout, k, k, k})
+                               : c.param(weights, "weight", {cout, cin, k, k, k});
+      n.weights = de ? pack_deconv_weights(w.values.data(), cin, cout, k) : pack_conv_weights(w.values.data(), cout, cin, k);
+      if (has_bias) n.bias = c.param(weights, "bias", {cout}).values;
+    } else if (op == "maxpool3d") {
+      one_input();
+      require_known_channels();
+      const int k = int(checked_range(c, "kernel", 2, 1, 4));
+      const int s = int(checked_range(c, "stride", 2, 1, 4));
+      n.op = OpKind::maxpool;
+      n.channels = in_channels(0);
+      n.geom = MapGeometry{k, s, 1, 0, false};
+    } else if (op == "affine" || op == "batchnorm") {
+      one_input();
+      require_known_channels();
+      const int ch = int(checked_range(c, "channels", std::nullopt, 1, 1 << 16));
+      if (ch != in_channels(0)) c.fail("channels = " + std::to_string(ch) + " but the input has " + std::to_string(in_channels(0)));
+      n.op = OpKind::affine;
+      n.channels = ch;
+      if (op == "affine") {
+        n.relu = c.flag("relu", false);
+        n.scale = c.param(weights, "scale", {ch}).values;
+        n.shift = c.param(weights, "shift", {ch}).values;
+      } else {  // inference-mode batch norm is exactly an affine map
+        const double eps = c.attr_double("eps", 1e-5);
+        if (!(eps >= 0.0) || !std::isfinite(eps)) c.fail("eps must be a finite non-negative number");
+        const auto& g = c.param(weights, "weight", {ch}).values;
+        const auto& b = c.param(weights, "bias", {ch}).values;
+        const auto& mean = c.param(weights, "running_mean", {ch}).values;
+        const auto& var = c.param(weights, "running_var", {ch}).values;
+        n.scale.resize(size_t(ch));
+        n.shift.resize(size_t(ch));
+        for (int i = 0; i < ch; ++i) {
+          if (var[size_t(i)] < 0.f) c.fail("running_var is negative");
+          const double sc = double(g[size_t(i)]) / std::sqrt(double(var[size_t(i)]) + eps);
+          n.scale[size_t(i)] = float(sc);
+          n.shift[size_t(i)] = float(double(b[size_t(i)]) - double(mean[size_t(i)]) * sc);
+        }
+      }
+    } else if (op == "relu" || op == "softmax") {
+      one_input();
+      require_known_channels();
+      n.op = op == "relu" ? OpKind::relu : OpKind::softmax;
+      n.channels = in_channels(0);
+    } else if (op == "add") {
+      if (n.inputs.size() != 2) c.fail("takes two inputs, got " + std::to_string(n.inputs.size()));
+      require_known_channels();
+      if (in_channels(0) != in_channels(1))
+        c.fail("inputs have " + std::to_string(in_channels(0)) + " and " + std::to_string(in_channels(1)) + " channels");
+      n.op = OpKind::add;
+      n.channels = in_channels(0);
+      n.relu = c.flag("relu", false);
+    } else if (op == "concat") {
+      require_known_channels();
+      n.op = OpKind::concat;
+      for (size_t i = 0; i < n.inputs.size(); ++i) n.channels += in_channels(i);
+    } else {
+      c.fail("unknown op (known: conv3d, deconv3d, maxpool3d, affine, batchnorm, relu, add, concat, softmax)");
+    }
+    index.emplace(gn.name, int(v.size()));
+    v.push_back(std::move(n));
+  }
+  for (int i = 0; i < m->num_inputs; ++i)
+    if (v[size_t(i)].channels == 0) throw Error("graph: input '" + v[size_t(i)].name + "' is not read by any conv3d");
+
+  // Declared parameter shapes must agree with what the nodes read.
+  for (const ParamSpec& p : graph.params) {
+    auto it = weights.find(p.name);
+    if (it == weights.end()) throw Error("graph: parameter '" + p.name + "' is missing from the weights");
+    if (it->second.shape != p.shape)
+      throw Error("graph: parameter '" + p.name + "' has shape " + shape_str(it->second.shape) + ", the graph declares " +
+                  shape_str(p.shape));
+  }
+
+  if (graph.outputs.empty()) throw Error("graph: no outputs");
+  std::map<std::string, int> outputs;
+  for (const auto& [role, node] : graph.outputs) {
+    auto it = index.find(node);
+    if (it == index.end()) throw Error("graph: output '" + role + "' names unknown node '" + node + "'");
+    outputs[role] = it->second;
+  }
+
+  // Fusion. alias[x] = the value that now stands for x.
+  const int nv = int(v.size());
+  std::vector<int> alias(static_cast<size_t>(nv));
+  for (int i = 0; i < nv; ++i) alias[size_t(i)] = i;
+  std::vector<bool> removed(static_cast<size_t>(nv), false);
+  auto resolve = [&](int x) {
+    while (alias[size_t(x)] != x) x = alias[size_t(x)];
+    return x;
+  };
+  auto is_output = [&](int x) {
+    for (auto& [role, o] : outputs)
+      if (resolve(o) == x) return true;
+    return false;
+  };
+  auto consumers = [&](int x) {
+    int count = 0;
+    for (int i = 0; i < nv; ++i) {
+      if (removed[size_t(i)]) continue;
+      for (int in : v[size_t(i)].inputs) count += resolve(in) == x;
+      if (v[size_t(i)].residual >= 0) count += resolve(v[size_t(i)].residual) == x;
+    }
+    return count;
+  };
+  // add(conv, earlier) -> conv with a residual.
+  for (int i = m->num_inputs; i < nv; ++i) {
+    CNode& a = v[size_t(i)];
+    if (a.op != OpKind::add) continue;
+    for (int side = 0; side < 2; ++side) {
+      const int cv = resolve(a.inputs[size_t(side)]), other = resolve(a.inputs[size_t(1 - side)]);
+      CNode& conv = v[size_t(cv)];
+      if ((conv.op != OpKind::conv && conv.op != OpKind::deconv) || conv.relu || conv.residual >= 0) continue;
+      if (other >= cv || consumers(cv) != 1 || is_output(cv)) continue;
+      conv.residual = other;
+      conv.relu = a.relu;
+      removed[size_t(i)] = true;
+      alias[size_t(i)] = cv;
+      break;
+    }
+  }
+  // relu(x) -> x with a fused ReLU.
+  for (int i = m->num_inputs; i < nv; ++i) {
+    CNode& r = v[size_t(i)];
+    if (r.op != OpKind::relu) continue;
+    const int src = resolve(r.inputs[0]);
+    CNode& p = v[size_t(src)];
+    const bool fusable = p.op == OpKind::conv || p.op == OpKind::deconv || p.op == OpKind::affine || p.op == OpKind::add;
+    if (!fusable || consumers(src) != 1 || is_output(src)) continue;
+    p.relu = true;
+    removed[size_t(i)] = true;
+    alias[size_t(i)] = src;
+  }
+  // Compact.
+  std::vector<int> remap(static_cast<size_t>(nv), -1);
+  for (int i = 0; i < nv; ++i)
+    if (!removed[size_t(i)]) {
+      remap[size_t(i)] = int(m->values.size());
+      m->values.push_back(std::move(v[size_t(i)]));
+    }
+  for (CNode& n : m->values) {
+    for (int& in : n.inputs) in = remap[size_t(resolve(in))];
+    if (n.residual >= 0) n.residual = remap[size_t(resolve(n.residual))];
+  }
+  for (auto& [role, o] : outputs) m->outputs[role] = remap[size_t(resolve(o))];
+
+  for (int r = 1; r <= 3; ++r) {
+    auto it = m->outputs.find("rank" + std::to_string(r));
+    if (it == m->outputs.end()) continue;
+    m->rank_value[size_t(r)] = it->second;
+    if (m->info.taxonomy && m->values[size_t(it->second)].channels != m->info.taxonomy->num_classes[size_t(r)])
+      throw Error("graph: output 'rank" + std::to_string(r) + "' has " +
+                  std::to_string(m->values[size_t(it->second)].channels) + " channels, the taxonomy's rank " +
+                  std::to_string(r) + " has " + std::to_string(m->info.taxonomy->num_classes[size_t(r)]) + " classes");
+  }
+  if (m->info.taxonomy) {
+    auto it = m->outputs.find("fine");
+    if (it != m->outputs.end() && m->values[size_t(it->second)].channels != m->info.taxonomy->num_classes[4])
+      throw Error("graph: output 'fine' has " + std::to_string(m->values[size_t(it->second)].channels) +
+                  " channels, the taxonomy has " + std::to_string(m->info.taxonomy->num_classes[4]) + " fine classes");
+  }
+  return m;
+}
+
+static std::string dims_str(GridDims d) {
+  return std::to_string(d.x) + "x" + std::to_string(d.y) + "x" + std::to_string(d.z);
+}
+
+std::vector<GridDims> infer_dims(const CompiledModel& m, GridDims input) {
+  std::vector<GridDims> dims(m.values.size());
+  for (size_t i = 0; i < m.values.size(); ++i) {
+    const CNode& n = m.values[i];
+    if (n.op == OpKind::input) {
+      dims[i] = input;
+      continue;
+    }
+    const GridDims in = dims[size_t(n.inputs[0])];
+    switch (n.op) {
+      case OpKind::conv:
+      case OpKind::deconv:
+      case OpKind::maxpool: dims[i] = map_output_dims(in, n.geom); break;
+      default: dims[i] = in;
+    }
+    for (int x : n.inputs)
+      if (n.op == OpKind::add || n.op == OpKind::concat)
+        if (!(dims[size_t(x)] == in))
+          throw Error("graph node '" + n.name + "' (" + op_kind_name(n.op) + "): inputs have grids " + dims_str(in) +
+                      " and " + dims_str(dims[size_t(x)]) + " (input grid " + dims_str(input) + ")");
+    if (n.residual >= 0 && !(dims[size_t(n.residual)] == dims[i]))
+      throw Error("graph node '" + n.name + "': residual grid " + dims_str(dims[size_t(n.residual)]) +
+                  " differs from the output grid " + dims_str(dims[i]));
+    if (dims[i].x <= 0 || dims[i].y <= 0 || dims[i].z <= 0)
+      throw Error("graph node '" + n.name + "' (" + op_kind_name(n.op) + "): the input grid " + dims_str(input) +
+                  " is too small (this layer's output would be empty)");
+  }
+  return dims;
+}
+
+void dilate_through(const std::vector<uint8_t>& out_mask, GridDims od, const MapGeometry& g, GridDims id,
+                    std::vector<uint8_t>& in_mask) {
+  const int s = g.stride, d = g.dilation, p = g.padding, ks = g.kernel;
+  auto tap = [&](int o, int k, int extent) -> int {
+    if (!g.transposed) {
+      const int i = o * s - p + k * d;
+      return (i >= 0 && i < extent) ? i : -1;
+    }
+    const int num = o + p - k * d;
+    if (num < 0 || num % s != 0) return -1;
+    const int i = num / s;
+    return i < extent ? i : -1;
+  };
+  // x: [oz][oy][ox] -> [oz][oy][ix]
+  std::vector<uint8_t> t1(size_t(od.z) * od.y * id.x, 0);
+  for (int z = 0; z < od.z; ++z)
+    for (int y = 0; y < od.y; ++y) {
+      const uint8_t* src = out_mask.data() + (size_t(z) * od.y + y) * od.x;
+      uint8_t* dst = t1.data() + (size_t(z) * od.y + y) * id.x;
+      for (int x = 0; x < od.x; ++x)
+        if (src[x])
+          for (int k = 0; k < ks; ++k)
+            if (int i = tap(x, k, id.x); i >= 0) dst[i] = 1;
+    }
+  // y: [oz][oy][ix] -> [oz][iy][ix]
+  std::vector<uint8_t> t2(size_t(od.z) * id.y * id.x, 0);
+  for (int z = 0; z < od.z; ++z)
+    for (int y = 0; y < od.y; ++y) {
+      const uint8_t* src = t1.data() + (size_t(z) * od.y + y) * id.x;
+      for (int k = 0; k < ks; ++k) {
+        const int iy = tap(y, k, id.y);
+        if (iy < 0) continue;
+        uint8_t* dst = t2.data() + (size_t(z) * id.y + iy) * id.x;
+        for (int x = 0; x < id.x; ++x) dst[x] |= src[x];
+      }
+    }
+  // z: [oz][iy][ix] -> [iz][iy][ix]
+  const size_t plane = size_t(id.y) * id.x;
+  for (int z = 0; z < od.z; ++z) {
+    const uint8_t* src = t2.data() + size_t(z) * plane;
+    for (int k = 0; k < ks; ++k) {
+      const int iz = tap(z, k, id.z);
+      if (iz < 0) continue;
+      uint8_t* dst = in_mask.data() + size_t(iz) * plane;
+      for (size_t e = 0; e < plane; ++e) dst[e] |= src[e];
+    }
+  }
+}
+
+std::vector<std::vector<uint8_t>> required_masks(const CompiledModel& m, const std::vector<GridDims>& dims,
+                                                 const LabelVolume& region) {
+  std::vector<std::vector<uint8_t>> req(m.values.size());
+  for (size_t i = 0; i < m.values.size(); ++i) req[i].assign(size_t(dims[i].count()), 0);
+  for (const auto& [role, o] : m.outputs) {
+    if (!(region.dims == dims[size_t(o)]))
+      throw Error("frustum policy: the evaluated region is " + dims_str(region.dims) + " but output '" + role +
+                  "' is " + dims_str(dims[size_t(o)]));
+    for (size_t e = 0; e < region.data.size(); ++e) req[size_t(o)][e] |= region.data[e] != 0;
+  }
+  for (size_t i = m.values.size(); i-- > 0;) {
+    const CNode& n = m.values[i];
+    if (n.op == OpKind::input) continue;
+    auto same = [&](int x) {
+      auto& dst = req[size_t(x)];
+      for (size_t e = 0; e < dst.size(); ++e) dst[e] |= req[i][e];
+    };
+    if (n.op == OpKind::conv || n.op == OpKind::deconv || n.op == OpKind::maxpool) {
+      dilate_through(req[i], dims[i], n.geom, dims[size_t(n.inputs[0])], req[size_t(n.inputs[0])]);
+    } else {
+      for (int x : n.inputs) same(x);
+    }
+    if (n.residual >= 0) same(n.residual);
+  }
+  return req;
+}
+
+}  // namespace ssc::engine

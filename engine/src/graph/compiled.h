@@ -1,0 +1,64 @@
+// The compiled form of a GraphDef: validated nodes with packed weights, relu
+// and residual adds fused into their producers, and per-run execution plans.
+#pragma once
+#include <array>
+#include <cstdint>
+#include <map>
+#include <memory>
+#include <span>
+#include <string>
+#include <vector>
+
+#include "ssc/engine.h"
+#include "tensor/coord_set.h"
+#include "tensor/kernel_map.h"
+
+namespace ssc::engine {
+
+enum class OpKind { input, conv, deconv, maxpool, affine, relu, add, concat, softmax };
+const char* op_kind_name(OpKind k);
+
+// One value of the graph: a graph input or a node's output.
+struct CNode {
+  std::string name;
+  OpKind op = OpKind::input;
+  std::vector<int> inputs;  // value indices
+  int channels = 0;         // output channels
+  MapGeometry geom;         // conv, deconv, maxpool
+  bool relu = false;        // fused output ReLU
+  int residual = -1;        // conv: value added before the ReLU (fused add)
+  std::vector<float> weights;  // conv/deconv: packed [K][cin][cout]
+  std::vector<float> bias;     // conv/deconv (empty = none)
+  std::vector<float> scale, shift;  // affine
+};
+
+struct CompiledModel {
+  uint64_t id = 0;
+  ModelInfo info;
+  std::vector<CNode> values;            // topological; graph inputs first
+  int num_inputs = 0;
+  std::map<std::string, int> outputs;   // role -> value
+  std::array<int, 4> rank_value{-1, -1, -1, -1};  // rank r -> value of "rank<r>" output
+};
+
+std::shared_ptr<CompiledModel> compile_graph(const GraphDef& graph, const WeightMap& weights, ModelInfo info);
+
+// Grid of every value for the given input grid; ssc::Error if a layer would be empty.
+std::vector<GridDims> infer_dims(const CompiledModel& m, GridDims input);
+
+// Frustum: the voxels each value must have so that the outputs are exact on
+// `region` (at the outputs' grid). One mask per value (dims.count() bytes).
+std::vector<std::vector<uint8_t>> required_masks(const CompiledModel& m, const std::vector<GridDims>& dims,
+                                                 const LabelVolume& region);
+
+// Marks, in `in_mask` (input grid), every input voxel that some voxel of
+// `out_mask` reads through geometry g (forward or transposed); separable per axis.
+struct WorkspaceState;
+// Runs the model; the results land in `ws` (see ssc::Workspace).
+void execute(const CompiledModel& m, std::span<const float> input, const std::vector<int64_t>& shape,
+             WorkspaceState& ws, const RunOptions& options);
+
+void dilate_through(const std::vector<uint8_t>& out_mask, GridDims out_dims, const MapGeometry& g, GridDims in_dims,
+                    std::vector<uint8_t>& in_mask);
+
+}  // namespace ssc::engine

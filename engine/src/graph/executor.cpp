@@ -1,0 +1,471 @@
+// Execution plans and the run loop behind ssc::Model / ssc::Workspace.
+//
+// A plan is built once per (model, input grid, policy, region) and cached in
+// the workspace: the active set of every value, the kernel maps (shared by
+// every layer with the same sets and geometry), and a planned arena where
+// every value has a fixed offset (values that are never alive together share
+// memory; concat inputs are written straight into their slice of the concat).
+// Steady-state runs allocate nothing.
+#include <omp.h>
+#include <sys/mman.h>
+
+#include <algorithm>
+#include <cmath>
+#include <cstdlib>
+#include <cstring>
+#include <set>
+
+#include "graph/compiled.h"
+#include "ssc/formats/error.h"
+#include "tensor/ops.h"
+
+namespace ssc::engine {
+
+namespace {
+
+struct AlignedFree {
+  void operator()(float* p) const { std::free(p); }
+};
+using ArenaPtr = std::unique_ptr<float[], AlignedFree>;
+
+ArenaPtr alloc_arena(size_t floats) {
+  const size_t bytes = std::max<size_t>(floats * sizeof(float), 64);
+  const size_t align = bytes >= (size_t(8) << 20) ? (size_t(2) << 20) : 64;
+  const size_t rounded = (bytes + align - 1) / align * align;
+  void* p = std::aligned_alloc(align, rounded);
+  if (!p) throw std::bad_alloc();
+  // First touch of fresh pages is slow on these machines; huge pages help.
+  if (align > 64) madvise(p, rounded, MADV_HUGEPAGE);
+  return ArenaPtr(static_cast<float*>(p));
+}
+
+constexpr int64_t kAlignFloats = 16;
+int64_t align_up(int64_t x) { return (x + kAlignFloats - 1) / kAlignFloats * kAlignFloats; }
+
+}  // namespace
+
+struct ValuePlan {
+  GridDims dims;
+  CoordSetPtr set;
+  int buffer = -1;       // owning buffer
+  int64_t col = 0;       // channel offset inside the buffer's rows
+  int64_t stride = 0;    // floats per row of the buffer
+  bool in_concat = false;  // written into a concat's slice: the concat itself is a no-op
+};
+
+struct Buffer {
+  int64_t floats = 0;
+  int64_t offset = 0;
+  int first = 0, last = 0;  // step range in which it is alive
+};
+
+struct Plan {
+  uint64_t model_id = 0;
+  GridDims input;
+  Policy policy = Policy::dense;
+  std::vector<uint8_t> region;  // frustum key
+  std::vector<ValuePlan> values;
+  std::vector<KernelMapPtr> maps;  // per value (conv/deconv/pool)
+  std::vector<Buffer> buffers;
+  int64_t arena_floats = 0;
+  size_t scratch_floats = 0, scratch_table = 0;  // per thread
+  KernelMapCache cache;
+};
+
+struct WorkspaceState {
+  std::unique_ptr<Plan> plan;
+  ArenaPtr arena;
+  int64_t arena_floats = 0;
+  std::vector<float> scratch;
+  std::vector<int32_t> table;
+  std::map<std::string, std::pair<std::vector<int64_t>, std::vector<float>>> outputs;
+  LabelVolume labels;
+  int plans_built = 0;
+};
+
+static std::unique_ptr<Plan> build_plan(const CompiledModel& m, GridDims input, Policy policy,
+                                        const LabelVolume* region) {
+  auto plan = std::make_unique<Plan>();
+  plan->model_id = m.id;
+  plan->input = input;
+  plan->policy = policy;
+  const std::vector<GridDims> dims = infer_dims(m, input);
+  const size_t nv = m.values.size();
+  plan->values.resize(nv);
+  plan->maps.resize(nv);
+
+  // Active sets: one per distinct grid (every layer at a resolution shares its
+  // set, so layers share kernel maps). Frustum: the union over the layers at
+  // that grid of the voxels they must have; a layer computing a few voxels it
+  // does not need is harmless, since no needed voxel ever reads them.
+  std::vector<std::pair<GridDims, CoordSetPtr>> sets;
+  if (policy == Policy::dense) {
+    for (size_t i = 0; i < nv; ++i) {
+      auto it = std::find_if(sets.begin(), sets.end(), [&](auto& s) { return s.first == dims[i]; });
+      if (it == sets.end()) {
+        sets.emplace_back(dims[i], CoordSet::full(dims[i]));
+        it = sets.end() - 1;
+      }
+      plan->values[i].set = it->second;
+    }
+  } else {
+    if (!region) throw Error("frustum policy: no evaluated region given");
+    plan->region = region->data;
+    const auto req = required_masks(m, dims, *region);
+    std::vector<std::pair<GridDims, std::vector<uint8_t>>> unions;
+    for (size_t i = 0; i < nv; ++i) {
+      auto it = std::find_if(unions.begin(), unions.end(), [&](auto& u) { return u.first == dims[i]; });
+      if (it == unions.end()) {
+        unions.emplace_back(dims[i], req[i]);
+      } else {
+        for (size_t e = 0; e < req[i].size(); ++e) it->second[e] |= req[i][e];
+      }
+    }
+    for (auto& [d, mask] : unions) sets.emplace_back(d, CoordSet::from_mask(d, mask.data()));
+    for (size_t i = 0; i < nv; ++i)
+      plan->values[i].set =
+          std::find_if(sets.begin(), sets.end(), [&](auto& s) { return s.first == dims[i]; })->second;
+  }
+  for (size_t i = 0; i < nv; ++i) plan->values[i].dims = dims[i];
+
+  // Kernel maps and scratch sizes.
+  int max_k = 1;
+  for (size_t i = 0; i < nv; ++i) {
+    const CNode& n = m.values[i];
+    if (n.op != OpKind::conv && n.op != OpKind::deconv && n.op != OpKind::maxpool) continue;
+    plan->maps[i] = plan->cache.get(plan->values[size_t(n.inputs[0])].set, plan->values[i].set, n.geom);
+    max_k = std::max(max_k, n.geom.volume());
+    if (n.op != OpKind::maxpool)
+      plan->scratch_floats = std::max(plan->scratch_floats,
+                                      conv_scratch_floats(m.values[size_t(n.inputs[0])].channels, n.geom.volume(), n.channels));
+  }
+  plan->scratch_table = map_scratch_entries(max_k);
+
+  // Last use of every value (step = value index; outputs live to the end).
+  std::vector<int> last(nv);
+  for (size_t i = 0; i < nv; ++i) last[i] = int(i);
+  for (size_t i = 0; i < nv; ++i) {
+    for (int x : m.values[i].inputs) last[size_t(x)] = std::max(last[size_t(x)], int(i));
+    if (m.values[i].residual >= 0) last[size_t(m.values[i].residual)] = std::max(last[size_t(m.values[i].residual)], int(i));
+  }
+  for (auto& [role, o] : m.outputs) last[size_t(o)] = int(nv);
+
+  // Concat by slices: an input written straight into the concat's rows when it
+  // is a node (not a graph input), not already a slice, feeds no other concat
+  // and appears once.
+  std::vector<int> concat_of(nv, -1);
+  for (size_t i = 0; i < nv; ++i) {
+    const CNode& n = m.values[i];
+    if (n.op != OpKind::concat) continue;
+    bool ok = true;
+    std::set<int> seen;
+    for (int x : n.inputs) {
+      const CNode& src = m.values[size_t(x)];
+      if (src.op == OpKind::input || src.op == OpKind::concat || concat_of[size_t(x)] >= 0 || !seen.insert(x).second) ok = false;
+    }
+    // Another concat reading the same input later must copy; checked as we go.
+    for (size_t j = i + 1; j < nv && ok; ++j)
+      if (m.values[j].op == OpKind::concat)
+        for (int x : m.values[j].inputs)
+          if (seen.count(x)) ok = false;
+    if (!ok) continue;
+    for (int x : n.inputs) concat_of[size_t(x)] = int(i);
+  }
+
+  for (size_t i = 0; i < nv; ++i) {
+    ValuePlan& vp = plan->values[i];
+    const CNode& n = m.values[i];
+    if (concat_of[i] >= 0) continue;  // placed with its concat
+    Buffer b;
+    vp.stride = n.channels;
+    b.floats = vp.set->size() * vp.stride;
+    b.first = int(i);
+    b.last = last[i];
+    vp.buffer = int(plan->buffers.size());
+    if (n.op == OpKind::concat && concat_of[size_t(n.inputs[0])] == int(i)) {
+      int64_t col = 0;
+      for (int x : n.inputs) {
+        ValuePlan& sp = plan->values[size_t(x)];
+        sp.buffer = vp.buffer;
+        sp.col = col;
+        sp.stride = n.channels;
+        sp.in_concat = true;
+        col += m.values[size_t(x)].channels;
+        b.first = std::min(b.first, x);
+        b.last = std::max(b.last, last[size_t(x)]);
+      }
+    }
+    plan->buffers.push_back(b);
+  }
+  // Greedy first-fit by size, largest first, over lifetimes.
+  std::vector<int> order(plan->buffers.size());
+  for (size_t i = 0; i < order.size(); ++i) order[i] = int(i);
+  std::stable_sort(order.begin(), order.end(),
+                   [&](int a, int b) { return plan->buffers[size_t(a)].floats > plan->buffers[size_t(b)].floats; });
+  std::vector<int> placed;
+  for (int bi : order) {
+    Buffer& b = plan->buffers[size_t(bi)];
+    std::vector<std::pair<int64_t, int64_t>> busy;
+    for (int pi : placed) {
+      const Buffer& o = plan->buffers[size_t(pi)];
+      if (o.first <= b.last && b.first <= o.last) busy.emplace_back(o.offset, o.offset + align_up(o.floats));
+    }
+    std::sort(busy.begin(), busy.end());
+    int64_t off = 0;
+    for (auto& [s, e] : busy) {
+      if (off + align_up(b.floats) <= s) break;
+      off = std::max(off, e);
+    }
+    b.offset = off;
+    plan->arena_floats = std::max(plan->arena_floats, off + align_up(b.floats));
+    placed.push_back(bi);
+  }
+  return plan;
+}
+
+static bool plan_matches(const Plan& p, const CompiledModel& m, GridDims input, Policy policy, const LabelVolume* region) {
+  if (p.model_id != m.id || !(p.input == input) || p.policy != policy) return false;
+  if (policy == Policy::frustum) return region && region->data == p.region;
+  return true;
+}
+
+static void refine_labels(const CompiledModel& m, WorkspaceState& ws, const std::vector<int>& ranks,
+                          const LabelVolume* region, int threads) {
+  auto fit = m.outputs.find("fine");
+  const auto& fine = ws.outputs.at("fine");
+  const int classes = int(fine.first[0]);
+  const GridDims g{int(fine.first[3]), int(fine.first[2]), int(fine.first[1])};
+  const int64_t n = g.count();
+  (void)fit;
+  std::vector<std::pair<int, const float*>> rank_data;
+  for (int r : ranks) {
+    const auto& t = ws.outputs.at("rank" + std::to_string(r));
+    rank_data.emplace_back(r, t.second.data());
+  }
+  const Taxonomy* tax = m.info.taxonomy ? &*m.info.taxonomy : nullptr;
+  if (ws.labels.dims != g) ws.labels = LabelVolume(g, 0);
+  uint8_t* out = ws.labels.data.data();
+  const float* f = fine.second.data();
+  const int64_t chunk = 4096;
+  const int64_t chunks = (n + chunk - 1) / chunk;
+#pragma omp parallel for schedule(static) num_threads(threads) if (threads > 1)
+  for (int64_t ci = 0; ci < chunks; ++ci) {
+    float x[256];
+    for (int64_t v = ci * chunk; v < std::min(n, (ci + 1) * chunk); ++v) {
+      if (region && !region->data[size_t(v)]) {
+        out[v] = 255;
+        continue;
+      }
+      float mx = f[v];
+      for (int c = 1; c < classes; ++c) mx = std::max(mx, f[c * n + v]);
+      float sum = 0.f;
+      for (int c = 0; c < classes; ++c) {
+        x[c] = std::exp(f[c * n + v] - mx);
+        sum += x[c];
+      }
+      const float inv = 1.f / sum;
+      for (int c = 0; c < classes; ++c) x[c] *= inv;
+      for (auto& [r, logits] : rank_data) {
+        const int rc = tax->num_classes[size_t(r)];
+        float rm = logits[v];
+        for (int c = 1; c < rc; ++c) rm = std::max(rm, logits[c * n + v]);
+        for (int c = 0; c < classes; ++c)
+          if (logits[int64_t(tax->from_fine[size_t(r)][size_t(c)]) * n + v] == rm) x[c] += 1.f;
+      }
+      int best = 0;
+      for (int c = 1; c < classes; ++c)
+        if (x[c] > x[best]) best = c;
+      out[v] = uint8_t(best);
+    }
+  }
+}
+
+void execute(const CompiledModel& m, std::span<const float> input, const std::vector<int64_t>& shape_in,
+             WorkspaceState& ws, const RunOptions& opt) {
+  // Shape: [C, z, y, x], [1, C, z, y, x] or [z, y, x] (C = 1).
+  const int channels = m.values[0].channels;
+  if (m.num_inputs != 1) throw Error("model: graphs with several inputs are not supported by run()");
+  std::vector<int64_t> shape = shape_in;
+  if (shape.size() == 5) {
+    if (shape[0] != 1) throw Error("input: batch size must be 1, got " + std::to_string(shape[0]));
+    shape.erase(shape.begin());
+  }
+  if (shape.size() == 3) shape.insert(shape.begin(), 1);
+  auto shape_text = [&] {
+    std::string s;
+    for (size_t i = 0; i < shape_in.size(); ++i) s += (i ? "x" : "") + std::to_string(shape_in[i]);
+    return s;
+  };
+  if (shape.size() != 4) throw Error("input: expected a [C, z, y, x] volume, got shape " + shape_text());
+  if (shape[0] != channels)
+    throw Error("input: the model takes " + std::to_string(channels) + " channel(s), the input has " + std::to_string(shape[0]));
+  for (int i = 1; i < 4; ++i)
+    if (shape[size_t(i)] <= 0 || shape[size_t(i)] > 4096) throw Error("input: absurd grid in shape " + shape_text());
+  const GridDims grid{int(shape[3]), int(shape[2]), int(shape[1])};
+  if (m.info.input_grid.count() > 0 && !(grid == m.info.input_grid))
+    throw Error("input: the model expects a " + std::to_string(m.info.input_grid.x) + "x" +
+                std::to_string(m.info.input_grid.y) + "x" + std::to_string(m.info.input_grid.z) +
+                " (x,y,z) grid, got shape " + shape_text());
+  if (int64_t(input.size()) != grid.count() * channels)
+    throw Error("input: shape " + shape_text() + " needs " + std::to_string(grid.count() * channels) +
+                " values, the buffer has " + std::to_string(input.size()));
+  for (float v : input)
+    if (!std::isfinite(v)) throw Error("input: contains NaN or infinity");
+
+  std::vector<int> ranks;
+  if (opt.labels) {
+    if (!m.outputs.count("fine")) throw Error("model: no 'fine' output to label");
+    if (opt.ranks) {
+      ranks = *opt.ranks;
+    } else {
+      for (int r = 1; r <= 3; ++r)
+        if (m.rank_value[size_t(r)] >= 0) ranks.push_back(r);
+    }
+    std::sort(ranks.begin(), ranks.end());
+    for (size_t i = 0; i < ranks.size(); ++i) {
+      const int r = ranks[i];
+      if (r < 1 || r > 3 || m.rank_value[size_t(r)] < 0)
+        throw Error("ranks: the model predicts no rank " + std::to_string(r));
+      if (i && ranks[i - 1] == r) throw Error("ranks: rank " + std::to_string(r) + " is listed twice");
+    }
+    if (!ranks.empty() && !m.info.taxonomy) throw Error("ranks: the model carries no taxonomy, so coarse ranks cannot refine");
+  }
+  if (opt.policy == Policy::frustum && !opt.region) throw Error("frustum policy: no evaluated region given");
+
+  const int threads = opt.threads > 0 ? opt.threads : omp_get_max_threads();
+  if (!ws.plan || !plan_matches(*ws.plan, m, grid, opt.policy, opt.region)) {
+    ws.plan = build_plan(m, grid, opt.policy, opt.region);
+    ++ws.plans_built;
+  }
+  Plan& p = *ws.plan;
+  if (ws.arena_floats < p.arena_floats) {
+    ws.arena = alloc_arena(size_t(p.arena_floats));
+    ws.arena_floats = p.arena_floats;
+  }
+  if (ws.scratch.size() < p.scratch_floats * size_t(threads)) ws.scratch.resize(p.scratch_floats * size_t(threads));
+  if (ws.table.size() < p.scratch_table * size_t(threads)) ws.table.resize(p.scratch_table * size_t(threads));
+  OpScratch sc{threads, ws.scratch.data(), p.scratch_floats, ws.table.data(), p.scratch_table};
+
+  auto view = [&](int v) {
+    const ValuePlan& vp = p.values[size_t(v)];
+    const Buffer& b = p.buffers[size_t(vp.buffer)];
+    return FeatureView{ws.arena.get() + b.offset + vp.col, vp.set->size(), m.values[size_t(v)].channels, vp.stride};
+  };
+
+  for (size_t i = 0; i < m.values.size(); ++i) {
+    const CNode& n = m.values[i];
+    const FeatureView out = view(int(i));
+    auto in = [&](size_t k) { return ConstFeatureView(view(n.inputs[k])); };
+    switch (n.op) {
+      case OpKind::input: gather_dense(input.data(), n.channels, *p.values[i].set, out); break;
+      case OpKind::conv:
+      case OpKind::deconv: {
+        ConstFeatureView res;
+        if (n.residual >= 0) res = view(n.residual);
+        run_conv(*p.maps[i], in(0), n.weights.data(), n.bias.empty() ? nullptr : n.bias.data(),
+                 n.residual >= 0 ? &res : nullptr, out, n.relu, sc);
+        break;
+      }
+      case OpKind::maxpool: run_maxpool(*p.maps[i], in(0), out, sc); break;
+      case OpKind::affine: run_affine(in(0), n.scale.data(), n.shift.data(), n.relu, out, threads); break;
+      case OpKind::relu: run_relu(in(0), out, threads); break;
+      case OpKind::add: run_add(in(0), in(1), n.relu, out, threads); break;
+      case OpKind::softmax: run_softmax(in(0), out, threads); break;
+      case OpKind::concat: {
+        int64_t col = 0;
+        for (size_t k = 0; k < n.inputs.size(); ++k) {
+          const ConstFeatureView src = in(k);
+          if (!p.values[size_t(n.inputs[k])].in_concat) {
+            FeatureView dst{out.data + col, out.rows, src.channels, out.stride};
+            run_copy(src, dst, threads);
+          }
+          col += src.channels;
+        }
+        break;
+      }
+    }
+  }
+
+  for (const auto& [role, o] : m.outputs) {
+    const ValuePlan& vp = p.values[size_t(o)];
+    auto& slot = ws.outputs[role];
+    const int c = m.values[size_t(o)].channels;
+    slot.first = {c, vp.dims.z, vp.dims.y, vp.dims.x};
+    slot.second.resize(size_t(vp.dims.count() * c));
+    scatter_dense(view(o), *vp.set, slot.second.data(), 0.f);
+    if (opt.policy == Policy::frustum) {
+      const int64_t plane = vp.dims.count();
+      for (int ch = 0; ch < c; ++ch)
+        for (int64_t e = 0; e < plane; ++e)
+          if (!opt.region->data[size_t(e)]) slot.second[size_t(ch * plane + e)] = 0.f;
+    }
+  }
+  if (opt.labels) refine_labels(m, ws, ranks, opt.policy == Policy::frustum ? opt.region : nullptr, threads);
+}
+
+}  // namespace ssc::engine
+
+namespace ssc {
+
+Policy parse_policy(const std::string& name) {
+  if (name == "dense") return Policy::dense;
+  if (name == "frustum") return Policy::frustum;
+  throw Error("policy: unknown policy '" + name + "' (dense or frustum)");
+}
+const char* policy_name(Policy p) { return p == Policy::dense ? "dense" : "frustum"; }
+
+Model Model::compile(const GraphDef& graph, const WeightMap& weights, ModelInfo info) {
+  Model m;
+  m.impl_ = engine::compile_graph(graph, weights, std::move(info));
+  return m;
+}
+
+static const engine::CompiledModel& checked(const std::shared_ptr<const engine::CompiledModel>& p) {
+  if (!p) throw Error("model: not loaded");
+  return *p;
+}
+
+const ModelInfo& Model::info() const { return checked(impl_).info; }
+int Model::input_channels() const { return checked(impl_).values[0].channels; }
+std::vector<std::string> Model::output_roles() const {
+  std::vector<std::string> r;
+  for (auto& [role, v] : checked(impl_).outputs) r.push_back(role);
+  return r;
+}
+std::vector<int> Model::ranks() const {
+  std::vector<int> r;
+  for (int k = 1; k <= 3; ++k)
+    if (checked(impl_).rank_value[size_t(k)] >= 0) r.push_back(k);
+  return r;
+}
+GridDims Model::output_grid(GridDims input_grid) const {
+  const auto& m = checked(impl_);
+  const auto dims = engine::infer_dims(m, input_grid);
+  auto it = m.outputs.find("fine");
+  return dims[size_t(it != m.outputs.end() ? it->second : m.outputs.begin()->second)];
+}
+void Model::run(std::span<const float> input, const std::vector<int64_t>& shape, Workspace& ws,
+                const RunOptions& options) const {
+  engine::execute(checked(impl_), input, shape, *ws.state_, options);
+}
+
+Workspace::Workspace() : state_(std::make_unique<engine::WorkspaceState>()) {}
+Workspace::~Workspace() = default;
+Workspace::Workspace(Workspace&&) noexcept = default;
+Workspace& Workspace::operator=(Workspace&&) noexcept = default;
+
+OutputView Workspace::output(const std::string& role) const {
+  auto it = state_->outputs.find(role);
+  if (it == state_->outputs.end()) throw Error("workspace: no output '" + role + "' (run the model first)");
+  return OutputView{it->second.first, std::span<const float>(it->second.second)};
+}
+const LabelVolume& Workspace::labels() const { return state_->labels; }
+size_t Workspace::bytes() const {
+  size_t b = size_t(state_->arena_floats) * sizeof(float) + state_->scratch.size() * sizeof(float) +
+             state_->table.size() * sizeof(int32_t) + state_->labels.data.size();
+  for (auto& [r, o] : state_->outputs) b += o.second.size() * sizeof(float);
+  return b;
+}
+int Workspace::plans_built() const { return state_->plans_built; }
+
+}  // namespace ssc

@@ -1,0 +1,64 @@
+// The convolution kernel: an indirect GEMM over a neighbour table. Every
+// convolution-like op (conv3d of any kernel/stride/dilation, deconv3d through a
+// transposed map, dense or sparse) runs through this one function, so an
+// optimised version (e.g. AVX-512 micro-kernels) replaces exactly this.
+//
+// Contract (what a drop-in replacement must do, and what the tests check
+// against conv_kernel_reference):
+//   for o in [0, n_out), c in [0, cout):
+//     acc = (bias ? bias[c] : 0)
+//         + sum_{k < K, r = nbr[o*K + k], r >= 0} sum_{i < cin} in[r*in_stride + i] * weights[(k*cin + i)*cout + c]
+//     if residual: acc += residual[o*residual_stride + c]
+//     if relu:     acc = max(acc, 0)
+//     out[o*out_stride + c] = acc
+//   * nbr == nullptr means the identity table (K must be 1): row o reads input row o.
+//   * nbr entries are input rows or -1 (= zero contribution). Rows may repeat.
+//   * weights are packed once at model load: [K][cin][cout], cout contiguous
+//     (pack_conv_weights / pack_deconv_weights).
+//   * out may be a channel slice of a wider matrix (out_stride >= cout), which
+//     is how concat is done without copies; in and residual may be slices too.
+//     out must not overlap in or residual.
+//   * Single-threaded; the caller splits rows into fixed tiles. The result for
+//     a row must not depend on which other rows share the call (so that results
+//     are identical whatever the thread count); summation order may differ from
+//     the reference (float rounding only).
+//   * scratch holds at least conv_kernel_scratch_floats(cin, K, cout) floats,
+//     64-byte aligned; no allocation inside.
+#pragma once
+#include <cstddef>
+#include <cstdint>
+#include <vector>
+
+namespace ssc::engine {
+
+struct ConvKernelArgs {
+  const float* in = nullptr;
+  int64_t in_stride = 0;
+  int cin = 0;
+  const int32_t* nbr = nullptr;  // [n_out x K] or nullptr (identity)
+  int K = 1;
+  int64_t n_out = 0;
+  const float* weights = nullptr;  // [K][cin][cout]
+  const float* bias = nullptr;     // [cout] or nullptr
+  const float* residual = nullptr;  // [n_out rows] or nullptr
+  int64_t residual_stride = 0;
+  float* out = nullptr;
+  int64_t out_stride = 0;
+  int cout = 0;
+  bool relu = false;
+  float* scratch = nullptr;
+};
+
+// Rows the kernel processes at once; tiles handed to it should be multiples.
+inline constexpr int64_t kConvTileRows = 64;
+
+size_t conv_kernel_scratch_floats(int cin, int K, int cout);
+void conv_kernel(const ConvKernelArgs& a);            // portable optimised path (Eigen)
+void conv_kernel_reference(const ConvKernelArgs& a);  // the contract as plain loops
+
+// PyTorch Conv3d [cout, cin, k, k, k] -> [K][cin][cout].
+std::vector<float> pack_conv_weights(const float* w, int cout, int cin, int kernel);
+// PyTorch ConvTranspose3d [cin, cout, k, k, k] -> [K][cin][cout].
+std::vector<float> pack_deconv_weights(const float* w, int cin, int cout, int kernel);
+
+}  // namespace ssc::engine

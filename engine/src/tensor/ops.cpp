@@ -1,0 +1,154 @@
+#include "tensor/ops.h"
+
+#include <omp.h>
+
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+
+namespace ssc::engine {
+
+size_t conv_scratch_floats(int cin, int K, int cout) { return conv_kernel_scratch_floats(cin, K, cout); }
+size_t map_scratch_entries(int K) { return size_t(kOpTileRows) * size_t(K); }
+
+template <class F>
+static void for_tiles(int64_t rows, int threads, F&& body) {
+  const int64_t tiles = (rows + kOpTileRows - 1) / kOpTileRows;
+#pragma omp parallel for schedule(static) num_threads(threads) if (threads > 1 && tiles > 1)
+  for (int64_t t = 0; t < tiles; ++t) {
+    const int64_t begin = t * kOpTileRows;
+    body(omp_get_thread_num(), begin, std::min(rows, begin + kOpTileRows));
+  }
+}
+
+void run_conv(const KernelMap& map, ConstFeatureView in, const float* packed_weights, const float* bias,
+              const ConstFeatureView* residual, FeatureView out, bool relu, const OpScratch& sc) {
+  const int K = map.volume();
+  for_tiles(out.rows, sc.threads, [&](int thread, int64_t begin, int64_t end) {
+    ConvKernelArgs a;
+    a.in = in.data;
+    a.in_stride = in.stride;
+    a.cin = in.channels;
+    a.K = K;
+    a.nbr = map.identity() ? nullptr : map.range(begin, end, sc.table + size_t(thread) * sc.table_per_thread);
+    a.n_out = end - begin;
+    if (map.identity()) a.in = in.data + begin * in.stride;
+    a.weights = packed_weights;
+    a.bias = bias;
+    if (residual) {
+      a.residual = residual->data + begin * residual->stride;
+      a.residual_stride = residual->stride;
+    }
+    a.out = out.data + begin * out.stride;
+    a.out_stride = out.stride;
+    a.cout = out.channels;
+    a.relu = relu;
+    a.scratch = sc.floats + size_t(thread) * sc.floats_per_thread;
+    conv_kernel(a);
+  });
+}
+
+void run_maxpool(const KernelMap& map, ConstFeatureView in, FeatureView out, const OpScratch& sc) {
+  const int K = map.volume();
+  for_tiles(out.rows, sc.threads, [&](int thread, int64_t begin, int64_t end) {
+    const int32_t* nbr = map.range(begin, end, sc.table + size_t(thread) * sc.table_per_thread);
+    for (int64_t o = begin; o < end; ++o) {
+      const int32_t* e = nbr + (o - begin) * K;
+      float* dst = out.row(o);
+      bool any = false;
+      for (int k = 0; k < K; ++k) {
+        if (e[k] < 0) continue;
+        const float* src = in.row(e[k]);
+        if (!any) {
+          std::memcpy(dst, src, sizeof(float) * size_t(out.channels));
+          any = true;
+        } else {
+          for (int c = 0; c < out.channels; ++c) dst[c] = std::max(dst[c], src[c]);
+        }
+      }
+      if (!any) std::memset(dst, 0, sizeof(float) * size_t(out.channels));
+    }
+  });
+}
+
+void run_affine(ConstFeatureView in, const float* scale, const float* shift, bool relu, FeatureView out, int threads) {
+  for_tiles(out.rows, threads, [&](int, int64_t begin, int64_t end) {
+    for (int64_t r = begin; r < end; ++r) {
+      const float* s = in.row(r);
+      float* d = out.row(r);
+      for (int c = 0; c < out.channels; ++c) {
+        const float v = s[c] * scale[c] + shift[c];
+        d[c] = relu ? std::max(v, 0.f) : v;
+      }
+    }
+  });
+}
+
+void run_relu(ConstFeatureView in, FeatureView out, int threads) {
+  for_tiles(out.rows, threads, [&](int, int64_t begin, int64_t end) {
+    for (int64_t r = begin; r < end; ++r) {
+      const float* s = in.row(r);
+      float* d = out.row(r);
+      for (int c = 0; c < out.channels; ++c) d[c] = std::max(s[c], 0.f);
+    }
+  });
+}
+
+void run_add(ConstFeatureView a, ConstFeatureView b, bool relu, FeatureView out, int threads) {
+  for_tiles(out.rows, threads, [&](int, int64_t begin, int64_t end) {
+    for (int64_t r = begin; r < end; ++r) {
+      const float* x = a.row(r);
+      const float* y = b.row(r);
+      float* d = out.row(r);
+      for (int c = 0; c < out.channels; ++c) {
+        const float v = x[c] + y[c];
+        d[c] = relu ? std::max(v, 0.f) : v;
+      }
+    }
+  });
+}
+
+void run_copy(ConstFeatureView in, FeatureView out, int threads) {
+  for_tiles(out.rows, threads, [&](int, int64_t begin, int64_t end) {
+    for (int64_t r = begin; r < end; ++r) std::memcpy(out.row(r), in.row(r), sizeof(float) * size_t(out.channels));
+  });
+}
+
+void run_softmax(ConstFeatureView in, FeatureView out, int threads) {
+  for_tiles(out.rows, threads, [&](int, int64_t begin, int64_t end) {
+    for (int64_t r = begin; r < end; ++r) {
+      const float* s = in.row(r);
+      float* d = out.row(r);
+      float m = s[0];
+      for (int c = 1; c < out.channels; ++c) m = std::max(m, s[c]);
+      float sum = 0.f;
+      for (int c = 0; c < out.channels; ++c) {
+        d[c] = std::exp(s[c] - m);
+        sum += d[c];
+      }
+      const float inv = 1.f / sum;
+      for (int c = 0; c < out.channels; ++c) d[c] *= inv;
+    }
+  });
+}
+
+void gather_dense(const float* dense, int channels, const CoordSet& set, FeatureView out) {
+  const int64_t plane = set.dims().count();
+  for (int64_t r = 0; r < set.size(); ++r) {
+    const int64_t l = set.linear(r);
+    float* d = out.row(r);
+    for (int c = 0; c < channels; ++c) d[c] = dense[c * plane + l];
+  }
+}
+
+void scatter_dense(ConstFeatureView in, const CoordSet& set, float* dense, float fill) {
+  const int64_t plane = set.dims().count();
+  if (!set.is_full()) std::fill(dense, dense + plane * in.channels, fill);
+  for (int64_t r = 0; r < set.size(); ++r) {
+    const int64_t l = set.linear(r);
+    const float* s = in.row(r);
+    for (int c = 0; c < in.channels; ++c) dense[c * plane + l] = s[c];
+  }
+}
+
+}  // namespace ssc::engine

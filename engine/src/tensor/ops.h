@@ -1,0 +1,38 @@
+// The optimised op implementations the executor runs (feature views + kernel
+// maps). Each has a plain counterpart in reference.h used as the test oracle.
+// Rows are processed in fixed tiles of kOpTileRows with a static split over
+// `threads`, so results do not depend on the thread count.
+#pragma once
+#include <cstdint>
+
+#include "kernels/conv_kernel.h"
+#include "tensor/features.h"
+#include "tensor/kernel_map.h"
+
+namespace ssc::engine {
+
+inline constexpr int64_t kOpTileRows = 4 * kConvTileRows;
+
+// Per-thread scratch for the ops, sized once by the executor.
+struct OpScratch {
+  int threads = 1;
+  float* floats = nullptr;  // threads x floats_per_thread
+  size_t floats_per_thread = 0;
+  int32_t* table = nullptr;  // threads x table_per_thread
+  size_t table_per_thread = 0;
+};
+size_t conv_scratch_floats(int cin, int K, int cout);
+size_t map_scratch_entries(int K);
+
+// conv3d / deconv3d: out = relu?(conv(in; map, packed weights) + bias + residual).
+void run_conv(const KernelMap& map, ConstFeatureView in, const float* packed_weights, const float* bias,
+              const ConstFeatureView* residual, FeatureView out, bool relu, const OpScratch& scratch);
+// Max over the valid entries of each row (0 when none is valid).
+void run_maxpool(const KernelMap& map, ConstFeatureView in, FeatureView out, const OpScratch& scratch);
+void run_affine(ConstFeatureView in, const float* scale, const float* shift, bool relu, FeatureView out, int threads);
+void run_relu(ConstFeatureView in, FeatureView out, int threads);
+void run_add(ConstFeatureView a, ConstFeatureView b, bool relu, FeatureView out, int threads);
+void run_copy(ConstFeatureView in, FeatureView out, int threads);
+void run_softmax(ConstFeatureView in, FeatureView out, int threads);
+
+}  // namespace ssc::engine
