@@ -18,7 +18,7 @@ namespace {
 // roundf (halves away from zero) without a libm call; exact for every float:
 // v - trunc(v) is exact, and |v| >= 2^23 is already an integer.
 // Branch-free so that the row loop vectorises.
-__attribute__((optimize("no-trapping-math"), always_inline)) inline float round_half_away(float v) {
+__attribute__((optimize("no-trapping-math", "fp-contract=off"), always_inline)) inline float round_half_away(float v) {
   const bool small = __builtin_fabsf(v) < 8388608.0f;  // else an integer, inf or NaN: stays
   const float vv = small ? v : 0.0f;
   const float t = static_cast<float>(static_cast<int32_t>(vv));
@@ -34,8 +34,8 @@ __attribute__((optimize("no-trapping-math"), always_inline)) inline float round_
 // image) and its camera z. The same IEEE operations per lane as SSCNet's
 // scalar code: no reassociation and no contraction. no-trapping-math only lets
 // GCC evaluate both sides of the selects, which changes no value; with it the
-// loop vectorises.
-__attribute__((optimize("no-trapping-math"))) void project_row(
+// loop vectorises (SSE2, 4 lanes). fp-contract=off: no FMA under any -march.
+__attribute__((optimize("no-trapping-math", "fp-contract=off"))) void project_row(
     int X, const float* __restrict bx, float a0, float a1, float a2, float e0, float e1, float e2, float p4, float p5,
     float p6, float fx, float fy, float cx, float cy, int W, int H, int32_t* __restrict pix_out,
     float* __restrict cz_out) {
@@ -82,6 +82,8 @@ TsdfResult compute_tsdf(const DepthImage& depth, const Intrinsics& intrinsics, c
   return result;
 }
 
+// Exactness needs the float operations unfused: the build is baseline x86-64
+// (no FMA). A build with -march=... that has FMA must add -ffp-contract=off.
 void compute_tsdf_into(TsdfResult& result, const DepthImage& depth, const Intrinsics& intrinsics, const Pose& pose,
                        const std::array<float, 3>& origin, const TsdfOptions& options) {
   check_options(options);
