@@ -112,3 +112,31 @@ st = collections.OrderedDict(
 safetensors_file(os.path.join(out, "model.safetensors"), st, {"format": "pt"})
 expected(os.path.join(out, "model.safetensors"), st)
 safetensors_file(os.path.join(out, "int.safetensors"), {"i": torch.arange(3)})
+
+# A real architecture from the reference definitions, for `ssc convert`.
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "tools", "pytorch"))
+import ssc_models  # noqa: E402
+
+net = ssc_models.build("realtime")
+for mod in net.modules():  # non-trivial batch-norm statistics, so folding is exercised
+    if isinstance(mod, torch.nn.BatchNorm3d):
+        mod.running_mean.uniform_(-0.5, 0.5)
+        mod.running_var.uniform_(0.5, 2.0)
+rt = net.state_dict()
+torch.save(rt, os.path.join(out, "realtime.pt"))
+np.savez_compressed(os.path.join(out, "realtime.npz"), **{k: v.numpy() for k, v in rt.items()})
+safetensors_file(os.path.join(out, "realtime.safetensors"), rt)
+first = next(k for k, v in rt.items() if v.dim() == 5)
+bad = collections.OrderedDict(rt)
+bad[first] = rt[first].reshape(rt[first].shape[0], -1)
+torch.save(bad, os.path.join(out, "realtime_misshaped.pt"))
+bad = collections.OrderedDict(rt)
+del bad[first]
+bad["stray.weight"] = torch.zeros(3)
+torch.save(bad, os.path.join(out, "realtime_missing_extra.pt"))
+bad = collections.OrderedDict(rt)
+bad[first] = rt[first].clone()
+bad[first].view(-1)[5] = float("nan")
+torch.save(bad, os.path.join(out, "realtime_nan.pt"))
+with open(os.path.join(out, "realtime.first"), "w") as f:
+    f.write("%s|%s\n" % (first, ",".join(str(d) for d in rt[first].shape)))
