@@ -116,7 +116,20 @@ void compute_tsdf_into(TsdfResult& result, const DepthImage& depth, const Intrin
   // (Plain references, so that the OpenMP threads below use this thread's buffers.)
   thread_local std::vector<uint8_t> surface_storage;
   std::vector<uint8_t>& surface = surface_storage;
-  surface.assign(static_cast<size_t>(dims.count()), 0);
+  // Kept all-zero between calls: only the voxels marked here are cleared at
+  // the end (a full 8 MB clear per frame costs more than the marking).
+  thread_local std::vector<size_t> marked_storage;
+  std::vector<size_t>& marked = marked_storage;
+  if (surface.size() != static_cast<size_t>(dims.count())) surface.assign(static_cast<size_t>(dims.count()), 0);
+  marked.clear();
+  struct Clear {  // also on an exception
+    std::vector<uint8_t>& s;
+    std::vector<size_t>& m;
+    ~Clear() {
+      for (size_t i : m) s[i] = 0;
+      m.clear();
+    }
+  } clear_at_exit{surface, marked};
   for (int py = 0; py < H; ++py) {
     for (int px = 0; px < W; ++px) {
       const float d = dm[size_t(py) * size_t(W) + size_t(px)];
@@ -135,7 +148,11 @@ void compute_tsdf_into(TsdfResult& result, const DepthImage& depth, const Intrin
       // Range-check in float before converting (SSCNet's int cast of a huge
       // value would be undefined here).
       if (!(fxv >= 0.0f && fxv < float(X) && fyv >= 0.0f && fyv < float(Y) && fz >= 0.0f && fz < float(Z))) continue;
-      surface[size_t(dims.index(int(fxv), int(fyv), int(fz)))] = 1;
+      const size_t idx = size_t(dims.index(int(fxv), int(fyv), int(fz)));
+      if (!surface[idx]) {
+        surface[idx] = 1;
+        marked.push_back(idx);
+      }
     }
   }
 
