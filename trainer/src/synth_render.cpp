@@ -54,8 +54,8 @@ void mesh_primitive(Mesh& m, const Primitive& p) {
   }
   const uint32_t bottom = m.vertex(p.cx, p.cy, p.z0), top = m.vertex(p.cx, p.cy, p.z1);
   uint32_t ring[kCylinderSides][2];
-  // The polygon circumscribes the circle slightly less than the voxelised disc
-  // (vertices on the circle), so rendered surfaces lie inside the labelled solid.
+  // The polygon is inscribed in the voxelised disc (vertices on the circle), so
+  // rendered surfaces lie inside the labelled solid.
   for (int k = 0; k < kCylinderSides; ++k) {
     const float a = 6.2831853f * k / kCylinderSides;
     const float x = p.cx + p.hx * std::cos(a), y = p.cy + p.hx * std::sin(a);
@@ -201,8 +201,10 @@ Render render_depth(const Layout& L, const Pose& pose, const Intrinsics& intr) {
   out.depth.metres.assign(static_cast<size_t>(W) * H, 0.0f);
   out.label.assign(static_cast<size_t>(W) * H, 0);
   out.cos_angle.assign(static_cast<size_t>(W) * H, 0.0f);
-  // Rows in blocks, so the ray buffers stay small.
-  constexpr int kRows = 16;
+  // Rows in blocks, so the ray buffers stay small. A block stays under
+  // RayScene's parallel threshold: scenes are parallelised one level up, and
+  // --threads 1 must mean one thread.
+  constexpr int kRows = 6;
   std::vector<Ray> rays(static_cast<size_t>(W) * kRows);
   std::vector<RayHit> hits(rays.size());
   for (int v0 = 0; v0 < H; v0 += kRows) {
@@ -297,7 +299,19 @@ void add_kinect_noise(Render& render, const Intrinsics& intr, uint64_t seed) {
     }
   }
 
-  // 3. Per pixel: range, grazing angle, materials, dropouts, noise, quantisation.
+  // 3. The invalid frame of NYU's registered depth. On NYU0001 the zero-pixel
+  //    share is 76% in the 40 leftmost columns, 44% in the 40 rightmost and 73%
+  //    in the 40 top rows, i.e. a frame of roughly 30 / 18 / 29 pixels.
+  {
+    uint64_t s = seed ^ 0xF4A3Eull;
+    const int left = 26 + static_cast<int>(splitmix64(s) % 9), right = 12 + static_cast<int>(splitmix64(s) % 7);
+    const int top = 20 + static_cast<int>(splitmix64(s) % 7);
+    for (int v = 0; v < H; ++v)
+      for (int u = 0; u < W; ++u)
+        if (u < left || u >= W - right || v < top) drop[static_cast<size_t>(v) * W + u] = 1;
+  }
+
+  // 4. Per pixel: range, grazing angle, materials, dropouts, noise, quantisation.
   for (size_t p = 0; p < N; ++p) {
     const double zc = clean[p];
     if (zc <= 0 || drop[p]) {
@@ -309,7 +323,7 @@ void add_kinect_noise(Render& render, const Intrinsics& intr, uint64_t seed) {
       continue;
     }
     const double cosang = render.cos_angle[p];
-    double p_drop = 0.003;  // sporadic dropouts
+    double p_drop = 0.005;  // sporadic dropouts
     if (cosang < 0.1) p_drop = 1.0;
     else if (cosang < 0.3) p_drop = std::max(p_drop, 0.6 * (0.3 - cosang) / 0.2);
     switch (render.label[p]) {
