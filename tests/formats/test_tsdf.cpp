@@ -5,6 +5,7 @@
 #include <algorithm>
 #include <optional>
 #include <random>
+#include <thread>
 
 #include "edt.h"
 #include "ssc/formats/error.h"
@@ -275,4 +276,21 @@ TEST_CASE("block_mean_of_the_sample_tsdf_marks_occluded_60_voxels") {
   int64_t occluded = 0;
   for (float v : m.data) occluded += v < -0.5f;
   CHECK(occluded > 1000);
+}
+
+TEST_CASE("ftsdf_reused_scratch_gives_the_same_result_as_a_fresh_thread") {
+  auto s = load_sample();
+  if (!s) return;
+  ssc::DepthImage half = s->depth;
+  for (size_t i = 0; i < half.metres.size(); i += 2) half.metres[i] = 0.0f;
+  const auto a = ssc::compute_tsdf(s->depth, ssc::Intrinsics{}, s->bin.pose, s->bin.origin);
+  ssc::TsdfResult b;  // after a, on the same thread's scratch
+  ssc::compute_tsdf_into(b, half, ssc::Intrinsics{}, s->bin.pose, s->bin.origin);
+  ssc::TsdfResult fresh;
+  std::thread([&] { ssc::compute_tsdf_into(fresh, half, ssc::Intrinsics{}, s->bin.pose, s->bin.origin); }).join();
+  CHECK(b.tsdf.data == fresh.tsdf.data);
+  CHECK(b.tsdf.data != a.tsdf.data);
+  ssc::compute_tsdf_into(b, s->depth, ssc::Intrinsics{}, s->bin.pose, s->bin.origin);  // reuses b's volumes too
+  CHECK(b.tsdf.data == a.tsdf.data);
+  CHECK(b.unflipped.data == a.unflipped.data);
 }
