@@ -1,0 +1,73 @@
+"""The PyTorch twin of ssc's training step (tests/trainer/test_train_step.cpp).
+
+Reads from DIR: names.txt (one state_dict key per line, in the order of the
+p<i>.npy files), p<i>.npy, input.npy [n,1,D,H,W] float32, labels.npy [n,D,H,W]
+uint8 (fine ids, 255 ignored), weights.npy [n,D,H,W] float32, config.txt
+("arch A", "ranks 1,2,3", "lr L", "momentum M", "wd W", "steps S",
+"rank_weights a,b,c,d"). Runs S SGD steps in training mode with ssc's loss
+(weighted cross-entropy per rank, eq. 3-4) and writes loss<k>.txt per step and
+out<i>.npy (every state_dict tensor after the last step).
+"""
+import os
+import sys
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "tools", "pytorch"))
+import ssc_models  # noqa: E402
+
+FINE_TO = None
+
+
+def main(d):
+    cfg = dict(line.split(" ", 1) for line in open(os.path.join(d, "config.txt")).read().splitlines() if line)
+    arch = cfg["arch"]
+    ranks = [int(r) for r in cfg.get("ranks", "1,2,3").split(",") if r.strip()]
+    lr, mom, wd, steps = float(cfg["lr"]), float(cfg["momentum"]), float(cfg["wd"]), int(cfg["steps"])
+    rw = [float(v) for v in cfg["rank_weights"].split(",")]
+    cast = np.array([[int(v) for v in row.split(",")] for row in cfg["cast"].split(";")], dtype=np.int64)
+    torch.manual_seed(0)
+    net = ssc_models.build(arch, ranks)
+    names = open(os.path.join(d, "names.txt")).read().split()
+    sd = net.state_dict()
+    for i, n in enumerate(names):
+        sd[n] = torch.from_numpy(np.load(os.path.join(d, "p%d.npy" % i)).copy())
+    net.load_state_dict(sd)
+    net.train()
+    x = torch.from_numpy(np.load(os.path.join(d, "input.npy")))
+    labels = np.load(os.path.join(d, "labels.npy")).astype(np.int64)
+    w = torch.from_numpy(np.load(os.path.join(d, "weights.npy")))
+    opt = torch.optim.SGD(net.parameters(), lr=lr, momentum=mom, weight_decay=wd)
+    for k in range(steps):
+        opt.zero_grad()
+        out = net(x)
+        total = 0.0
+        for role, t in out.items():
+            if role == "fine":
+                rank, weight = 4, rw[3]
+            elif role.startswith("rank"):
+                rank = int(role[4:])
+                weight = rw[rank - 1]
+            elif role == "occupancy":
+                rank, weight = 1, rw[0]
+            else:
+                continue
+            lab = cast[rank][np.minimum(labels, 255)]
+            valid = lab != 255
+            lab_t = torch.from_numpy(np.where(valid, lab, 0))
+            wt = w * torch.from_numpy(valid.astype(np.float32))
+            ce = F.cross_entropy(t, lab_t, reduction="none")
+            total = total + weight * (ce * wt).sum() / wt.sum()
+        total.backward()
+        opt.step()
+        with open(os.path.join(d, "loss%d.txt" % k), "w") as f:
+            f.write("%.10g\n" % total.item())
+    sd = net.state_dict()
+    for i, n in enumerate(names):
+        np.save(os.path.join(d, "out%d.npy" % i), sd[n].detach().numpy().astype(np.float32))
+
+
+if __name__ == "__main__":
+    main(sys.argv[1])
