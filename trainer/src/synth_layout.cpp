@@ -769,7 +769,9 @@ Layout make_layout(uint64_t seed) {
     if (rng.chance(0.3)) dining_set(false);
     extras(static_cast<int>(rng.range(1, 3)));
   } else if (type == "kitchen") {
-    placer.against_wall(make_kitchen_run(rng, static_cast<float>(rng.uniform(1.6, 3.2))));
+    // the longest counter that fits: shorter walls and openings may refuse the first
+    for (float w = static_cast<float>(rng.uniform(1.6, 3.2)); w >= 0.9f; w -= 0.5f)
+      if (placer.against_wall(make_kitchen_run(rng, w), 15)) break;
     if (rng.chance(0.5)) placer.against_wall(make_kitchen_run(rng, static_cast<float>(rng.uniform(1.2, 2.4))));
     Item fridge;
     fridge.w = static_cast<float>(rng.uniform(0.6, 0.8));
