@@ -7,6 +7,7 @@
 //    transposed maps (one valid offset of 8 per output).
 #define EIGEN_DONT_PARALLELIZE  // threads are the executor's; Eigen must not split GEMMs
 #include "kernels/conv_kernel.h"
+#include "kernels/conv_dispatch.h"
 
 #include <Eigen/Core>
 #include <algorithm>
@@ -48,6 +49,8 @@ static void finish_rows(const ConvKernelArgs& a, int64_t row0, int64_t rows, con
 }
 
 void conv_kernel(const ConvKernelArgs& a) {
+  // An ISA-specific kernel (AVX-512 / AVX2) when the CPU has it; see conv_dispatch.h.
+  if (const ConvKernelFn f = conv_kernel_fast()) return f(a);
   const int cin = a.cin, cout = a.cout, K = a.K;
   float* acc = a.scratch;
   float* work = a.scratch + kConvTileRows * cout;
