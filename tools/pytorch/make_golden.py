@@ -8,6 +8,7 @@ writes into DIR:
     model.pt           state_dict (torch.save, zip format)
     model.safetensors  the same tensors, written by hand from numpy bytes
     model.npz          the same tensors (numpy.savez)
+    tensors/<key>.npy  every float tensor on its own
     input.npy          the input volume, float32 (z, y, x)
     fine.npy           fine logits, float32 (12, z', y', x')
     rank<K>.npy        each chosen rank's logits (cgs-*), occupancy.npy (realtime)
@@ -146,6 +147,11 @@ def one(argv):
     arrays = {k: v.detach().cpu().numpy() for k, v in sd.items()}
     np.savez(os.path.join(args.out, "model.npz"), **arrays)
     write_safetensors(os.path.join(args.out, "model.safetensors"), arrays)
+    # Plain .npy per tensor too, for readers that know .npy but no archive.
+    os.makedirs(os.path.join(args.out, "tensors"), exist_ok=True)
+    for k, a in arrays.items():
+        if a.dtype == np.float32:
+            save_npy(os.path.join(args.out, "tensors", k + ".npy"), a)
     save_npy(os.path.join(args.out, "input.npy"), vol.numpy().astype(np.float32))
     lines = [
         "arch %s" % args.arch,
