@@ -57,14 +57,29 @@ inline __mmask16 low_mask(int n) { return n >= 16 ? __mmask16(0xffff) : __mmask1
 // Fills the panel from reduction position (k, c) onwards; returns the number of
 // pairs and advances (k, c). c counts 16-channel chunks (or, when cin == 1,
 // the cursor is on k alone).
+// Holds a copy of the arguments: intrinsic stores may alias anything, so
+// fields read through a reference would be reloaded after every panel store.
 template <int MR>
 struct PanelFill {
-  const ConvKernelArgs& a;
+  const ConvKernelArgs a;
   int64_t o0;
   int rows;
   int k = 0, c = 0;
 
   bool done() const { return k >= a.K; }
+
+  // The next micro-tile's rows for offset k: the table makes the addresses
+  // unpredictable for the hardware prefetchers, so fetch them one tile ahead.
+  void prefetch_next(int kk) const {
+    const int64_t lines = (int64_t(a.cin) * 4 + 63) / 64;
+#pragma GCC unroll 32
+    for (int t = 0; t < MR; ++t) {
+      const int32_t r = a.nbr[(o0 + MR + t) * a.K + kk];
+      if (r < 0) continue;
+      const char* p = reinterpret_cast<const char*>(a.in + int64_t(r) * a.in_stride);
+      for (int64_t l = 0; l < lines; ++l) _mm_prefetch(p + 64 * l, _MM_HINT_T0);
+    }
+  }
 
   int fill(float* panel, Pair* pairs, int max_pairs) {
     if (a.cin == 1 && a.nbr) return fill_cin1(panel, pairs, max_pairs);
@@ -81,6 +96,7 @@ struct PanelFill {
         src[t] = r >= 0 ? a.in + r * a.in_stride : nullptr;
         any |= r >= 0;
       }
+      if (a.nbr && c == 0 && o0 + 2 * MR <= a.n_out) prefetch_next(k);
       if (!any) {
         ++k;
         c = 0;
@@ -106,37 +122,51 @@ struct PanelFill {
   }
 
   // cin == 1: a pair is up to 16 consecutive offsets; row t's panel entries
-  // are in[nbr[o, k..k+15]] gathered in one instruction.
+  // are in[nbr[o, k..k+15]]. Scalar loads stored straight into the panel
+  // (measured faster here than vgatherdps, ~23 cycles per zmm gather on this
+  // Zen 5, and than assembling a vector, whose store-forwarding fails). The
+  // micro-tile's part of the table is read row by row (sequentially), then
+  // pairs where every row is -1 are squeezed out.
   int fill_cin1(float* panel, Pair* pairs, int max_pairs) {
     const int K = a.K;
-    int np = 0;
-    while (k < K && np < max_pairs) {
-      const int n = K - k < kChunk ? K - k : kChunk;
-      const __mmask16 m = low_mask(n);
-      float* dst = panel + int64_t(np) * MR * kChunk;
-      __mmask16 any = 0;
-#pragma GCC unroll 32
-      for (int t = 0; t < MR; ++t) {
-        __m512 v = _mm512_setzero_ps();
-        if (t < rows) {
-          const int32_t* e = a.nbr + (o0 + t) * K + k;
-          const __m512i idx = _mm512_maskz_loadu_epi32(m, e);
-          const __mmask16 valid = _mm512_mask_cmpge_epi32_mask(m, idx, _mm512_setzero_si512());
-          any |= valid;
-          if (a.in_stride == 1) {
-            v = _mm512_mask_i32gather_ps(v, valid, idx, a.in, 4);
-          } else {
-            alignas(64) float tmp[kChunk] = {};
-            for (int l = 0; l < n; ++l)
-              if (e[l] >= 0) tmp[l] = a.in[int64_t(e[l]) * a.in_stride];
-            v = _mm512_load_ps(tmp);
-          }
-        }
-        _mm512_store_ps(dst + t * kChunk, v);
+    const int64_t left = (int64_t(K - k) + kChunk - 1) / kChunk;
+    const int np_all = int(min64(left, max_pairs));
+    const int k_end = int(min64(K, int64_t(k) + int64_t(np_all) * kChunk));
+    int32_t any[kMaxPairs] = {};
+    const float* in = a.in;
+    const int64_t stride = a.in_stride;
+    for (int t = 0; t < MR; ++t) {
+      float* dst = panel + t * kChunk;
+      if (t >= rows) {
+        for (int p = 0; p < np_all; ++p) _mm512_store_ps(dst + int64_t(p) * MR * kChunk, _mm512_setzero_ps());
+        continue;
       }
-      if (any) pairs[np++] = Pair{a.weights + int64_t(k) * a.cout, n};
-      k += n;
+      const int32_t* e = a.nbr + (o0 + t) * K;
+      if (o0 + MR + t < a.n_out) _mm_prefetch(reinterpret_cast<const char*>(e + int64_t(MR) * K + k), _MM_HINT_T0);
+      for (int kk = k, p = 0; kk < k_end; kk += kChunk, ++p) {
+        const int n = k_end - kk < kChunk ? k_end - kk : kChunk;
+        float* d = dst + int64_t(p) * MR * kChunk;
+        int32_t valid = 0;
+        for (int l = 0; l < n; ++l) {
+          const int32_t r = e[kk + l];
+          valid |= ~r;  // sign bit clear for r >= 0
+          d[l] = r >= 0 ? in[int64_t(r) * stride] : 0.f;
+        }
+        any[p] |= valid < 0;  // some r >= 0 (its complement has the sign bit)
+      }
     }
+    int np = 0;
+    for (int p = 0; p < np_all; ++p) {
+      const int kk = k + p * kChunk;
+      if (!any[p]) continue;
+      if (np != p) {
+        const float* from = panel + int64_t(p) * MR * kChunk;
+        float* to = panel + int64_t(np) * MR * kChunk;
+        for (int j = 0; j < MR * kChunk; j += 16) _mm512_store_ps(to + j, _mm512_load_ps(from + j));
+      }
+      pairs[np++] = Pair{a.weights + int64_t(kk) * a.cout, k_end - kk < kChunk ? k_end - kk : kChunk};
+    }
+    k = k_end;
     return np;
   }
 };
@@ -193,17 +223,21 @@ void tile_block(const ConvKernelArgs& a, int64_t o0, int rows, int c0, int width
       accumulate<MR, NV>(panel, pairs, np, a.cout, c0, m, acc);
     }
   }
+  float* const out = a.out + o0 * a.out_stride + c0;
+  const int64_t out_stride = a.out_stride, res_stride = a.residual_stride;
+  const float* const res = a.residual ? a.residual + o0 * a.residual_stride + c0 : nullptr;
+  const bool relu = a.relu;
 #pragma GCC unroll 32
   for (int t = 0; t < MR; ++t) {
     if (t >= rows) break;
-    float* o = a.out + (o0 + t) * a.out_stride + c0;
-    const float* r = a.residual ? a.residual + (o0 + t) * a.residual_stride + c0 : nullptr;
+    float* o = out + t * out_stride;
+    const float* r = res ? res + t * res_stride : nullptr;
 #pragma GCC unroll 8
     for (int v = 0; v < NV; ++v) {
       const __mmask16 mv = v == NV - 1 ? m : __mmask16(0xffff);
       __m512 x = acc[t][v];
       if (r) x = _mm512_add_ps(x, _mm512_maskz_loadu_ps(mv, r + 16 * v));
-      if (a.relu) x = _mm512_maskz_mov_ps(_mm512_cmp_ps_mask(x, _mm512_setzero_ps(), _CMP_GT_OQ), x);  // NaN -> 0, as v > 0 ? v : 0
+      if (relu) x = _mm512_maskz_mov_ps(_mm512_cmp_ps_mask(x, _mm512_setzero_ps(), _CMP_GT_OQ), x);  // NaN -> 0, as v > 0 ? v : 0
       _mm512_mask_storeu_ps(o + 16 * v, mv, x);
     }
   }

@@ -1,0 +1,373 @@
+// bench_conv: throughput of the convolution kernels (conv_kernel contract) on
+// the layer shapes that dominate the SSC networks, against this machine's own
+// FMA peak, which it measures at start-up (an FMA loop with 16 independent
+// accumulators, 1 and 2 threads).
+//
+//   bench_conv [--isa avx512|avx2|portable|all] [--threads 1,2] [--runs N] [--only NAME] [--csv FILE]
+//
+// Layers (FLOPs = 2 x MAC of the dense-equivalent convolution, zero padding
+// counted as work, as PyTorch would):
+//   k3_cN:   3x3x3 submanifold conv, 60x36x60 grid, N -> N channels (N = 16, 32, 64)
+//   k1_cN:   1x1x1 conv (identity table), 60x36x60 rows, N -> N channels
+//   conv1_1: 7x7x7 stride-2 conv, 1 -> 16 channels, 240x144x240 input; timed on
+//            an 8-slice slab of its 120x72x120 output (69,120 rows) so that the
+//            neighbour table (343 entries a row) stays small
+// Rows are split over threads statically in 256-row tiles, as the engine does;
+// each configuration reports the median and the min..max of --runs runs
+// (default 20) after 2 warm-up runs.
+#include <immintrin.h>
+#include <omp.h>
+
+#include <algorithm>
+#include <chrono>
+#include <ctime>
+#include <cstdio>
+#include <cstdlib>
+#include <cstring>
+#include <random>
+#include <sstream>
+#include <stdexcept>
+#include <string>
+#include <vector>
+
+#include "kernels/conv_dispatch.h"
+#include "kernels/conv_kernel.h"
+#include "kernels/cpu_features.h"
+#include "ssc/formats/error.h"
+
+using namespace ssc::engine;
+
+namespace {
+
+using Clock = std::chrono::steady_clock;
+
+double seconds_since(Clock::time_point t0) { return std::chrono::duration<double>(Clock::now() - t0).count(); }
+
+// Process CPU time: on a shared, loaded machine the wall time includes the
+// time slices other processes got; CPU time divided by the thread count is
+// what the work itself took. Both are reported.
+double cpu_seconds() {
+  timespec ts{};
+  clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &ts);
+  return double(ts.tv_sec) + 1e-9 * double(ts.tv_nsec);
+}
+
+struct Timing {
+  double wall = 0, cpu = 0;  // cpu = process CPU seconds / threads
+};
+
+// ---- FMA peak ---------------------------------------------------------------
+__attribute__((target("avx512f,fma"))) float fma_loop_512(int64_t iters) {
+  __m512 acc[16];
+  for (int j = 0; j < 16; ++j) acc[j] = _mm512_set1_ps(float(j) * 1e-3f);
+  const __m512 a = _mm512_set1_ps(0.999999f), b = _mm512_set1_ps(1e-7f);
+  for (int64_t i = 0; i < iters; ++i) {
+#pragma GCC unroll 16
+    for (int j = 0; j < 16; ++j) acc[j] = _mm512_fmadd_ps(acc[j], a, b);
+  }
+  __m512 s = acc[0];
+  for (int j = 1; j < 16; ++j) s = _mm512_add_ps(s, acc[j]);
+  alignas(64) float t[16];
+  _mm512_store_ps(t, s);
+  return t[0] + t[15];
+}
+
+__attribute__((target("avx2,fma"))) float fma_loop_256(int64_t iters) {
+  __m256 acc[12];
+  for (int j = 0; j < 12; ++j) acc[j] = _mm256_set1_ps(float(j) * 1e-3f);
+  const __m256 a = _mm256_set1_ps(0.999999f), b = _mm256_set1_ps(1e-7f);
+  for (int64_t i = 0; i < iters; ++i) {
+#pragma GCC unroll 12
+    for (int j = 0; j < 12; ++j) acc[j] = _mm256_fmadd_ps(acc[j], a, b);
+  }
+  alignas(32) float t[8];
+  __m256 s = acc[0];
+  for (int j = 1; j < 12; ++j) s = _mm256_add_ps(s, acc[j]);
+  _mm256_store_ps(t, s);
+  return t[0] + t[7];
+}
+
+volatile float g_sink = 0.f;
+
+// GFLOP/s of the FMA loop on `threads` threads (best of 5 runs of ~0.1 s),
+// by wall time and by CPU time.
+struct Peak {
+  double wall = 0, cpu = 0;
+};
+Peak fma_peak(bool wide, int threads) {
+  const int64_t iters = 10'000'000;
+  const double flops = double(iters) * (wide ? 16 * 16 : 12 * 8) * 2.0 * threads;
+  Peak best;
+  for (int rep = 0; rep < 5; ++rep) {
+    const auto t0 = Clock::now();
+    const double c0 = cpu_seconds();
+#pragma omp parallel num_threads(threads)
+    {
+      const float s = wide ? fma_loop_512(iters) : fma_loop_256(iters);
+#pragma omp critical
+      g_sink = g_sink + s;
+    }
+    const double cpu = (cpu_seconds() - c0) / threads, wall = seconds_since(t0);
+    best.wall = std::max(best.wall, flops / wall * 1e-9);
+    best.cpu = std::max(best.cpu, flops / cpu * 1e-9);
+  }
+  return best;
+}
+
+// ---- layers -----------------------------------------------------------------
+struct Layer {
+  std::string name;
+  int cin = 0, cout = 0, K = 1;
+  int64_t n_out = 0, n_in = 0;
+  std::vector<int32_t> nbr;  // empty = identity
+};
+
+// 3x3x3 submanifold conv on a dense X x Y x Z grid (rows x-fastest).
+Layer dense_k3(int X, int Y, int Z, int ch) {
+  Layer L;
+  L.name = "k3_c" + std::to_string(ch);
+  L.cin = L.cout = ch;
+  L.K = 27;
+  L.n_out = L.n_in = int64_t(X) * Y * Z;
+  L.nbr.resize(size_t(L.n_out) * 27);
+  int64_t o = 0;
+  for (int z = 0; z < Z; ++z)
+    for (int y = 0; y < Y; ++y)
+      for (int x = 0; x < X; ++x, ++o) {
+        int k = 0;
+        for (int dz = -1; dz <= 1; ++dz)
+          for (int dy = -1; dy <= 1; ++dy)
+            for (int dx = -1; dx <= 1; ++dx, ++k) {
+              const int xx = x + dx, yy = y + dy, zz = z + dz;
+              const bool in = xx >= 0 && xx < X && yy >= 0 && yy < Y && zz >= 0 && zz < Z;
+              L.nbr[size_t(o) * 27 + size_t(k)] = in ? int32_t((int64_t(zz) * Y + yy) * X + xx) : -1;
+            }
+      }
+  return L;
+}
+
+Layer dense_k1(int X, int Y, int Z, int ch) {
+  Layer L;
+  L.name = "k1_c" + std::to_string(ch);
+  L.cin = L.cout = ch;
+  L.K = 1;
+  L.n_out = L.n_in = int64_t(X) * Y * Z;
+  return L;
+}
+
+// 7x7x7, stride 2, padding 3, on an X x Y x Z input; output slices oz in [z0, z0 + nz).
+Layer conv1_1(int X, int Y, int Z, int z0, int nz) {
+  Layer L;
+  L.name = "conv1_1";
+  L.cin = 1;
+  L.cout = 16;
+  L.K = 343;
+  const int OX = X / 2, OY = Y / 2;
+  L.n_in = int64_t(X) * Y * Z;
+  L.n_out = int64_t(OX) * OY * nz;
+  L.nbr.resize(size_t(L.n_out) * 343);
+  int64_t o = 0;
+  for (int oz = z0; oz < z0 + nz; ++oz)
+    for (int oy = 0; oy < OY; ++oy)
+      for (int ox = 0; ox < OX; ++ox, ++o) {
+        int k = 0;
+        for (int dz = 0; dz < 7; ++dz)
+          for (int dy = 0; dy < 7; ++dy)
+            for (int dx = 0; dx < 7; ++dx, ++k) {
+              const int x = 2 * ox + dx - 3, y = 2 * oy + dy - 3, z = 2 * oz + dz - 3;
+              const bool in = x >= 0 && x < X && y >= 0 && y < Y && z >= 0 && z < Z;
+              L.nbr[size_t(o) * 343 + size_t(k)] = in ? int32_t((int64_t(z) * Y + y) * X + x) : -1;
+            }
+      }
+  return L;
+}
+
+struct Buffers {
+  std::vector<float> in, w, bias, out;
+  std::vector<float*> scratch;
+  ~Buffers() {
+    for (float* p : scratch) std::free(p);
+  }
+};
+
+constexpr int64_t kTile = 256;  // rows per call, as the engine's kOpTileRows
+
+void run_layer(const Layer& L, Buffers& b, ConvKernelFn fn, int threads) {
+  const int64_t tiles = (L.n_out + kTile - 1) / kTile;
+#pragma omp parallel for schedule(static) num_threads(threads)
+  for (int64_t t = 0; t < tiles; ++t) {
+    const int64_t begin = t * kTile, end = std::min(L.n_out, begin + kTile);
+    ConvKernelArgs a;
+    a.in = b.in.data();
+    a.in_stride = L.cin;
+    a.cin = L.cin;
+    a.K = L.K;
+    a.nbr = L.nbr.empty() ? nullptr : L.nbr.data() + begin * L.K;
+    if (L.nbr.empty()) a.in = b.in.data() + begin * L.cin;
+    a.n_out = end - begin;
+    a.weights = b.w.data();
+    a.bias = b.bias.data();
+    a.out = b.out.data() + begin * L.cout;
+    a.out_stride = L.cout;
+    a.cout = L.cout;
+    a.relu = true;
+    a.scratch = b.scratch[size_t(omp_get_thread_num())];
+    fn(a);
+  }
+}
+
+struct Result {
+  double median_s = 0, min_s = 0, max_s = 0, cpu_median_s = 0;
+};
+
+double median(std::vector<double> t) {
+  std::sort(t.begin(), t.end());
+  return t.size() % 2 ? t[t.size() / 2] : 0.5 * (t[t.size() / 2 - 1] + t[t.size() / 2]);
+}
+
+Result time_layer(const Layer& L, Buffers& b, ConvKernelFn fn, int threads, int runs) {
+  for (int i = 0; i < 2; ++i) run_layer(L, b, fn, threads);
+  std::vector<double> t, c;
+  for (int i = 0; i < runs; ++i) {
+    const auto t0 = Clock::now();
+    const double c0 = cpu_seconds();
+    run_layer(L, b, fn, threads);
+    t.push_back(seconds_since(t0));
+    c.push_back((cpu_seconds() - c0) / threads);
+  }
+  Result r;
+  r.median_s = median(t);
+  r.cpu_median_s = median(c);
+  r.min_s = *std::min_element(t.begin(), t.end());
+  r.max_s = *std::max_element(t.begin(), t.end());
+  return r;
+}
+
+std::vector<int> parse_ints(const std::string& s) {
+  std::vector<int> v;
+  std::stringstream ss(s);
+  std::string item;
+  while (std::getline(ss, item, ',')) {
+    char* end = nullptr;
+    const long x = std::strtol(item.c_str(), &end, 10);
+    if (item.empty() || *end || x < 1 || x > 64) ssc::fail("bench_conv", "bad --threads entry '" + item + "'");
+    v.push_back(int(x));
+  }
+  return v;
+}
+
+int run_main(int argc, char** argv) {
+  std::string isa_opt = "best", only, csv;
+  std::vector<int> thread_counts = {1, 2};
+  int runs = 20;
+  for (int i = 1; i < argc; ++i) {
+    const std::string arg = argv[i];
+    auto value = [&]() -> std::string {
+      if (i + 1 >= argc) ssc::fail("bench_conv", arg + " needs a value");
+      return argv[++i];
+    };
+    if (arg == "--isa") isa_opt = value();
+    else if (arg == "--threads") thread_counts = parse_ints(value());
+    else if (arg == "--runs") {
+      runs = std::atoi(value().c_str());
+      if (runs < 1 || runs > 10000) ssc::fail("bench_conv", "--runs must be in 1..10000");
+    } else if (arg == "--only") only = value();
+    else if (arg == "--csv") csv = value();
+    else if (arg == "--help" || arg == "-h") {
+      std::printf("bench_conv [--isa avx512|avx2|portable|all|best] [--threads 1,2] [--runs N] [--only NAME] [--csv FILE]\n");
+      return 0;
+    } else {
+      ssc::fail("bench_conv", "unknown argument '" + arg + "'");
+    }
+  }
+  std::vector<Isa> isas;
+  if (isa_opt == "all") {
+    for (Isa i : {Isa::avx512, Isa::avx2, Isa::portable})
+      if (isa_supported(i)) isas.push_back(i);
+  } else if (isa_opt == "best") {
+    isas.push_back(selected_isa());
+  } else {
+    isas.push_back(parse_isa(isa_opt));
+    if (!isa_supported(isas[0])) ssc::fail("bench_conv", std::string("this CPU lacks ") + isa_name(isas[0]));
+  }
+
+  const int max_threads = *std::max_element(thread_counts.begin(), thread_counts.end());
+  std::printf("# bench_conv: best ISA %s, %d hardware threads\n", isa_name(best_isa()), omp_get_num_procs());
+  std::vector<Peak> peak(size_t(max_threads) + 1);
+  const bool wide = isa_supported(Isa::avx512);
+  for (int th : thread_counts) {
+    if (wide || isa_supported(Isa::avx2)) peak[size_t(th)] = fma_peak(wide, th);
+    std::printf("# FMA peak (%s loop, %d thread%s): %.1f GFLOP/s by wall time, %.1f by CPU time\n",
+                wide ? "512-bit" : "256-bit", th, th > 1 ? "s" : "", peak[size_t(th)].wall, peak[size_t(th)].cpu);
+  }
+  if (wide && isa_supported(Isa::avx2)) {
+    const Peak p = fma_peak(false, 1);
+    std::printf("# (256-bit FMA loop, 1 thread: %.1f GFLOP/s by wall time, %.1f by CPU time)\n", p.wall, p.cpu);
+  }
+  std::printf("# GFLOP/s and the fraction of peak are given by wall time and (in brackets) by CPU time/thread\n");
+
+  std::vector<Layer> layers;
+  auto want = [&](const std::string& n) { return only.empty() || n.find(only) != std::string::npos; };
+  for (int ch : {16, 32, 64})
+    if (want("k3_c" + std::to_string(ch))) layers.push_back(dense_k3(60, 36, 60, ch));
+  for (int ch : {16, 32, 64})
+    if (want("k1_c" + std::to_string(ch))) layers.push_back(dense_k1(60, 36, 60, ch));
+  if (want("conv1_1")) layers.push_back(conv1_1(240, 144, 240, 56, 8));
+
+  std::string csv_text =
+      "layer,isa,threads,rows,gflop,median_ms,min_ms,max_ms,gflops,fraction_of_peak,cpu_median_ms,cpu_gflops,"
+      "cpu_fraction_of_peak\n";
+  std::printf("\n| layer | ISA | threads | rows | GFLOP | median ms | min..max ms | GFLOP/s | of FMA peak |\n");
+  std::printf("|---|---|---|---|---|---|---|---|---|\n");
+  std::mt19937 rng(7);
+  std::uniform_real_distribution<float> uni(-1.f, 1.f);
+  for (const Layer& L : layers) {
+    Buffers b;
+    b.in.resize(size_t(L.n_in) * L.cin);
+    for (float& x : b.in) x = uni(rng);
+    b.w.resize(size_t(L.K) * L.cin * L.cout);
+    for (float& x : b.w) x = 0.1f * uni(rng);
+    b.bias.resize(size_t(L.cout));
+    for (float& x : b.bias) x = uni(rng);
+    b.out.assign(size_t(L.n_out) * L.cout, 0.f);
+    const size_t sf = conv_kernel_scratch_floats(L.cin, L.K, L.cout);
+    for (int th = 0; th < max_threads; ++th) {
+      auto* p = static_cast<float*>(std::aligned_alloc(64, ((sf * sizeof(float) + 63) / 64) * 64));
+      if (!p) ssc::fail("bench_conv", "out of memory for scratch");
+      std::memset(p, 0, sf * sizeof(float));
+      b.scratch.push_back(p);
+    }
+    const double gflop = 2.0 * double(L.n_out) * L.K * L.cin * L.cout * 1e-9;
+    for (Isa isa : isas) {
+      const ConvKernelFn fn = conv_kernel_for(isa);
+      for (int th : thread_counts) {
+        const Result r = time_layer(L, b, fn, th, runs);
+        const Peak& pk = peak[size_t(th)];
+        const double gf = gflop / r.median_s, gfc = gflop / r.cpu_median_s;
+        const double frac = pk.wall > 0 ? gf / pk.wall : 0.0, fracc = pk.cpu > 0 ? gfc / pk.cpu : 0.0;
+        std::printf("| %s | %s | %d | %lld | %.2f | %.2f | %.2f..%.2f | %.1f (%.1f) | %.0f%% (%.0f%%) |\n",
+                    L.name.c_str(), isa_name(isa), th, static_cast<long long>(L.n_out), gflop, r.median_s * 1e3,
+                    r.min_s * 1e3, r.max_s * 1e3, gf, gfc, frac * 100, fracc * 100);
+        std::fflush(stdout);
+        char line[512];
+        std::snprintf(line, sizeof line, "%s,%s,%d,%lld,%.4f,%.4f,%.4f,%.4f,%.2f,%.4f,%.4f,%.2f,%.4f\n",
+                      L.name.c_str(), isa_name(isa), th, static_cast<long long>(L.n_out), gflop, r.median_s * 1e3,
+                      r.min_s * 1e3, r.max_s * 1e3, gf, frac, r.cpu_median_s * 1e3, gfc, fracc);
+        csv_text += line;
+      }
+    }
+  }
+  if (!csv.empty()) ssc::write_file_atomic(csv, csv_text);
+  return 0;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  try {
+    return run_main(argc, argv);
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "bench_conv: %s\n", e.what());
+    return 1;
+  }
+}
