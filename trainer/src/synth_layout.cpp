@@ -807,7 +807,14 @@ Layout make_layout(uint64_t seed) {
       tub.box(kBathtub, -tub.w / 2, -tub.w / 2 + 0.06f, -0.3f, 0.3f, 0.2f, 0.55f);
       tub.box(kBathtub, tub.w / 2 - 0.06f, tub.w / 2, -0.3f, 0.3f, 0.2f, 0.55f);
     }
-    placer.against_wall(tub);
+    if (!placer.against_wall(tub, 40) && !shower) {
+      // a small bathroom has no wall free for a tub: a shower tray instead
+      Item tray;
+      tray.w = tray.d = 0.8f;
+      tray.box(kShower, -0.4f, 0.4f, -0.4f, 0.4f, 0, 0.08f);
+      tray.box(kShower, -0.4f, 0.4f, 0.37f, 0.4f, 0.08f, 2.0f);
+      placer.against_wall(tray, 40);
+    }
     extras(1);
   }
   // Now and then a wall-mounted television or a picture/mirror.
