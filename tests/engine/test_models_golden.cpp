@@ -1,7 +1,8 @@
 // Golden tests: each architecture (and CGS variants) with PyTorch random
 // weights and a random input, computed by tools/pytorch/ssc_models.py, must be
 // reproduced by the graph ssc builds (dense reference evaluator), before and
-// after freeze_graph. Small grids keep the plain evaluator fast; full-size runs
+// after freeze_graph, and by the engine (ssc::Model) on the frozen graph; the
+// .pt, .safetensors and .npz files must read back as the same tensors. Small grids keep the plain evaluator fast; full-size runs
 // are scripts/benchmarks (docs/models.md).
 #include <doctest/doctest.h>
 #include <unistd.h>
@@ -13,6 +14,8 @@
 #include <fstream>
 #include <sstream>
 
+#include "ssc/engine.h"
+#include "ssc/formats/checkpoint.h"
 #include "ssc/formats/error.h"
 #include "ssc/formats/npy.h"
 #include "ssc/models.h"
@@ -179,6 +182,36 @@ void run_case(const GoldenCase& c) {
   WeightMap fw = gd.weights;
   freeze_graph(frozen, fw);
   compare(dir, test::ref_run(frozen, fw, gd.input), gd);
+
+  // The engine, on the frozen graph.
+  const Model model = Model::compile(frozen, fw);
+  Workspace ws;
+  RunOptions ro;
+  ro.labels = false;
+  model.run(gd.input.v, {gd.input.g.z, gd.input.g.y, gd.input.g.x}, ws, ro);
+  std::map<std::string, test::DenseTensor> got;
+  for (const auto& role : model.output_roles()) {
+    const OutputView v = ws.output(role);
+    REQUIRE(v.shape.size() == 4);
+    test::DenseTensor t(v.shape[0], {int(v.shape[3]), int(v.shape[2]), int(v.shape[1])});
+    t.v.assign(v.values.begin(), v.values.end());
+    got[role] = std::move(t);
+  }
+  compare(dir, got, gd);
+
+  // The checkpoint files make_golden wrote hold the same tensors, in every format.
+  // Explicit readers: read_checkpoint's content sniffing is the formats tests' business.
+  const std::pair<const char*, WeightMap (*)(const std::string&)> readers[] = {
+      {"model.pt", read_pytorch_checkpoint}, {"model.safetensors", read_safetensors}, {"model.npz", read_npz_weights}};
+  for (const auto& [f, reader] : readers) {
+    CAPTURE(f);
+    const WeightMap w = reader(dir + "/" + f);
+    for (const auto& p : spec.graph.params) {
+      REQUIRE(w.count(p.name));
+      CHECK(w.at(p.name).shape == p.shape);
+      CHECK(w.at(p.name).values == gd.weights.at(p.name).values);
+    }
+  }
 }
 
 }  // namespace
