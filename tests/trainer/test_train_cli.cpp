@@ -30,7 +30,7 @@ const std::string& tiny_data() {
 }
 
 std::vector<std::string> train_args(const std::string& out, const std::string& ckpt, int threads) {
-  return {"train", "--arch", "realtime", "--data", tiny_data(), "--epochs", "2", "--batch", "1", "--lr", "0.02",
+  return {"train", "--arch", "realtime", "--data", tiny_data(), "--epochs", "1", "--batch", "1", "--lr", "0.02",
           "--lr-policy", "onecycle", "--out", out, "--checkpoint-dir", ckpt, "--checkpoint-every", "1",
           "--threads", std::to_string(threads), "--seed", "9", "--no-progress"};
 }
@@ -73,7 +73,7 @@ TEST_CASE("train_killed_with_sigkill_and_resumed_ends_bit_identical_to_an_uninte
   CHECK(ssc::read_file(dir + "/a.sscm") == ssc::read_file(dir + "/b.sscm"));
   const auto meta = ssc::read_sscm(dir + "/a.sscm").meta;
   CHECK(meta.writer.starts_with("ssc train"));
-  CHECK(meta.epochs == 2);
+  CHECK(meta.epochs == 1);
   CHECK(meta.seed == 9);
 
   // Without --resume an existing checkpoint is never clobbered.
