@@ -37,7 +37,10 @@ ModelSpec build_model(const std::string& arch, const ModelOptions& options = {})
 
 // Folds every batchnorm into the convolution before it where that is exact
 // (the conv's output feeds only that batchnorm), else turns it into an affine
-// node; running statistics are consumed and removed from `weights`.
+// node; running statistics are consumed and removed from `weights`. Then a
+// relu node is fused into the conv/deconv/affine/add before it when nothing
+// else reads that node's output. Missing or mis-shaped tensors and
+// non-positive or non-finite variances: ssc::Error naming the tensor.
 void freeze_graph(GraphDef& graph, WeightMap& weights);
 
 // Shape of one tensor of a graph: channels x grid (batch 1).
