@@ -7,10 +7,6 @@ cmake_minimum_required(VERSION 3.25)
 project(ssc_example LANGUAGES C CXX)
 set(CMAKE_CXX_STANDARD 20)
 set(CMAKE_CXX_STANDARD_REQUIRED ON)
-# ssc's static libraries link Eigen and cereal privately; until sscConfig.cmake
-# finds them itself, find them here first.
-find_package(Eigen3 3.3 REQUIRED NO_MODULE)
-find_package(cereal REQUIRED)
 find_package(ssc REQUIRED)
 add_executable(ssc_example example.cpp)
 target_link_libraries(ssc_example PRIVATE ssc::engine)
