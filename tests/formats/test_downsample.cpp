@@ -81,7 +81,7 @@ TEST_CASE("downsample_matches_a_literal_transcription_on_random_blocks") {
   const auto d = ssc::downsample_labels(l, 4);
   for (int z = 0; z < 10; ++z)
     for (int y = 0; y < 2; ++y)
-      for (int x = 0; x < 10; ++x) CHECK(d.at(x, y, z) == reference_block(l, x, y, z));
+      for (int x = 0; x < 10; ++x) REQUIRE(d.at(x, y, z) == reference_block(l, x, y, z));
 }
 
 TEST_CASE("downsample_and_block_mean_are_identical_for_1_and_2_threads") {
@@ -135,5 +135,7 @@ TEST_CASE("nyu_sample_labels_at_60_have_the_sscnet_rule_per_block") {
   CHECK(mismatches == 0);
   CHECK(occupied > 0);
   const auto r2 = ssc::scene_labels(s.labels, 4, 2);
-  for (size_t i = 0; i < d.data.size(); ++i) REQUIRE(r2.data[i] == ssc::Taxonomy::default_taxonomy().cast(d.data[i], 2));
+  int64_t bad = 0;
+  for (size_t i = 0; i < d.data.size(); ++i) bad += r2.data[i] != ssc::Taxonomy::default_taxonomy().cast(d.data[i], 2);
+  CHECK(bad == 0);
 }

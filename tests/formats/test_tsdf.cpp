@@ -169,25 +169,26 @@ TEST_CASE("ftsdf_flip_values_follow_the_protocol") {
   auto s = load_sample();
   if (!s) return;
   const auto r = ssc::compute_tsdf(s->depth, ssc::Intrinsics{}, s->bin.pose, s->bin.origin);
-  int64_t ones = 0, first_occluded = 0, far_visible = 0, far_occluded = 0;
+  int64_t ones = 0, first_occluded = 0, far_visible = 0, far_occluded = 0, bad = 0;
+  const float first = float(-(1.0 - double(1.0f / 12.0f)));
   for (size_t i = 0; i < r.tsdf.data.size(); ++i) {
     const float u = r.unflipped.data[i], f = r.tsdf.data[i];
     if (u == 0.0f) {
-      REQUIRE(f == 1.0f);
+      bad += f != 1.0f;
       ++ones;
     } else if (u == -1.0f / 12.0f) {
-      REQUIRE(f == float(-(1.0 - double(1.0f / 12.0f))));
+      bad += f != first;
       ++first_occluded;
     } else if (u == 1.0f) {
-      REQUIRE(f == 0.001f);
+      bad += f != 0.001f;
       ++far_visible;
     } else if (u == -1.0f) {
-      REQUIRE(f == -0.001f);
+      bad += f != -0.001f;
       ++far_occluded;
     }
-    REQUIRE(std::abs(f) <= 1.0f);
-    REQUIRE(std::abs(f) >= 0.001f);
+    bad += !(std::abs(f) <= 1.0f && std::abs(f) >= 0.001f);
   }
+  CHECK(bad == 0);
   CHECK(ones > 0);
   CHECK(first_occluded > 0);
   CHECK(far_visible > 0);
@@ -214,16 +215,17 @@ TEST_CASE("ftsdf_edgenet_variant_and_coarse_grid_options") {
   e.variant = ssc::TsdfVariant::edgenet;
   const auto base = ssc::compute_tsdf(s->depth, ssc::Intrinsics{}, s->bin.pose, s->bin.origin);
   const auto edge = ssc::compute_tsdf(s->depth, ssc::Intrinsics{}, s->bin.pose, s->bin.origin, e);
-  int64_t differ = 0;
+  int64_t differ = 0, bad = 0;
   for (size_t i = 0; i < base.tsdf.data.size(); ++i) {
     if (base.unflipped.data[i] == 1.0f && edge.unflipped.data[i] == 0.0f) {
-      REQUIRE(edge.tsdf.data[i] == 1.0f);  // untouched voxels look like surface
+      bad += edge.tsdf.data[i] != 1.0f;  // untouched voxels look like surface
       ++differ;
     } else {
-      REQUIRE(base.tsdf.data[i] == edge.tsdf.data[i]);
+      bad += base.tsdf.data[i] != edge.tsdf.data[i];
     }
   }
   CHECK(differ > 0);
+  CHECK(bad == 0);
   // The Real-Time input: 60x36x60 at 0.08 m, truncation 0.24 m = 3 voxels.
   ssc::TsdfOptions c;
   c.dims = ssc::kGrid60;

@@ -84,10 +84,11 @@ TEST_CASE("loss_weights_on_the_nyu_sample_pick_occluded_empty_voxels") {
   CHECK(w.occupied > 1000);
   CHECK(w.empty_occluded > 0);
   CHECK(w.empty_sampled == std::min<int64_t>(w.empty_occluded, 2 * w.occupied));
+  int64_t bad = 0;
   for (size_t i = 0; i < labels.data.size(); ++i) {
     if (w.weight.data[i] == 0.0f) continue;
     const uint8_t lab = labels.data[i];
-    REQUIRE(lab != 255);
-    if (lab == 0) REQUIRE(block.data[i] < -0.5f);
+    bad += lab == 255 || (lab == 0 && !(block.data[i] < -0.5f));
   }
+  CHECK(bad == 0);
 }
