@@ -360,6 +360,8 @@ void run(const Options& o) {
   }
   if (o.model.empty() == o.arch.empty()) throw ssc::Error("give exactly one of --model M.sscm, --arch A or --table");
   if (!o.input.empty() && o.synthetic) throw ssc::Error("give --input or --synthetic, not both");
+  if (ssc::parse_policy(o.policy) == ssc::Policy::frustum && o.region.empty())
+    throw ssc::Error("--policy frustum needs --region (a uint8 mask .npy at the output grid)");
   const Result r = bench_one(o);
   print_result(r);
   if (!o.json.empty()) ssc::write_file_atomic(o.json, to_json(r) + "\n");

@@ -1,0 +1,125 @@
+"""ssc against the PyTorch peer, side by side in one run.
+
+    /usr/bin/python3 benchmarks/peer/compare.py --ssc build/bin/ssc [--arch A ...|--all]
+        [--models-dir D] [--rounds 2] [--runs 20] [--threads 2] [--policy dense]
+        [--format md|json|csv] [--out FILE]
+
+For each round and each model it runs `ssc bench` and then the peer
+(peer_bench.py, best configuration, and the as-installed one on the first
+round), alternating so that both see the same machine state; the loaded
+2-core VMs drift over seconds. The table reports, per model, the median over
+rounds of each side's median FPS, their ratio (ssc / PyTorch best), and peak
+memory of each (ssc's VmHWM, the peer's ru_maxrss).
+
+With --models-dir D, ssc runs D/<arch>.sscm and the peer loads D/<arch>.pt
+(the same weights, e.g. make_golden.py output converted with `ssc convert`);
+without it both sides use random weights (speed does not depend on them).
+"""
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+ARCHS = ["sscnet", "edgenet-d", "realtime", "cgs-sscnet", "cgs-edgenet-d", "cgs-realtime"]
+
+
+def run_ssc(args, arch, tmpdir):
+    out = os.path.join(tmpdir, f"ssc-{arch}.json")
+    cmd = [args.ssc, "bench", "--threads", str(args.threads), "--runs", str(args.runs), "--policy", args.policy,
+           "--json", out]
+    cmd += ["--model", os.path.join(args.models_dir, arch + ".sscm")] if args.models_dir else ["--arch", arch]
+    p = subprocess.run(cmd, capture_output=True, text=True)
+    if p.returncode != 0:
+        raise SystemExit(f"compare: ssc bench failed for {arch}: {p.stderr.strip()}")
+    with open(out) as f:
+        return json.loads(f.read())
+
+
+def run_peer(args, arch, config, tmpdir):
+    out = os.path.join(tmpdir, f"peer-{arch}-{config}.json")
+    cmd = ["/usr/bin/python3", os.path.join(HERE, "peer_bench.py"), "--arch", arch, "--config", config,
+           "--runs", str(args.runs), "--json", out]
+    if args.models_dir:
+        cmd += ["--weights", os.path.join(args.models_dir, arch + ".pt")]
+    p = subprocess.run(cmd, capture_output=True, text=True)
+    if p.returncode != 0:
+        raise SystemExit(f"compare: peer failed for {arch} ({config}): {p.stderr.strip()}")
+    with open(out) as f:
+        return json.load(f)[0]
+
+
+def main(argv):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--ssc", required=True)
+    ap.add_argument("--arch", action="append", default=[])
+    ap.add_argument("--all", action="store_true")
+    ap.add_argument("--models-dir")
+    ap.add_argument("--rounds", type=int, default=2)
+    ap.add_argument("--runs", type=int, default=20)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--policy", default="dense")
+    ap.add_argument("--format", choices=["md", "json", "csv"], default="md")
+    ap.add_argument("--out")
+    args = ap.parse_args(argv)
+    archs = ARCHS if args.all else args.arch
+    if not archs:
+        ap.error("give --arch A (repeatable) or --all")
+    if args.rounds < 1:
+        ap.error("--rounds must be >= 1")
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        data = {a: {"ssc": [], "best": [], "installed": []} for a in archs}
+        for rnd in range(args.rounds):
+            for arch in archs:
+                data[arch]["ssc"].append(run_ssc(args, arch, tmp))
+                data[arch]["best"].append(run_peer(args, arch, "best", tmp))
+                if rnd == 0:
+                    data[arch]["installed"].append(run_peer(args, arch, "installed", tmp))
+                print(f"compare: round {rnd + 1} {arch} done", file=sys.stderr, flush=True)
+        for arch in archs:
+            d = data[arch]
+            ssc_fps = statistics.median(r["fps_median"] for r in d["ssc"])
+            best_fps = statistics.median(r["fps_median"] for r in d["best"])
+            inst_fps = statistics.median(r["fps_median"] for r in d["installed"])
+            rows.append({
+                "arch": arch,
+                "ssc_fps": ssc_fps,
+                "pytorch_best_fps": best_fps,
+                "pytorch_installed_fps": inst_fps,
+                "ratio_vs_best": ssc_fps / best_fps,
+                "ratio_vs_installed": ssc_fps / inst_fps,
+                "ssc_peak_rss_mib": max(r["peak_rss_bytes"] for r in d["ssc"]) / 2**20,
+                "pytorch_best_peak_rss_mib": max(r["peak_rss_bytes"] for r in d["best"]) / 2**20,
+                "pytorch_convtranspose3d_s": statistics.median(r["convtranspose3d_s"] for r in d["best"]),
+                "gflop_dense": d["ssc"][0]["gflop_dense"],
+                "rounds": args.rounds,
+                "runs": args.runs,
+                "threads": args.threads,
+                "policy": args.policy,
+            })
+    if args.format == "json":
+        text = json.dumps(rows, indent=1) + "\n"
+    elif args.format == "csv":
+        keys = list(rows[0].keys())
+        text = ",".join(keys) + "\n" + "".join(",".join(str(r[k]) for k in keys) + "\n" for r in rows)
+    else:
+        text = ("| model | GFLOP | ssc FPS | PyTorch best FPS | ratio | PyTorch installed FPS | ssc MiB | PyTorch MiB "
+                "| PyTorch ConvTranspose3d s |\n|---|---|---|---|---|---|---|---|---|\n")
+        for r in rows:
+            text += (f"| {r['arch']} | {r['gflop_dense']:.1f} | {r['ssc_fps']:.3f} | {r['pytorch_best_fps']:.3f} "
+                     f"| {r['ratio_vs_best']:.2f}x | {r['pytorch_installed_fps']:.3f} | {r['ssc_peak_rss_mib']:.0f} "
+                     f"| {r['pytorch_best_peak_rss_mib']:.0f} | {r['pytorch_convtranspose3d_s']:.3f} |\n")
+    if args.out:
+        tmpf = args.out + ".tmp." + str(os.getpid())
+        with open(tmpf, "w") as f:
+            f.write(text)
+        os.replace(tmpf, args.out)
+    sys.stdout.write(text)
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
