@@ -49,6 +49,7 @@ bool under_ci() {
 
 // Generates every case once per build tree (one interpreter: torch's import
 // is the slow part) under <build>/test-cache/golden-<hash of the scripts and cases>.
+// Empty when torch is missing (the caller skips, or fails under CI).
 std::string golden_root() {
   static std::string root;
   if (!root.empty()) return root;
@@ -60,6 +61,7 @@ std::string golden_root() {
   const fs::path cache = fs::path(SSC_BIN).parent_path().parent_path() / "test-cache";
   const fs::path dir = cache / (std::string("golden-") + hex);
   if (fs::exists(dir / "done")) return root = dir.string();
+  if (!test::have_torch()) return {};
 
   const fs::path tmp = cache / (std::string("golden-") + hex + ".tmp." + std::to_string(::getpid()));
   fs::create_directories(tmp);
@@ -161,12 +163,13 @@ void compare(const std::string& dir, const std::map<std::string, test::DenseTens
 
 void run_case(const GoldenCase& c) {
   CAPTURE(c.name());
-  if (!test::have_torch()) {
+  const std::string root = golden_root();
+  if (root.empty()) {
     if (under_ci()) FAIL("/usr/bin/python3 cannot import torch under CI");
     test::skip("/usr/bin/python3 cannot import torch");
     return;
   }
-  const std::string dir = golden_root() + "/" + c.name();
+  const std::string dir = root + "/" + c.name();
   ModelOptions o;
   if (c.ranks != "-") o.cgs_ranks.clear();
   if (c.ranks != "-")
