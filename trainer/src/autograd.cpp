@@ -5,7 +5,9 @@
 #include <cmath>
 #include <cstring>
 #include <optional>
+#include <type_traits>
 
+#include "fast_conv.h"
 #include "ssc/formats/error.h"
 #include "tensor/coord_set.h"
 
@@ -309,8 +311,13 @@ void TrainGraph<T>::forward(const T* input, int n, ParamTable<T>& p, BnMode mode
         nd.packed.resize(p.values[size_t(nd.w)].size());
         if (nd.op == Op::conv) pack_conv(p.values[size_t(nd.w)].data(), nd.channels, nd.cin, nd.K, nd.packed.data());
         else pack_deconv(p.values[size_t(nd.w)].data(), nd.cin, nd.channels, nd.K, nd.packed.data());
-        conv_forward(*nd.fmap, x, nd.packed.data(), nd.b >= 0 ? p.values[size_t(nd.b)].data() : nullptr, y, th);
-        if (nd.relu) relu_forward_inplace(y, th);
+        const T* bias = nd.b >= 0 ? p.values[size_t(nd.b)].data() : nullptr;
+        if constexpr (std::is_same_v<T, float>) {
+          fast_conv_forward(*nd.fmap, x, nd.packed.data(), bias, nd.relu, y, th);
+        } else {  // double: the reference path (gradient checks)
+          conv_forward(*nd.fmap, x, nd.packed.data(), bias, y, th);
+          if (nd.relu) relu_forward_inplace(y, th);
+        }
         break;
       }
       case Op::maxpool:
@@ -412,7 +419,10 @@ void TrainGraph<T>::backward(const std::map<std::string, const Batch<T>*>& doutp
         if (nd.relu) relu_backward_inplace(y, dy, th);
         std::vector<T> dpacked(nd.packed.size());
         std::vector<T> dbias(size_t(nd.channels));
-        conv_backward_weights(*nd.fmap, x, dy, dpacked.data(), nd.b >= 0 ? dbias.data() : nullptr, th);
+        if constexpr (std::is_same_v<T, float>)
+          fast_conv_backward_weights(*nd.fmap, *nd.bmap, x, dy, dpacked.data(), nd.b >= 0 ? dbias.data() : nullptr, th);
+        else
+          conv_backward_weights(*nd.fmap, x, dy, dpacked.data(), nd.b >= 0 ? dbias.data() : nullptr, th);
         if (nd.op == Op::conv) unpack_conv(dpacked.data(), nd.channels, nd.cin, nd.K, grads.values[size_t(nd.w)].data());
         else unpack_deconv(dpacked.data(), nd.cin, nd.channels, nd.K, grads.values[size_t(nd.w)].data());
         if (nd.b >= 0) grads.values[size_t(nd.b)] = dbias;
@@ -420,7 +430,10 @@ void TrainGraph<T>::backward(const std::map<std::string, const Batch<T>*>& doutp
           std::vector<T> wt(nd.packed.size());
           transpose_packed(nd.packed.data(), nd.K, nd.cin, nd.channels, wt.data());
           Batch<T> dx(I.n, x.rows, nd.cin);
-          conv_forward(*nd.bmap, dy, wt.data(), static_cast<const T*>(nullptr), dx, th);
+          if constexpr (std::is_same_v<T, float>)
+            fast_conv_forward(*nd.bmap, dy, wt.data(), nullptr, false, dx, th);
+          else
+            conv_forward(*nd.bmap, dy, wt.data(), static_cast<const T*>(nullptr), dx, th);
           accumulate(x0, std::move(dx));
         }
         break;
