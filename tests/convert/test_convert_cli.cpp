@@ -104,11 +104,10 @@ TEST_CASE("inspect_prints_header_metadata_graph_tensors_and_writes_json") {
   const std::string json = read_file(tmp + "/tiny.json");
   CHECK(json.find("\"parameter_count\": 96") != std::string::npos);
   CHECK(json.find("\"arch\": \"tiny-test\"") != std::string::npos);
-  if (ssc::test::have_torch()) {
-    auto py = ssc::test::run_shell(std::string(SSC_TEST_PYTHON) + " -c 'import json,sys; json.load(open(sys.argv[1]))' '" +
-                                   tmp + "/tiny.json'");
-    CHECK(py.exit_code == 0);
-  }
+  // Valid JSON for an independent parser (Python's json; no torch needed).
+  auto py = ssc::test::run_shell(std::string(SSC_TEST_PYTHON) + " -c 'import json,sys; json.load(open(sys.argv[1]))' '" +
+                                 tmp + "/tiny.json'");
+  CHECK(py.exit_code == 0);
 }
 
 TEST_CASE("inspect_refuses_a_corrupt_model_with_one_line") {
