@@ -291,6 +291,10 @@ int run_main(int argc, char** argv) {
     if (!isa_supported(isas[0])) ssc::fail("bench_conv", std::string("this CPU lacks ") + isa_name(isas[0]));
   }
 
+  for (Isa i : isas)
+    if (i == Isa::portable && conv_kernel_fast() != nullptr)
+      std::printf("# note: 'portable' is conv_kernel(), which dispatches to %s here; run with SSC_ISA=portable "
+                  "to time the Eigen path\n", isa_name(selected_isa()));
   const int max_threads = *std::max_element(thread_counts.begin(), thread_counts.end());
   std::printf("# bench_conv: best ISA %s, %d hardware threads\n", isa_name(best_isa()), omp_get_num_procs());
   std::vector<Peak> peak(size_t(max_threads) + 1);

@@ -18,6 +18,8 @@
 #include <string>
 #include <vector>
 
+#include <unistd.h>
+
 #include "kernels/conv_dispatch.h"
 #include "kernels/conv_kernel.h"
 #include "kernels/cpu_features.h"
@@ -47,10 +49,13 @@ std::string describe(const Case& c) {
   return s.str();
 }
 
+// conv_kernel() dispatches to the fast kernel unless SSC_ISA=portable, so the
+// portable entry is tested only in such a process (see the last test case).
 std::vector<Isa> isas() {
   std::vector<Isa> v;
-  for (Isa i : {Isa::avx512, Isa::avx2, Isa::portable})
+  for (Isa i : {Isa::avx512, Isa::avx2})
     if (isa_supported(i)) v.push_back(i);
+  if (conv_kernel_fast() == nullptr) v.push_back(Isa::portable);
   return v;
 }
 
@@ -281,7 +286,7 @@ TEST_CASE("fast_conv_kernels_write_bias_only_when_every_entry_is_missing") {
 // blocking per call, so its rows can differ in the last bits.)
 TEST_CASE("fast_conv_kernels_give_identical_rows_whatever_the_split_of_the_call") {
   for (Isa isa : isas()) {
-    if (isa == Isa::portable) continue;
+    if (isa == Isa::portable) continue;  // Eigen picks strategy and blocking per call
     for (int cout : {16, 32, 48, 64, 96}) {
       INFO("isa=" << std::string(isa_name(isa)) << " cout=" << cout);
       const int cin = 24, K = 27;
@@ -338,4 +343,22 @@ TEST_CASE("isa_names_parse_and_unknown_names_are_errors") {
   // AVX-512 implies AVX2 here (the detection requires both).
   if (isa_supported(Isa::avx512)) CHECK(isa_supported(Isa::avx2));
   MESSAGE("best ISA on this machine: " << std::string(isa_name(best_isa())));
+}
+
+// The portable (Eigen) path is what conv_kernel() runs when SSC_ISA=portable:
+// re-run the reference sweeps in such a child process.
+TEST_CASE("portable_conv_kernel_matches_reference_when_forced_by_SSC_ISA") {
+  if (conv_kernel_fast() == nullptr) return;  // this process already tests it
+  const std::string cmd =
+      "SSC_ISA=portable /proc/" + std::to_string(::getpid()) + "/exe -tc='fast_conv_kernels_match_reference*' 2>&1";
+  std::string out;
+  FILE* p = popen(cmd.c_str(), "r");
+  REQUIRE(p != nullptr);
+  char buf[4096];
+  size_t n;
+  while ((n = fread(buf, 1, sizeof buf, p)) > 0) out.append(buf, n);
+  const int status = pclose(p);
+  INFO(out);
+  CHECK(status == 0);
+  CHECK(out.find("Status: SUCCESS") != std::string::npos);
 }

@@ -17,8 +17,11 @@ using ConvKernelFn = void (*)(const ConvKernelArgs&);
 void conv_kernel_avx512(const ConvKernelArgs& a);  // requires isa_supported(Isa::avx512)
 void conv_kernel_avx2(const ConvKernelArgs& a);    // requires isa_supported(Isa::avx2)
 
-// The kernel for one ISA: conv_kernel_avx512, conv_kernel_avx2, or the
-// portable conv_kernel. Throws ssc::Error when the CPU lacks that ISA.
+// The kernel for one ISA: conv_kernel_avx512, conv_kernel_avx2, or
+// conv_kernel for Isa::portable. Throws ssc::Error when the CPU lacks that ISA.
+// Note: conv_kernel() itself dispatches to conv_kernel_fast(), so it is the
+// Eigen path only in a process started with SSC_ISA=portable (the tests and
+// bench_conv re-run themselves that way).
 ConvKernelFn conv_kernel_for(Isa isa);
 
 // The fast kernel for selected_isa() (hardware capped by SSC_ISA), or nullptr
