@@ -216,6 +216,9 @@ class Inferer {
 // with its NAME.bin; a file without its partner is an error before any work.
 std::vector<Frame> directory_frames(const Options& o) {
   const std::string ext = o.depth_format == "npy" ? ".npy" : ".png";
+  std::error_code ec;
+  if (ext == ".npy" && fs::exists(o.out, ec) && fs::equivalent(o.out, o.depth, ec))
+    ssc::fail(o.out, "is the --depth directory: NAME.npy predictions would overwrite the NAME.npy depth frames");
   const std::set<std::string> depths = stems(o.depth, ext);
   const std::set<std::string> bins = stems(o.depth, ".bin");
   if (depths.empty()) ssc::fail(o.depth, "holds no " + ext + " depth frame");
