@@ -126,6 +126,31 @@ struct TrainGraph<T>::Impl {
   std::map<std::string, int> by_name;
   std::map<std::string, int> outputs;
   std::vector<Batch<T>> act, grad;
+  // Buffer arena: freed activations and gradients go back here and are handed
+  // out again (best fit by capacity), so steady-state steps allocate nothing
+  // (fresh allocations and their first-touch page faults are slow on these VMs).
+  std::vector<std::vector<T>> pool;
+  Batch<T> make(int bn, int64_t rows, int c) {
+    const size_t need = size_t(bn) * size_t(rows) * size_t(c);
+    size_t best = pool.size();
+    for (size_t i = 0; i < pool.size(); ++i)
+      if (pool[i].capacity() >= need && (best == pool.size() || pool[i].capacity() < pool[best].capacity())) best = i;
+    Batch<T> b;
+    b.n = bn;
+    b.rows = rows;
+    b.c = c;
+    if (best < pool.size()) {
+      b.v = std::move(pool[best]);
+      pool[best] = std::move(pool.back());
+      pool.pop_back();
+    }
+    b.v.assign(need, T(0));
+    return b;
+  }
+  void release(Batch<T>& b) {
+    if (b.v.capacity() > 0) pool.push_back(std::move(b.v));
+    b = Batch<T>();
+  }
   int n = 0;
   BnMode mode = BnMode::train;
 };
@@ -294,17 +319,19 @@ void TrainGraph<T>::forward(const T* input, int n, ParamTable<T>& p, BnMode mode
   const int th = threads_;
   I.n = n;
   I.mode = mode;
-  I.act.assign(I.nodes.size(), Batch<T>());
-  I.grad.assign(I.nodes.size(), Batch<T>());
+  for (auto& a : I.act) I.release(a);
+  for (auto& g : I.grad) I.release(g);
+  I.act.resize(I.nodes.size());
+  I.grad.resize(I.nodes.size());
   {
     Batch<T>& in = I.act[0];
-    in = Batch<T>(n, I.nodes[0].dims.count(), 1);
+    in = I.make(n, I.nodes[0].dims.count(), 1);
     std::memcpy(in.v.data(), input, sizeof(T) * in.v.size());
   }
   for (size_t i = 1; i < I.nodes.size(); ++i) {
     auto& nd = I.nodes[i];
     const Batch<T>& x = I.act[size_t(nd.inputs[0])];
-    Batch<T> y(n, nd.dims.count(), nd.channels);
+    Batch<T> y = I.make(n, nd.dims.count(), nd.channels);
     switch (nd.op) {
       case Op::conv:
       case Op::deconv: {
@@ -392,22 +419,27 @@ void TrainGraph<T>::backward(const std::map<std::string, const Batch<T>*>& doutp
     const Batch<T>& a = I.act[size_t(it->second)];
     if (!d || d->v.size() != a.v.size()) throw Error("trainer: gradient of output '" + role + "' has the wrong size");
     auto& g = I.grad[size_t(it->second)];
-    if (g.v.empty()) g = *d;
-    else
+    if (g.v.empty()) {
+      g = I.make(d->n, d->rows, d->c);
+      std::copy(d->v.begin(), d->v.end(), g.v.begin());
+    } else
       for (size_t e = 0; e < g.v.size(); ++e) g.v[e] += d->v[e];
   }
   auto accumulate = [&](int v, Batch<T>&& d) {
     if (v == 0) return;  // the graph input needs no gradient
     auto& g = I.grad[size_t(v)];
-    if (g.v.empty()) g = std::move(d);
-    else
+    if (g.v.empty()) {
+      g = std::move(d);
+    } else {
       for (size_t e = 0; e < g.v.size(); ++e) g.v[e] += d.v[e];
+      I.release(d);
+    }
   };
   for (size_t i = I.nodes.size() - 1; i >= 1; --i) {
     auto& nd = I.nodes[i];
     Batch<T> dy = std::move(I.grad[i]);
     if (dy.v.empty()) {  // nothing flows back through this node
-      I.act[i] = Batch<T>();
+      I.release(I.act[i]);
       continue;
     }
     const Batch<T>& y = I.act[i];
@@ -429,7 +461,7 @@ void TrainGraph<T>::backward(const std::map<std::string, const Batch<T>*>& doutp
         if (x0 != 0) {
           std::vector<T> wt(nd.packed.size());
           transpose_packed(nd.packed.data(), nd.K, nd.cin, nd.channels, wt.data());
-          Batch<T> dx(I.n, x.rows, nd.cin);
+          Batch<T> dx = I.make(I.n, x.rows, nd.cin);
           if constexpr (std::is_same_v<T, float>)
             fast_conv_forward(*nd.bmap, dy, wt.data(), nullptr, false, dx, th);
           else
@@ -439,13 +471,13 @@ void TrainGraph<T>::backward(const std::map<std::string, const Batch<T>*>& doutp
         break;
       }
       case Op::maxpool: {
-        Batch<T> dx(I.n, x.rows, x.c);
+        Batch<T> dx = I.make(I.n, x.rows, x.c);
         maxpool_backward(*nd.bmap, dy, nd.arg, dx, th);
         accumulate(x0, std::move(dx));
         break;
       }
       case Op::batchnorm: {
-        Batch<T> dx(I.n, x.rows, x.c);
+        Batch<T> dx = I.make(I.n, x.rows, x.c);
         const T* g = p.values[size_t(nd.w)].data();
         if (I.mode == BnMode::train) {
           batchnorm_train_backward(x, dy, g, nd.mean, nd.invstd, dx, grads.values[size_t(nd.w)].data(),
@@ -460,20 +492,21 @@ void TrainGraph<T>::backward(const std::map<std::string, const Batch<T>*>& doutp
             invstd[size_t(c)] = 1.0 / std::sqrt(double(rv[size_t(c)]) + nd.eps);
             a[size_t(c)] = T(double(g[c]) * invstd[size_t(c)]);
           }
-          Batch<T> xhat(I.n, x.rows, x.c);
+          Batch<T> xhat = I.make(I.n, x.rows, x.c);
           for (size_t e = 0; e < x.v.size(); ++e) {
             const size_t c = e % size_t(x.c);
             xhat.v[e] = T((double(x.v[e]) - double(rm[c])) * invstd[c]);
           }
           affine_backward(xhat, dy, a.data(), dx, grads.values[size_t(nd.w)].data(), grads.values[size_t(nd.b)].data(),
                           th);
+          I.release(xhat);
         }
         accumulate(x0, std::move(dx));
         break;
       }
       case Op::affine: {
         if (nd.relu) relu_backward_inplace(y, dy, th);
-        Batch<T> dx(I.n, x.rows, x.c);
+        Batch<T> dx = I.make(I.n, x.rows, x.c);
         affine_backward(x, dy, p.values[size_t(nd.w)].data(), dx, grads.values[size_t(nd.w)].data(),
                         grads.values[size_t(nd.b)].data(), th);
         accumulate(x0, std::move(dx));
@@ -484,14 +517,15 @@ void TrainGraph<T>::backward(const std::map<std::string, const Batch<T>*>& doutp
         accumulate(x0, std::move(dy));
         break;
       case Op::softmax: {
-        Batch<T> dx(I.n, x.rows, x.c);
+        Batch<T> dx = I.make(I.n, x.rows, x.c);
         softmax_backward(y, dy, dx, th);
         accumulate(x0, std::move(dx));
         break;
       }
       case Op::add: {
         if (nd.relu) relu_backward_inplace(y, dy, th);
-        Batch<T> copy = dy;
+        Batch<T> copy = I.make(dy.n, dy.rows, dy.c);
+        std::copy(dy.v.begin(), dy.v.end(), copy.v.begin());
         accumulate(nd.inputs[1], std::move(copy));
         accumulate(x0, std::move(dy));
         break;
@@ -501,7 +535,7 @@ void TrainGraph<T>::backward(const std::map<std::string, const Batch<T>*>& doutp
         const int64_t total = int64_t(I.n) * dy.rows;
         for (int in : nd.inputs) {
           const int c = I.nodes[size_t(in)].channels;
-          Batch<T> part(I.n, dy.rows, c);
+          Batch<T> part = I.make(I.n, dy.rows, c);
           for (int64_t r = 0; r < total; ++r)
             std::memcpy(part.v.data() + r * c, dy.v.data() + r * dy.c + off, sizeof(T) * size_t(c));
           accumulate(in, std::move(part));
@@ -512,9 +546,10 @@ void TrainGraph<T>::backward(const std::map<std::string, const Batch<T>*>& doutp
       case Op::input:
         break;
     }
-    I.act[i] = Batch<T>();  // every consumer of this value is done
+    I.release(dy);        // moved-from (empty) when it was passed on
+    I.release(I.act[i]);  // every consumer of this value is done
   }
-  I.act[0] = Batch<T>();
+  I.release(I.act[0]);
 }
 
 template class TrainGraph<float>;
