@@ -341,3 +341,29 @@ TEST_CASE("infer_labels_are_identical_with_one_and_two_threads") {
     CHECK(slurp(work + "/l" + policy + "1.npy") == slurp(work + "/l" + policy + "2.npy"));
   }
 }
+
+TEST_CASE("infer_frustum_without_a_bin_uses_the_observed_frustum_and_equals_dense_there") {
+  const std::string scenes = synth_scenes("infer-open", 1, 8);
+  const std::string name = scene_names(scenes).at(0);
+  const std::string png = scenes + "/" + name + ".png";
+  const std::string work = test::temp_dir("infer-open-out");
+  const std::string model = tiny_model(work);
+  const SceneBin scene = read_scene_bin_header(scenes + "/" + name + ".bin");
+  for (const char* policy : {"dense", "frustum"}) {
+    const auto r = test::run_ssc({"infer", "--model", model, "--depth", png, "--pose", numbers(scene.pose.data(), 16),
+                                  "--origin", numbers(scene.origin.data(), 3), "--policy", policy, "--out",
+                                  work + "/" + policy + ".npy", "--quiet"});
+    REQUIRE_MESSAGE(r.exit_code == 0, r.err);
+  }
+  const FrustumRegion open = frustum_region(read_depth(png), Intrinsics{}, scene.pose, scene.origin);
+  CHECK(open.active > 0);
+  CHECK(open.active < int64_t(open.mask.data.size()));
+  const LabelVolume dense = read_label_volume(work + "/dense.npy"), frustum = read_label_volume(work + "/frustum.npy");
+  int64_t mismatch = 0, outside_nonzero = 0;
+  for (size_t i = 0; i < open.mask.data.size(); ++i) {
+    if (open.mask.data[i]) mismatch += dense.data[i] != frustum.data[i];
+    else outside_nonzero += frustum.data[i] != 0;
+  }
+  CHECK(mismatch == 0);
+  CHECK(outside_nonzero == 0);
+}
