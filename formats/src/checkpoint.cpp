@@ -149,12 +149,13 @@ CheckpointFormat detect_checkpoint_format(const std::string& path) {
     if (all_npy) return CheckpointFormat::npz;
     fail(path, "is a zip archive but neither a PyTorch checkpoint (no data.pkl) nor an .npz (members other than .npy)");
   }
-  if (!bytes.empty() && static_cast<uint8_t>(bytes[0]) == 0x80) return CheckpointFormat::pytorch;  // legacy pickle: refused there
+  // safetensors first: its little-endian header length may well start with 0x80.
   if (bytes.size() >= 9) {
     uint64_t n;
     std::memcpy(&n, bytes.data(), 8);
     if (n > 0 && n <= bytes.size() - 8 && bytes[8] == '{') return CheckpointFormat::safetensors;
   }
+  if (!bytes.empty() && static_cast<uint8_t>(bytes[0]) == 0x80) return CheckpointFormat::pytorch;  // legacy pickle: refused there
   fail(path, "is not a recognised checkpoint (expected a PyTorch .pt zip, safetensors or .npz)");
 }
 
