@@ -2,13 +2,24 @@
 # areas build and fail independently; ctest sees every TEST_CASE on its own.
 include(doctest)
 
+# Whether /usr/bin/python3 can import torch, decided once at configure time
+# (importing torch takes seconds; every test case runs in its own process).
+execute_process(COMMAND /usr/bin/python3 -c "import torch, numpy" RESULT_VARIABLE _torch_rc OUTPUT_QUIET ERROR_QUIET)
+if(_torch_rc EQUAL 0)
+  set(SSC_TEST_HAVE_TORCH 1)
+else()
+  set(SSC_TEST_HAVE_TORCH 0)
+endif()
+message(STATUS "ssc tests: torch for /usr/bin/python3: ${SSC_TEST_HAVE_TORCH}")
+
 add_library(ssc_test_support STATIC support/test_main.cpp support/test_support.cpp)
 target_include_directories(ssc_test_support PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/support)
 target_link_libraries(ssc_test_support PUBLIC doctest::doctest ssc::formats)
 target_compile_definitions(ssc_test_support PUBLIC
   SSC_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
   SSC_BIN="$<TARGET_FILE:ssc>"
-  SSC_TEST_PYTHON="/usr/bin/python3")
+  SSC_TEST_PYTHON="/usr/bin/python3"
+  SSC_TEST_HAVE_TORCH=${SSC_TEST_HAVE_TORCH})
 
 file(GLOB areas LIST_DIRECTORIES true RELATIVE ${CMAKE_CURRENT_SOURCE_DIR} ${CMAKE_CURRENT_SOURCE_DIR}/*)
 foreach(area ${areas})

@@ -82,9 +82,6 @@ RunResult run_ssc(const std::vector<std::string>& args) {
   return run_shell(cmd);
 }
 
-bool have_torch() {
-  static const bool ok = std::system(SSC_TEST_PYTHON " -c 'import torch' >/dev/null 2>&1") == 0;
-  return ok;
-}
+bool have_torch() { return SSC_TEST_HAVE_TORCH != 0; }
 
 }  // namespace ssc::test

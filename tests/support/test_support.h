@@ -27,7 +27,7 @@ RunResult run_ssc(const std::vector<std::string>& args);
 // Runs any command line through /bin/sh.
 RunResult run_shell(const std::string& command);
 
-bool have_torch();  // /usr/bin/python3 can import torch
+bool have_torch();  // /usr/bin/python3 could import torch and numpy when the build was configured
 std::string source_dir();
 
 }  // namespace ssc::test
