@@ -7,6 +7,8 @@
 // Prints one line per configuration: median and min..max of S timed steps
 // after W warm-up steps (the warm-up fills the executor's buffer arena and the
 // kernel-map caches), as `key value` pairs so a driver can parse them.
+#include <sys/resource.h>
+
 #include <algorithm>
 #include <chrono>
 #include <cstdio>
@@ -66,17 +68,27 @@ int main(int argc, char** argv) {
     }
     std::vector<double> times;
     double loss = 0;
+    auto minflt = [] {
+      rusage u{};
+      getrusage(RUSAGE_SELF, &u);
+      return int64_t(u.ru_minflt);
+    };
+    int64_t faults = 0;
     for (int k = 0; k < warmup + steps; ++k) {
+      const int64_t f0 = minflt();
       const auto t0 = std::chrono::steady_clock::now();
       loss = train_step(g, p, &sgd, input.data(), batch, labels.data(), weights.data(), terms, 0.01, threads, grads)
                  .loss;
       const double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-      if (k >= warmup) times.push_back(s);
+      if (k >= warmup) {
+        times.push_back(s);
+        faults += minflt() - f0;
+      }
     }
     std::sort(times.begin(), times.end());
-    std::printf("impl ssc arch %s batch %d threads %d grid %d,%d,%d median_s %.4f min_s %.4f max_s %.4f steps %d loss %.6f\n",
+    std::printf("impl ssc arch %s batch %d threads %d grid %d,%d,%d median_s %.4f min_s %.4f max_s %.4f steps %d loss %.6f page_faults_per_step %lld\n",
                 arch.c_str(), batch, threads, grid.x, grid.y, grid.z, times[times.size() / 2], times.front(),
-                times.back(), steps, loss);
+                times.back(), steps, loss, static_cast<long long>(faults / steps));
     return 0;
   } catch (const std::exception& e) {
     std::fprintf(stderr, "error: %s\n", e.what());

@@ -102,6 +102,18 @@ double attr_double(const GraphNode& n, const std::string& key, double dflt) {
   throw Error("trainer: node '" + n.name + "': attribute '" + key + "' is not a number");
 }
 
+// Elementwise loops over a batch, in fixed 16 Ki-element blocks (each element
+// is independent, so the split cannot change any result).
+template <class F>
+void parallel_elements(size_t count, int threads, F&& body) {
+  const int64_t blocks = int64_t((count + 16383) / 16384);
+#pragma omp parallel for schedule(static) num_threads(std::max(threads, 1)) if (threads > 1 && blocks > 1)
+  for (int64_t b = 0; b < blocks; ++b) {
+    const size_t e0 = size_t(b) * 16384, e1 = std::min(count, e0 + 16384);
+    body(e0, e1);
+  }
+}
+
 }  // namespace
 
 template <class T>
@@ -144,7 +156,9 @@ struct TrainGraph<T>::Impl {
       pool[best] = std::move(pool.back());
       pool.pop_back();
     }
-    b.v.assign(need, T(0));
+    // No zero fill: every op writes all of its output (conv tiles cover every
+    // row, the elementwise ops every element), so recycled contents are never read.
+    b.v.resize(need);
     return b;
   }
   void release(Batch<T>& b) {
@@ -375,15 +389,18 @@ void TrainGraph<T>::forward(const T* input, int n, ParamTable<T>& p, BnMode mode
         if (nd.relu) relu_forward_inplace(y, th);
         break;
       case Op::relu:
-        y.v = x.v;
-        relu_forward_inplace(y, th);
+        parallel_elements(y.v.size(), th, [&](size_t e0, size_t e1) {
+          for (size_t e = e0; e < e1; ++e) y.v[e] = std::max(x.v[e], T(0));
+        });
         break;
       case Op::softmax:
         softmax_forward(x, y, th);
         break;
       case Op::add: {
         const Batch<T>& b = I.act[size_t(nd.inputs[1])];
-        for (size_t e = 0; e < y.v.size(); ++e) y.v[e] = x.v[e] + b.v[e];
+        parallel_elements(y.v.size(), th, [&](size_t e0, size_t e1) {
+          for (size_t e = e0; e < e1; ++e) y.v[e] = x.v[e] + b.v[e];
+        });
         if (nd.relu) relu_forward_inplace(y, th);
         break;
       }
@@ -392,8 +409,10 @@ void TrainGraph<T>::forward(const T* input, int n, ParamTable<T>& p, BnMode mode
         for (int in : nd.inputs) {
           const Batch<T>& part = I.act[size_t(in)];
           const int64_t total = int64_t(n) * y.rows;
-          for (int64_t r = 0; r < total; ++r)
-            std::memcpy(y.v.data() + r * y.c + off, part.v.data() + r * part.c, sizeof(T) * size_t(part.c));
+          parallel_elements(size_t(total), th, [&](size_t r0, size_t r1) {
+            for (int64_t r = int64_t(r0); r < int64_t(r1); ++r)
+              std::memcpy(y.v.data() + r * y.c + off, part.v.data() + r * part.c, sizeof(T) * size_t(part.c));
+          });
           off += part.c;
         }
         break;
@@ -421,9 +440,13 @@ void TrainGraph<T>::backward(const std::map<std::string, const Batch<T>*>& doutp
     auto& g = I.grad[size_t(it->second)];
     if (g.v.empty()) {
       g = I.make(d->n, d->rows, d->c);
-      std::copy(d->v.begin(), d->v.end(), g.v.begin());
+      parallel_elements(g.v.size(), th, [&](size_t e0, size_t e1) {
+        std::copy(d->v.begin() + ptrdiff_t(e0), d->v.begin() + ptrdiff_t(e1), g.v.begin() + ptrdiff_t(e0));
+      });
     } else
-      for (size_t e = 0; e < g.v.size(); ++e) g.v[e] += d->v[e];
+      parallel_elements(g.v.size(), th, [&](size_t e0, size_t e1) {
+        for (size_t e = e0; e < e1; ++e) g.v[e] += d->v[e];
+      });
   }
   auto accumulate = [&](int v, Batch<T>&& d) {
     if (v == 0) return;  // the graph input needs no gradient
@@ -431,7 +454,9 @@ void TrainGraph<T>::backward(const std::map<std::string, const Batch<T>*>& doutp
     if (g.v.empty()) {
       g = std::move(d);
     } else {
-      for (size_t e = 0; e < g.v.size(); ++e) g.v[e] += d.v[e];
+      parallel_elements(g.v.size(), th, [&](size_t e0, size_t e1) {
+        for (size_t e = e0; e < e1; ++e) g.v[e] += d.v[e];
+      });
       I.release(d);
     }
   };
@@ -525,7 +550,9 @@ void TrainGraph<T>::backward(const std::map<std::string, const Batch<T>*>& doutp
       case Op::add: {
         if (nd.relu) relu_backward_inplace(y, dy, th);
         Batch<T> copy = I.make(dy.n, dy.rows, dy.c);
-        std::copy(dy.v.begin(), dy.v.end(), copy.v.begin());
+        parallel_elements(dy.v.size(), th, [&](size_t e0, size_t e1) {
+          std::copy(dy.v.begin() + ptrdiff_t(e0), dy.v.begin() + ptrdiff_t(e1), copy.v.begin() + ptrdiff_t(e0));
+        });
         accumulate(nd.inputs[1], std::move(copy));
         accumulate(x0, std::move(dy));
         break;
@@ -536,8 +563,10 @@ void TrainGraph<T>::backward(const std::map<std::string, const Batch<T>*>& doutp
         for (int in : nd.inputs) {
           const int c = I.nodes[size_t(in)].channels;
           Batch<T> part = I.make(I.n, dy.rows, c);
-          for (int64_t r = 0; r < total; ++r)
-            std::memcpy(part.v.data() + r * c, dy.v.data() + r * dy.c + off, sizeof(T) * size_t(c));
+          parallel_elements(size_t(total), th, [&](size_t r0, size_t r1) {
+            for (int64_t r = int64_t(r0); r < int64_t(r1); ++r)
+              std::memcpy(part.v.data() + r * c, dy.v.data() + r * dy.c + off, sizeof(T) * size_t(c));
+          });
           accumulate(in, std::move(part));
           off += c;
         }
