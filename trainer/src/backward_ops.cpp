@@ -381,7 +381,7 @@ void relu_backward_inplace(const Batch<T>& y, Batch<T>& d, int threads) {
   parallel_for(blocks, threads, [&](int64_t b) {
     const int64_t e1 = std::min(total, (b + 1) * 4096);
     for (int64_t e = b * 4096; e < e1; ++e)
-      if (!(y.v[size_t(e)] > T(0))) d.v[size_t(e)] = T(0);
+      d.v[size_t(e)] = y.v[size_t(e)] > T(0) ? d.v[size_t(e)] : T(0);  // branch-free: vectorises
   });
 }
 

@@ -174,22 +174,23 @@ void fast_conv_backward_weights(const KernelMap& fmap, const KernelMap& bmap, co
   if (dbias) {
     const int64_t drows = dout.rows, bchunk = dw_chunk_rows(drows), bchunks = (drows + bchunk - 1) / bchunk;
     const int64_t bitems = int64_t(dout.n) * bchunks;
-    thread_local std::vector<float> pb_buf;
+    // In double: a bias gradient sums every output row, often with cancellation.
+    thread_local std::vector<double> pb_buf;
     if (pb_buf.size() < size_t(bitems * cout)) pb_buf.resize(size_t(bitems * cout));
-    float* pb = pb_buf.data();
+    double* pb = pb_buf.data();
     parallel_for(bitems, threads, [&](int64_t item) {
       const int s = int(item / bchunks);
       const int64_t c0 = (item % bchunks) * bchunk, c1 = std::min(drows, c0 + bchunk);
-      float* acc = pb + item * cout;
-      std::fill(acc, acc + cout, 0.0f);
+      double* acc = pb + item * cout;
+      std::fill(acc, acc + cout, 0.0);
       const float* d = dout.sample(s);
       for (int64_t r = c0; r < c1; ++r)
-        for (int c = 0; c < cout; ++c) acc[c] += d[r * cout + c];
+        for (int c = 0; c < cout; ++c) acc[c] += double(d[r * cout + c]);
     });
     for (int c = 0; c < cout; ++c) {
-      float acc = 0;
+      double acc = 0;
       for (int64_t it = 0; it < bitems; ++it) acc += pb[it * cout + c];
-      dbias[c] = acc;
+      dbias[c] = float(acc);
     }
   }
 }
