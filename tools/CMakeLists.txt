@@ -6,3 +6,5 @@ target_include_directories(ssc PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
 target_compile_options(ssc PRIVATE ${SSC_WARNINGS})
 target_link_libraries(ssc PRIVATE ssc::trainer ssc::engine ssc::formats CLI11::CLI11)
 install(TARGETS ssc RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
+# CLI11 is a large header included by every cmd_*.cpp: compile it once.
+target_precompile_headers(ssc PRIVATE <CLI/CLI.hpp> <string> <vector> <memory>)
