@@ -66,7 +66,7 @@ struct Reader {
     const uint64_t n = pod<uint64_t>(what);
     if (n > kMaxCount || n * sizeof(T) > end - pos) fail(name, std::string("truncated checkpoint (") + what + ")");
     std::vector<T> v(static_cast<size_t>(n));
-    std::memcpy(v.data(), b.data() + pos, size_t(n) * sizeof(T));
+    if (n > 0) std::memcpy(v.data(), b.data() + pos, size_t(n) * sizeof(T));  // an empty vector's data() may be null
     pos += size_t(n) * sizeof(T);
     return v;
   }
