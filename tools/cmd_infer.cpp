@@ -12,6 +12,7 @@
 #include <set>
 #include <sstream>
 
+#include "cli_util.h"
 #include "command.h"
 #include "ssc/engine.h"
 #include "ssc/formats/error.h"
@@ -27,6 +28,9 @@ namespace fs = std::filesystem;
 
 namespace {
 
+using ssc::tools::float_array;
+using ssc::tools::parse_ranks;
+
 struct Options {
   std::string model, depth, bin, pose, origin, intrinsics, depth_format, policy = "dense", ranks, out, logits, render;
   int threads = 0;
@@ -37,28 +41,6 @@ struct Options {
 struct Frame {
   std::string name, depth, bin, out, logits, render;
 };
-
-std::optional<std::vector<int>> parse_ranks(const std::string& s) {
-  if (s.empty()) return std::nullopt;
-  std::vector<int> r;
-  if (s == "none") return r;
-  std::stringstream ss(s);
-  std::string tok;
-  while (std::getline(ss, tok, ',')) {
-    if (tok != "1" && tok != "2" && tok != "3") throw ssc::Error("--ranks: '" + s + "' is not a list of 1, 2, 3 (or none)");
-    r.push_back(tok[0] - '0');
-  }
-  return r;
-}
-
-ssc::NpyArray float_array(const std::vector<int64_t>& shape, std::span<const float> values) {
-  ssc::NpyArray a;
-  a.dtype = ssc::DType::f32;
-  a.shape = shape;
-  a.bytes.resize(values.size() * sizeof(float));
-  std::memcpy(a.bytes.data(), values.data(), a.bytes.size());
-  return a;
-}
 
 bool ends_with(const std::string& s, const std::string& suffix) {
   return s.size() > suffix.size() && s.compare(s.size() - suffix.size(), suffix.size(), suffix) == 0;

@@ -7,6 +7,7 @@
 #include <memory>
 #include <sstream>
 
+#include "cli_util.h"
 #include "command.h"
 #include "ssc/engine.h"
 #include "ssc/formats/error.h"
@@ -15,32 +16,13 @@
 
 namespace {
 
+using ssc::tools::float_array;
+using ssc::tools::parse_ranks;
+
 struct Options {
   std::string model, input, out, ranks, labels, policy = "dense", region, rank_out;
   int threads = 0;
 };
-
-std::optional<std::vector<int>> parse_ranks(const std::string& s) {
-  if (s.empty()) return std::nullopt;
-  std::vector<int> r;
-  if (s == "none") return r;
-  std::stringstream ss(s);
-  std::string tok;
-  while (std::getline(ss, tok, ',')) {
-    if (tok != "1" && tok != "2" && tok != "3") throw ssc::Error("--ranks: '" + s + "' is not a list of 1, 2, 3 (or none)");
-    r.push_back(tok[0] - '0');
-  }
-  return r;
-}
-
-ssc::NpyArray float_array(const std::vector<int64_t>& shape, std::span<const float> values) {
-  ssc::NpyArray a;
-  a.dtype = ssc::DType::f32;
-  a.shape = shape;
-  a.bytes.resize(values.size() * sizeof(float));
-  std::memcpy(a.bytes.data(), values.data(), a.bytes.size());
-  return a;
-}
 
 void run(const Options& o) {
   if (o.threads < 0 || o.threads > 1024) throw ssc::Error("--threads must be 0 (default) to 1024");
