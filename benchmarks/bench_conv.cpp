@@ -15,7 +15,6 @@
 // Rows are split over threads statically in 256-row tiles, as the engine does;
 // each configuration reports the median and the min..max of --runs runs
 // (default 20) after 2 warm-up runs.
-#include <immintrin.h>
 #include <omp.h>
 
 #include <algorithm>
@@ -33,6 +32,7 @@
 #include "kernels/conv_dispatch.h"
 #include "kernels/conv_kernel.h"
 #include "kernels/cpu_features.h"
+#include "ssc/fma_peak.h"
 #include "ssc/formats/error.h"
 
 using namespace ssc::engine;
@@ -57,61 +57,14 @@ struct Timing {
 };
 
 // ---- FMA peak ---------------------------------------------------------------
-__attribute__((target("avx512f,fma"))) float fma_loop_512(int64_t iters) {
-  __m512 acc[16];
-  for (int j = 0; j < 16; ++j) acc[j] = _mm512_set1_ps(float(j) * 1e-3f);
-  const __m512 a = _mm512_set1_ps(0.999999f), b = _mm512_set1_ps(1e-7f);
-  for (int64_t i = 0; i < iters; ++i) {
-#pragma GCC unroll 16
-    for (int j = 0; j < 16; ++j) acc[j] = _mm512_fmadd_ps(acc[j], a, b);
-  }
-  __m512 s = acc[0];
-  for (int j = 1; j < 16; ++j) s = _mm512_add_ps(s, acc[j]);
-  alignas(64) float t[16];
-  _mm512_store_ps(t, s);
-  return t[0] + t[15];
-}
-
-__attribute__((target("avx2,fma"))) float fma_loop_256(int64_t iters) {
-  __m256 acc[12];
-  for (int j = 0; j < 12; ++j) acc[j] = _mm256_set1_ps(float(j) * 1e-3f);
-  const __m256 a = _mm256_set1_ps(0.999999f), b = _mm256_set1_ps(1e-7f);
-  for (int64_t i = 0; i < iters; ++i) {
-#pragma GCC unroll 12
-    for (int j = 0; j < 12; ++j) acc[j] = _mm256_fmadd_ps(acc[j], a, b);
-  }
-  alignas(32) float t[8];
-  __m256 s = acc[0];
-  for (int j = 1; j < 12; ++j) s = _mm256_add_ps(s, acc[j]);
-  _mm256_store_ps(t, s);
-  return t[0] + t[7];
-}
-
-volatile float g_sink = 0.f;
-
-// GFLOP/s of the FMA loop on `threads` threads (best of 5 runs of ~0.1 s),
-// by wall time and by CPU time.
+// Measured by the probe `ssc bench` uses too (ssc/fma_peak.h), best of 5 runs
+// of ~0.1 s, by wall time and by CPU time.
 struct Peak {
   double wall = 0, cpu = 0;
 };
 Peak fma_peak(bool wide, int threads) {
-  const int64_t iters = 10'000'000;
-  const double flops = double(iters) * (wide ? 16 * 16 : 12 * 8) * 2.0 * threads;
-  Peak best;
-  for (int rep = 0; rep < 5; ++rep) {
-    const auto t0 = Clock::now();
-    const double c0 = cpu_seconds();
-#pragma omp parallel num_threads(threads)
-    {
-      const float s = wide ? fma_loop_512(iters) : fma_loop_256(iters);
-#pragma omp critical
-      g_sink = g_sink + s;
-    }
-    const double cpu = (cpu_seconds() - c0) / threads, wall = seconds_since(t0);
-    best.wall = std::max(best.wall, flops / wall * 1e-9);
-    best.cpu = std::max(best.cpu, flops / cpu * 1e-9);
-  }
-  return best;
+  const ssc::FmaPeak p = ssc::measure_fma_peak(threads, wide ? ssc::FmaWidth::avx512 : ssc::FmaWidth::avx2);
+  return Peak{p.wall_gflops, p.cpu_gflops};
 }
 
 // ---- layers -----------------------------------------------------------------
