@@ -23,9 +23,11 @@
 #include "kernels/conv_dispatch.h"
 #include "kernels/conv_kernel.h"
 #include "kernels/cpu_features.h"
+#include "kernel_test_util.h"
 #include "ssc/formats/error.h"
 
 using namespace ssc::engine;
+using namespace ssc::engine::test;
 
 namespace {
 
@@ -48,25 +50,6 @@ std::string describe(const Case& c) {
     << " res_pad=" << c.res_pad << " empty_rows=" << c.empty_rows << " seed=" << c.seed;
   return s.str();
 }
-
-// conv_kernel() dispatches to the fast kernel unless SSC_ISA=portable, so the
-// portable entry is tested only in such a process (see the last test case).
-std::vector<Isa> isas() {
-  std::vector<Isa> v;
-  for (Isa i : {Isa::avx512, Isa::avx2})
-    if (isa_supported(i)) v.push_back(i);
-  if (conv_kernel_fast() == nullptr) v.push_back(Isa::portable);
-  return v;
-}
-
-struct AlignedFloats {
-  std::unique_ptr<float, decltype(&std::free)> p{nullptr, &std::free};
-  explicit AlignedFloats(size_t n) {
-    const size_t bytes = ((n * sizeof(float) + 63) / 64) * 64;
-    p.reset(static_cast<float*>(std::aligned_alloc(64, bytes ? bytes : 64)));
-  }
-  float* get() const { return p.get(); }
-};
 
 const float kNaN = std::numeric_limits<float>::quiet_NaN();
 const float kSentinel = 12345.5f;
@@ -122,7 +105,7 @@ void check_case(const Case& c) {
   const float tol = 1e-5f * scale;
 
   AlignedFloats scratch(conv_kernel_scratch_floats(c.cin, c.K, c.cout));
-  for (Isa isa : isas()) {
+  for (Isa isa : kernel_isas()) {
     INFO("isa=" << std::string(isa_name(isa)));
     std::vector<float> out(size_t(c.n_out * out_stride), kSentinel);
     a.out = out.data();
@@ -281,12 +264,10 @@ TEST_CASE("fast_conv_kernels_write_bias_only_when_every_entry_is_missing") {
 }
 
 // The contract: a row's result must not depend on which other rows share the
-// call, so that any split of rows over threads gives identical bits. (Checked
-// for the fast kernels; the portable Eigen path picks its strategy and GEMM
-// blocking per call, so its rows can differ in the last bits.)
+// call, so that any split of rows over threads gives identical bits. Every
+// ISA, the portable path included (in the SSC_ISA=portable child below).
 TEST_CASE("fast_conv_kernels_give_identical_rows_whatever_the_split_of_the_call") {
-  for (Isa isa : isas()) {
-    if (isa == Isa::portable) continue;  // Eigen picks strategy and blocking per call
+  for (Isa isa : kernel_isas()) {
     for (int cout : {16, 32, 48, 64, 96}) {
       INFO("isa=" << std::string(isa_name(isa)) << " cout=" << cout);
       const int cin = 24, K = 27;
@@ -349,16 +330,5 @@ TEST_CASE("isa_names_parse_and_unknown_names_are_errors") {
 // re-run the reference sweeps in such a child process.
 TEST_CASE("portable_conv_kernel_matches_reference_when_forced_by_SSC_ISA") {
   if (conv_kernel_fast() == nullptr) return;  // this process already tests it
-  const std::string cmd =
-      "SSC_ISA=portable /proc/" + std::to_string(::getpid()) + "/exe -tc='fast_conv_kernels_match_reference*' 2>&1";
-  std::string out;
-  FILE* p = popen(cmd.c_str(), "r");
-  REQUIRE(p != nullptr);
-  char buf[4096];
-  size_t n;
-  while ((n = fread(buf, 1, sizeof buf, p)) > 0) out.append(buf, n);
-  const int status = pclose(p);
-  INFO(out);
-  CHECK(status == 0);
-  CHECK(out.find("Status: SUCCESS") != std::string::npos);
+  run_self_with_portable_isa("fast_conv_kernels_match_reference*,fast_conv_kernels_give_identical_rows*");
 }

@@ -171,58 +171,26 @@ struct PanelFill {
   }
 };
 
-// acc[t][v] += sum over the panel's pairs; the block's channels start at c0 and
-// its last vector is masked by m.
+// acc[t][v] = bias (or 0) for the block's channels c0.., last vector masked by m.
 template <int MR, int NV>
-inline __attribute__((always_inline)) void accumulate(const float* panel, const Pair* pairs, int np, int64_t cout,
-                                                      int c0, __mmask16 m, __m512 (&acc)[MR][NV]) {
-  for (int p = 0; p < np; ++p) {
-    const float* w = pairs[p].w + c0;
-    const float* b = panel + int64_t(p) * MR * kChunk;
-    const int n = pairs[p].n;
-    for (int i = 0; i < n; ++i) {
-      __m512 wv[NV];
+inline __attribute__((always_inline)) void init_acc(const ConvKernelArgs& a, int c0, __mmask16 m,
+                                                    __m512 (&acc)[MR][NV]) {
+  __m512 b[NV];
 #pragma GCC unroll 8
-      for (int v = 0; v < NV - 1; ++v) wv[v] = _mm512_loadu_ps(w + 16 * v);
-      wv[NV - 1] = _mm512_maskz_loadu_ps(m, w + 16 * (NV - 1));
-#pragma GCC unroll 32
-      for (int t = 0; t < MR; ++t) {
-        const __m512 x = _mm512_set1_ps(b[t * kChunk + i]);
-#pragma GCC unroll 8
-        for (int v = 0; v < NV; ++v) acc[t][v] = _mm512_fmadd_ps(wv[v], x, acc[t][v]);
-      }
-      w += cout;
-    }
+  for (int v = 0; v < NV; ++v) {
+    const __mmask16 mv = v == NV - 1 ? m : __mmask16(0xffff);
+    b[v] = a.bias ? _mm512_maskz_loadu_ps(mv, a.bias + c0 + 16 * v) : _mm512_setzero_ps();
   }
+#pragma GCC unroll 32
+  for (int t = 0; t < MR; ++t)
+#pragma GCC unroll 8
+    for (int v = 0; v < NV; ++v) acc[t][v] = b[v];
 }
 
-// One micro-tile (rows o0.., MR of them, `rows` real) x one channel block.
+// The single store of a micro-tile: + residual, ReLU, masked last vector.
 template <int MR, int NV>
-void tile_block(const ConvKernelArgs& a, int64_t o0, int rows, int c0, int width, float* panel, Pair* pairs,
-                int max_pairs, bool panel_ready, int ready_np) {
-  const __mmask16 m = low_mask(width - 16 * (NV - 1));
-  __m512 acc[MR][NV];
-  {
-    __m512 b[NV];
-#pragma GCC unroll 8
-    for (int v = 0; v < NV; ++v) {
-      const __mmask16 mv = v == NV - 1 ? m : __mmask16(0xffff);
-      b[v] = a.bias ? _mm512_maskz_loadu_ps(mv, a.bias + c0 + 16 * v) : _mm512_setzero_ps();
-    }
-#pragma GCC unroll 32
-    for (int t = 0; t < MR; ++t)
-#pragma GCC unroll 8
-      for (int v = 0; v < NV; ++v) acc[t][v] = b[v];
-  }
-  if (panel_ready) {
-    accumulate<MR, NV>(panel, pairs, ready_np, a.cout, c0, m, acc);
-  } else {
-    PanelFill<MR> f{a, o0, rows};
-    while (!f.done()) {
-      const int np = f.fill(panel, pairs, max_pairs);
-      accumulate<MR, NV>(panel, pairs, np, a.cout, c0, m, acc);
-    }
-  }
+inline __attribute__((always_inline)) void store_acc(const ConvKernelArgs& a, int64_t o0, int rows, int c0,
+                                                     __mmask16 m, const __m512 (&acc)[MR][NV]) {
   float* const out = a.out + o0 * a.out_stride + c0;
   const int64_t out_stride = a.out_stride, res_stride = a.residual_stride;
   const float* const res = a.residual ? a.residual + o0 * a.residual_stride + c0 : nullptr;
@@ -241,6 +209,55 @@ void tile_block(const ConvKernelArgs& a, int64_t o0, int rows, int c0, int width
       _mm512_mask_storeu_ps(o + 16 * v, mv, x);
     }
   }
+}
+
+// acc[t][v] += sum_{i < n} b[t*RS + i] * w[i*cout + 16v ..]: the FMA core every
+// path shares (RS: the row stride of the broadcast source, in floats).
+template <int MR, int NV, int RS>
+inline __attribute__((always_inline)) void fma_terms(const float* b, const float* w, int n, int64_t cout,
+                                                     __mmask16 m, __m512 (&acc)[MR][NV]) {
+#pragma GCC unroll 2
+  for (int i = 0; i < n; ++i) {
+    __m512 wv[NV];
+#pragma GCC unroll 8
+    for (int v = 0; v < NV - 1; ++v) wv[v] = _mm512_loadu_ps(w + 16 * v);
+    wv[NV - 1] = _mm512_maskz_loadu_ps(m, w + 16 * (NV - 1));
+#pragma GCC unroll 32
+    for (int t = 0; t < MR; ++t) {
+      const __m512 x = _mm512_set1_ps(b[t * RS + i]);
+#pragma GCC unroll 8
+      for (int v = 0; v < NV; ++v) acc[t][v] = _mm512_fmadd_ps(wv[v], x, acc[t][v]);
+    }
+    w += cout;
+  }
+}
+
+// acc[t][v] += sum over the panel's pairs; the block's channels start at c0 and
+// its last vector is masked by m.
+template <int MR, int NV>
+inline __attribute__((always_inline)) void accumulate(const float* panel, const Pair* pairs, int np, int64_t cout,
+                                                      int c0, __mmask16 m, __m512 (&acc)[MR][NV]) {
+  for (int p = 0; p < np; ++p)
+    fma_terms<MR, NV, kChunk>(panel + int64_t(p) * MR * kChunk, pairs[p].w + c0, pairs[p].n, cout, m, acc);
+}
+
+// One micro-tile (rows o0.., MR of them, `rows` real) x one channel block.
+template <int MR, int NV>
+void tile_block(const ConvKernelArgs& a, int64_t o0, int rows, int c0, int width, float* panel, Pair* pairs,
+                int max_pairs, bool panel_ready, int ready_np) {
+  const __mmask16 m = low_mask(width - 16 * (NV - 1));
+  __m512 acc[MR][NV];
+  init_acc<MR, NV>(a, c0, m, acc);
+  if (panel_ready) {
+    accumulate<MR, NV>(panel, pairs, ready_np, a.cout, c0, m, acc);
+  } else {
+    PanelFill<MR> f{a, o0, rows};
+    while (!f.done()) {
+      const int np = f.fill(panel, pairs, max_pairs);
+      accumulate<MR, NV>(panel, pairs, np, a.cout, c0, m, acc);
+    }
+  }
+  store_acc<MR, NV>(a, o0, rows, c0, m, acc);
 }
 
 template <int MR>
@@ -288,10 +305,122 @@ void run(const ConvKernelArgs& a) {
   }
 }
 
+// ---- Row-major inputs with 16, 32 or 64 channels (in_stride == cin) --------
+// The common case of the SSC networks: the input rows are packed, so a tile's
+// MR rows for offset k are often MR consecutive rows of the input (a dense
+// grid away from its borders, or the identity table of a 1x1 conv). Then the
+// micro-kernel broadcasts straight from the input at compile-time
+// displacements t*CIN + i from one base pointer, and nothing is copied. Only
+// offsets whose rows are not consecutive (borders, sparse sets, the tile that
+// wraps to the next grid line, the last partial tile) are copied into a panel
+// slot with the same [row][CIN] layout (zeros for -1). Either way each row
+// sums its (k, i) terms in increasing order with one FMA chain per output
+// vector, exactly as the panel path does, so results stay bitwise
+// independent of how rows are grouped.
+template <int MR, int NV, int CIN>
+inline __attribute__((always_inline)) void accumulate_rows(const float* const* bases, const float* const* ws, int np,
+                                                           int64_t cout, int c0, __mmask16 m,
+                                                           __m512 (&acc)[MR][NV]) {
+  for (int p = 0; p < np; ++p) fma_terms<MR, NV, CIN>(bases[p], ws[p] + c0, CIN, cout, m, acc);
+}
+
+template <int MR, int NV, int CIN>
+void rows_block(const ConvKernelArgs& a, int64_t o0, int rows, int c0, int width, float* panel) {
+  constexpr int kSlots = kPanelFloats / (MR * CIN);
+  constexpr int kBatch = 64;
+  static_assert(kSlots >= 1, "panel too small");
+  const __mmask16 m = low_mask(width - 16 * (NV - 1));
+  __m512 acc[MR][NV];
+  init_acc<MR, NV>(a, c0, m, acc);
+  const int K = a.K;
+  const int64_t cout = a.cout;
+  const float* const in = a.in;
+  const int32_t* const e = a.nbr ? a.nbr + o0 * K : nullptr;
+  const bool full = rows == MR;
+  const float* bases[kBatch];
+  const float* ws[kBatch];
+  int k = 0;
+  while (k < K) {
+    int np = 0, slots = 0;
+    for (; k < K && np < kBatch && slots < kSlots; ++k) {
+      const float* base = nullptr;
+      if (!e) {  // identity (K == 1)
+        if (full) base = in + o0 * CIN;
+      } else {
+        const int32_t r0 = e[k];
+        bool run = full && r0 >= 0;
+        for (int t = 1; t < MR && run; ++t) run = e[int64_t(t) * K + k] == r0 + t;
+        if (run) base = in + int64_t(r0) * CIN;
+      }
+      if (!base) {  // copy the rows into a panel slot (zeros for -1 and padding rows)
+        float* d = panel + int64_t(slots) * MR * CIN;
+        int32_t all_neg = -1;
+        for (int t = 0; t < MR; ++t) {
+          int64_t r = -1;
+          if (t < rows) r = e ? int64_t(e[int64_t(t) * K + k]) : o0 + t;
+          all_neg &= int32_t(r);
+          const float* src = r >= 0 ? in + r * CIN : in;
+#pragma GCC unroll 4
+          for (int j = 0; j < CIN; j += 16)
+            _mm512_store_ps(d + t * CIN + j, r >= 0 ? _mm512_loadu_ps(src + j) : _mm512_setzero_ps());
+        }
+        if (all_neg < 0) continue;  // every row -1: the offset adds nothing
+        base = d;
+        ++slots;
+      }
+      bases[np] = base;
+      ws[np] = a.weights + int64_t(k) * CIN * cout;
+      ++np;
+    }
+    accumulate_rows<MR, NV, CIN>(bases, ws, np, cout, c0, m, acc);
+  }
+  store_acc<MR, NV>(a, o0, rows, c0, m, acc);
+}
+
+template <int MR, int NV, int CIN>
+void run_rows(const ConvKernelArgs& a) {
+  alignas(64) float panel[kPanelFloats];
+  constexpr int block = 16 * NV;
+  for (int64_t o0 = 0; o0 < a.n_out; o0 += MR) {
+    const int rows = int(min64(MR, a.n_out - o0));
+    for (int c0 = 0; c0 < a.cout; c0 += block) {
+      const int width = int(min64(block, a.cout - c0));
+      switch ((width + 15) / 16) {
+        case 1: rows_block<MR, 1, CIN>(a, o0, rows, c0, width, panel); break;
+        case 2:
+          if constexpr (NV >= 2) rows_block<MR, 2, CIN>(a, o0, rows, c0, width, panel);
+          break;
+        case 3:
+          if constexpr (NV >= 3) rows_block<MR, 3, CIN>(a, o0, rows, c0, width, panel);
+          break;
+        default:
+          if constexpr (NV >= 4) rows_block<MR, 4, CIN>(a, o0, rows, c0, width, panel);
+          break;
+      }
+    }
+  }
+}
+
+template <int CIN>
+void run_rows_for_cout(const ConvKernelArgs& a) {
+  if (a.cout <= 16) run_rows<24, 1, CIN>(a);
+  else if (a.cout <= 32) run_rows<12, 2, CIN>(a);
+  else if (a.cout <= 48) run_rows<8, 3, CIN>(a);
+  else run_rows<6, 4, CIN>(a);
+}
+
 }  // namespace
 
 void conv_kernel_avx512(const ConvKernelArgs& a) {
   if (a.n_out <= 0 || a.cout <= 0) return;
+  if (a.in_stride == a.cin && (a.nbr || a.K == 1)) {
+    switch (a.cin) {
+      case 16: return run_rows_for_cout<16>(a);
+      case 32: return run_rows_for_cout<32>(a);
+      case 64: return run_rows_for_cout<64>(a);
+      default: break;
+    }
+  }
   if (a.cout <= 16) run<24, 1>(a);
   else if (a.cout <= 32) run<12, 2>(a);
   else if (a.cout <= 48) run<8, 3>(a);

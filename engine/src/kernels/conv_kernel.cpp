@@ -1,121 +1,89 @@
-// Portable indirect-GEMM convolution. Two strategies, chosen per tile from the
-// table alone (so the choice never depends on threading):
-//  * im2col: gather the tile's K*cin inputs (zeros for -1) and do one GEMM
-//    per chunk of offsets; best when most entries are valid (dense grids).
-//  * per-offset: for each offset gather only the valid rows, GEMM with that
-//    offset's [cin x cout] block, scatter-add; best for sparse sets and for
-//    transposed maps (one valid offset of 8 per output).
-#define EIGEN_DONT_PARALLELIZE  // threads are the executor's; Eigen must not split GEMMs
+// Portable convolution kernel (no ISA-specific code; what conv_kernel() runs
+// when the CPU has neither AVX-512 nor AVX2+FMA, or under SSC_ISA=portable).
+//
+// Register blocking in plain C++ that the compiler vectorises at the baseline
+// ISA: a block of kRows output rows x kCols output channels is accumulated in
+// a local array over the whole reduction (offset k, then input channel i),
+// then bias / residual / ReLU are applied on the single store.
+//
+// Row independence (the contract): each row's sum starts at its bias and adds
+// its own (k, i) terms in increasing order, skipping -1 entries; nothing a row
+// computes depends on the other rows of its block or call, on the block's
+// position, or on how the caller tiled the rows. (The previous Eigen version
+// chose its strategy and GEMM blocking per call, so a row could differ in the
+// last bits depending on its neighbours.)
 #include "kernels/conv_kernel.h"
 #include "kernels/conv_dispatch.h"
 
-#include <Eigen/Core>
 #include <algorithm>
 #include <cstring>
 
 namespace ssc::engine {
 
 namespace {
-using RowMat = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
-using MapRM = Eigen::Map<RowMat, Eigen::Unaligned, Eigen::OuterStride<>>;
-using CMapRM = Eigen::Map<const RowMat, Eigen::Unaligned, Eigen::OuterStride<>>;
+constexpr int kRows = 4;   // output rows per block
+constexpr int kCols = 16;  // output channels per block
 
-constexpr int64_t kIm2colMaxCols = 2048;
-
-int offsets_per_chunk(int cin, int K) {
-  return int(std::clamp<int64_t>(kIm2colMaxCols / std::max(cin, 1), 1, K));
-}
-}  // namespace
-
-size_t conv_kernel_scratch_floats(int cin, int K, int cout) {
-  const int64_t chunk = offsets_per_chunk(cin, K);
-  const int64_t im2col = kConvTileRows * chunk * cin;
-  const int64_t per_offset = kConvTileRows * cin + kConvTileRows * cout + kConvTileRows;  // A, P, row ids
-  return size_t(kConvTileRows * cout + std::max(im2col, per_offset) + 64);
-}
-
-static void finish_rows(const ConvKernelArgs& a, int64_t row0, int64_t rows, const float* acc) {
-  for (int64_t t = 0; t < rows; ++t) {
-    float* o = a.out + (row0 + t) * a.out_stride;
-    const float* s = acc + t * a.cout;
-    const float* r = a.residual ? a.residual + (row0 + t) * a.residual_stride : nullptr;
-    for (int c = 0; c < a.cout; ++c) {
-      float v = s[c];
+// One block: rows o0..o0+rows-1, channels c0..c0+W-1 (W == kCols, or the tail
+// width when Tail). The same arithmetic, in the same order, for every row.
+template <bool Tail>
+void block(const ConvKernelArgs& a, int64_t o0, int rows, int c0, int width) {
+  const int W = Tail ? width : kCols;
+  float acc[kRows][kCols];
+  for (int t = 0; t < kRows; ++t)
+    for (int c = 0; c < W; ++c) acc[t][c] = a.bias ? a.bias[c0 + c] : 0.f;
+  const int K = a.K, cin = a.cin;
+  const int64_t cout = a.cout;
+  for (int k = 0; k < K; ++k) {
+    const float* src[kRows];
+    bool any = false;
+    for (int t = 0; t < kRows; ++t) {
+      int64_t r = -1;
+      if (t < rows) r = a.nbr ? int64_t(a.nbr[(o0 + t) * K + k]) : o0 + t;
+      src[t] = r >= 0 ? a.in + r * a.in_stride : nullptr;
+      any |= r >= 0;
+    }
+    if (!any) continue;
+    const float* w = a.weights + int64_t(k) * cin * cout + c0;
+    for (int i = 0; i < cin; ++i, w += cout) {
+      for (int t = 0; t < kRows; ++t) {
+        if (!src[t]) continue;
+        const float x = src[t][i];
+        float* s = acc[t];
+        for (int c = 0; c < W; ++c) s[c] += x * w[c];
+      }
+    }
+  }
+  for (int t = 0; t < rows; ++t) {
+    float* o = a.out + (o0 + t) * a.out_stride + c0;
+    const float* r = a.residual ? a.residual + (o0 + t) * a.residual_stride + c0 : nullptr;
+    for (int c = 0; c < W; ++c) {
+      float v = acc[t][c];
       if (r) v += r[c];
       if (a.relu) v = v > 0.f ? v : 0.f;
       o[c] = v;
     }
   }
 }
+}  // namespace
+
+size_t conv_kernel_scratch_floats(int cin, int K, int cout) {
+  // No kernel needs scratch any more (the fast ones use a stack panel, this
+  // one local arrays); a small positive size keeps callers' buffers valid.
+  (void)cin, (void)K, (void)cout;
+  return 64;
+}
 
 void conv_kernel(const ConvKernelArgs& a) {
   // An ISA-specific kernel (AVX-512 / AVX2) when the CPU has it; see conv_dispatch.h.
   if (const ConvKernelFn f = conv_kernel_fast()) return f(a);
-  const int cin = a.cin, cout = a.cout, K = a.K;
-  float* acc = a.scratch;
-  float* work = a.scratch + kConvTileRows * cout;
-  const Eigen::Map<const RowMat> W(a.weights, int64_t(K) * cin, cout);
-  for (int64_t row0 = 0; row0 < a.n_out; row0 += kConvTileRows) {
-    const int64_t rows = std::min(kConvTileRows, a.n_out - row0);
-    MapRM C(acc, rows, cout, Eigen::OuterStride<>(cout));
-    if (a.bias) {
-      for (int64_t t = 0; t < rows; ++t) std::memcpy(acc + t * cout, a.bias, sizeof(float) * size_t(cout));
-    } else {
-      C.setZero();
+  for (int64_t o0 = 0; o0 < a.n_out; o0 += kRows) {
+    const int rows = int(std::min<int64_t>(kRows, a.n_out - o0));
+    for (int c0 = 0; c0 < a.cout; c0 += kCols) {
+      const int width = std::min(kCols, a.cout - c0);
+      if (width == kCols) block<false>(a, o0, rows, c0, width);
+      else block<true>(a, o0, rows, c0, width);
     }
-    if (!a.nbr) {  // identity table: a plain GEMM on the input rows
-      CMapRM A(a.in + row0 * a.in_stride, rows, cin, Eigen::OuterStride<>(a.in_stride));
-      C.noalias() += A * W;
-      finish_rows(a, row0, rows, acc);
-      continue;
-    }
-    const int32_t* nbr = a.nbr + row0 * K;
-    int64_t valid = 0;
-    for (int64_t e = 0; e < rows * K; ++e) valid += nbr[e] >= 0;
-    if (valid == 0) {
-      finish_rows(a, row0, rows, acc);
-      continue;
-    }
-    if (2 * valid >= rows * K) {
-      const int chunk = offsets_per_chunk(cin, K);
-      for (int k0 = 0; k0 < K; k0 += chunk) {
-        const int kc = std::min(chunk, K - k0);
-        const int64_t cols = int64_t(kc) * cin;
-        for (int64_t t = 0; t < rows; ++t) {
-          float* dst = work + t * cols;
-          for (int k = 0; k < kc; ++k) {
-            const int32_t r = nbr[t * K + k0 + k];
-            if (r >= 0) std::memcpy(dst + k * cin, a.in + int64_t(r) * a.in_stride, sizeof(float) * size_t(cin));
-            else std::memset(dst + k * cin, 0, sizeof(float) * size_t(cin));
-          }
-        }
-        Eigen::Map<const RowMat> A(work, rows, cols);
-        C.noalias() += A * W.middleRows(int64_t(k0) * cin, cols);
-      }
-    } else {
-      float* Abuf = work;
-      float* Pbuf = work + kConvTileRows * cin;
-      int32_t* ids = reinterpret_cast<int32_t*>(Pbuf + kConvTileRows * cout);
-      for (int k = 0; k < K; ++k) {
-        int64_t m = 0;
-        for (int64_t t = 0; t < rows; ++t) {
-          const int32_t r = nbr[t * K + k];
-          if (r < 0) continue;
-          std::memcpy(Abuf + m * cin, a.in + int64_t(r) * a.in_stride, sizeof(float) * size_t(cin));
-          ids[m++] = int32_t(t);
-        }
-        if (m == 0) continue;
-        Eigen::Map<const RowMat> A(Abuf, m, cin);
-        Eigen::Map<RowMat> P(Pbuf, m, cout);
-        P.noalias() = A * W.middleRows(int64_t(k) * cin, cin);
-        for (int64_t j = 0; j < m; ++j) {
-          float* dst = acc + int64_t(ids[j]) * cout;
-          const float* src = Pbuf + j * cout;
-          for (int c = 0; c < cout; ++c) dst[c] += src[c];
-        }
-      }
-    }
-    finish_rows(a, row0, rows, acc);
   }
 }
 

@@ -23,7 +23,7 @@
 //     are identical whatever the thread count); summation order may differ from
 //     the reference (float rounding only).
 //   * scratch holds at least conv_kernel_scratch_floats(cin, K, cout) floats,
-//     64-byte aligned; no allocation inside.
+//     64-byte aligned (the current kernels need none); no allocation inside.
 #pragma once
 #include <cstddef>
 #include <cstdint>
@@ -53,7 +53,7 @@ struct ConvKernelArgs {
 inline constexpr int64_t kConvTileRows = 64;
 
 size_t conv_kernel_scratch_floats(int cin, int K, int cout);
-void conv_kernel(const ConvKernelArgs& a);            // portable optimised path (Eigen)
+void conv_kernel(const ConvKernelArgs& a);            // dispatches to the fastest kernel (conv_dispatch.h)
 void conv_kernel_reference(const ConvKernelArgs& a);  // the contract as plain loops
 
 // PyTorch Conv3d [cout, cin, k, k, k] -> [K][cin][cout].

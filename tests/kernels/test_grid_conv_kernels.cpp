@@ -1,0 +1,245 @@
+// The fast convolution kernels on the tables real layers produce: grids (dense
+// or with inactive voxels), every kernel size / stride / dilation / padding the
+// models use, grid extents that are not multiples of the micro-tiles (so tiles
+// wrap from one grid line to the next), and packed or sliced inputs. Random
+// tables (test_conv_kernels.cpp) almost never contain runs of consecutive rows,
+// which is what the AVX-512 kernel's no-copy path looks for; these do.
+// Checked against conv_kernel_reference, on every ISA the CPU has (AVX2 too on
+// an AVX-512 machine), and bitwise against the same call split into odd pieces
+// (a row's result must not depend on which rows share its call).
+#include <doctest/doctest.h>
+
+#include <algorithm>
+#include <cmath>
+#include <cstdlib>
+#include <cstring>
+#include <memory>
+#include <random>
+#include <sstream>
+#include <string>
+#include <vector>
+
+#include <unistd.h>
+
+#include "kernels/conv_dispatch.h"
+#include "kernels/conv_kernel.h"
+#include "kernels/cpu_features.h"
+#include "kernel_test_util.h"
+
+using namespace ssc::engine;
+using namespace ssc::engine::test;
+
+namespace {
+
+struct Grid {
+  int x = 1, y = 1, z = 1;
+  int64_t count() const { return int64_t(x) * y * z; }
+};
+
+struct Geometry {
+  int kernel = 3, stride = 1, dilation = 1, padding = 1;
+};
+
+Grid output_grid(Grid in, Geometry g) {
+  auto ext = [&](int n) { return (n + 2 * g.padding - g.dilation * (g.kernel - 1) - 1) / g.stride + 1; };
+  return Grid{ext(in.x), ext(in.y), ext(in.z)};
+}
+
+// The output-stationary table of a forward conv between full grids (an
+// independent transcription of the rule in kernel_map.h); inactive input
+// voxels (active[r] == false) give -1 like padding.
+std::vector<int32_t> grid_table(Grid in, Grid out, Geometry g, const std::vector<bool>& active) {
+  const int ks = g.kernel, K = ks * ks * ks;
+  std::vector<int32_t> t(size_t(out.count()) * size_t(K));
+  size_t at = 0;
+  for (int oz = 0; oz < out.z; ++oz)
+    for (int oy = 0; oy < out.y; ++oy)
+      for (int ox = 0; ox < out.x; ++ox)
+        for (int kz = 0; kz < ks; ++kz)
+          for (int ky = 0; ky < ks; ++ky)
+            for (int kx = 0; kx < ks; ++kx, ++at) {
+              const int x = ox * g.stride - g.padding + kx * g.dilation;
+              const int y = oy * g.stride - g.padding + ky * g.dilation;
+              const int z = oz * g.stride - g.padding + kz * g.dilation;
+              int32_t r = -1;
+              if (x >= 0 && x < in.x && y >= 0 && y < in.y && z >= 0 && z < in.z) {
+                r = int32_t((int64_t(z) * in.y + y) * in.x + x);
+                if (!active[size_t(r)]) r = -1;
+              }
+              t[at] = r;
+            }
+  return t;
+}
+
+struct Layer {
+  Grid in;
+  Geometry g;
+  int cin = 16, cout = 16;
+  double p_active = 1.0;  // fraction of active input voxels
+  int in_pad = 0;         // extra input columns (a slice of a wider matrix)
+  bool bias = true, residual = false, relu = true;
+  uint64_t seed = 1;
+};
+
+std::string describe(const Layer& L) {
+  std::ostringstream s;
+  s << "grid " << L.in.x << "x" << L.in.y << "x" << L.in.z << " k" << L.g.kernel << " s" << L.g.stride << " d"
+    << L.g.dilation << " p" << L.g.padding << " cin=" << L.cin << " cout=" << L.cout << " active=" << L.p_active
+    << " in_pad=" << L.in_pad << " bias=" << L.bias << " residual=" << L.residual << " relu=" << L.relu;
+  return s.str();
+}
+
+// Runs the layer through the reference and every ISA: values within float
+// tolerance of the reference, and identical bits whether the rows come in one
+// call or in odd pieces.
+void check_layer(const Layer& L) {
+  INFO(describe(L));
+  std::mt19937_64 rng(L.seed);
+  std::uniform_real_distribution<float> uni(-1.f, 1.f);
+  std::bernoulli_distribution act(L.p_active);
+  const Grid out = output_grid(L.in, L.g);
+  const int K = L.g.kernel * L.g.kernel * L.g.kernel;
+  const int64_t n_in = L.in.count(), n_out = out.count(), in_stride = L.cin + L.in_pad;
+  std::vector<bool> active(static_cast<size_t>(n_in));
+  for (size_t i = 0; i < active.size(); ++i) active[i] = act(rng);
+  const std::vector<int32_t> nbr = grid_table(L.in, out, L.g, active);
+  std::vector<float> in(size_t(n_in * in_stride)), w(size_t(K) * L.cin * L.cout), bias(size_t(L.cout)),
+      res(size_t(n_out) * L.cout);
+  for (float& x : in) x = uni(rng);
+  for (float& x : w) x = uni(rng);
+  for (float& x : bias) x = uni(rng);
+  for (float& x : res) x = uni(rng);
+
+  ConvKernelArgs a;
+  a.in = in.data();
+  a.in_stride = in_stride;
+  a.cin = L.cin;
+  a.nbr = nbr.data();
+  a.K = K;
+  a.n_out = n_out;
+  a.weights = w.data();
+  a.bias = L.bias ? bias.data() : nullptr;
+  a.residual = L.residual ? res.data() : nullptr;
+  a.residual_stride = L.cout;
+  a.cout = L.cout;
+  a.out_stride = L.cout;
+  a.relu = L.relu;
+  AlignedFloats scratch(conv_kernel_scratch_floats(L.cin, K, L.cout));
+  a.scratch = scratch.get();
+
+  std::vector<float> ref(size_t(n_out) * L.cout);
+  a.out = ref.data();
+  conv_kernel_reference(a);
+  float scale = 1.f;
+  for (float v : ref) scale = std::max(scale, std::fabs(v));
+  const float tol = 2e-5f * scale;
+
+  for (Isa isa : kernel_isas()) {
+    INFO("isa=" << std::string(isa_name(isa)));
+    const ConvKernelFn fn = conv_kernel_for(isa);
+    std::vector<float> whole(ref.size()), split(ref.size());
+    a.nbr = nbr.data();
+    a.n_out = n_out;
+    a.out = whole.data();
+    a.residual = L.residual ? res.data() : nullptr;
+    fn(a);
+    float worst = 0.f;
+    for (size_t i = 0; i < ref.size(); ++i) worst = std::max(worst, std::fabs(whole[i] - ref[i]));
+    INFO("worst |diff| " << worst << " (tolerance " << tol << ")");
+    CHECK(worst <= tol);
+    // Odd pieces: every row lands at another place of its micro-tile, and
+    // runs of consecutive rows are cut at other places.
+    const int64_t pieces[] = {1, 5, 23, 2, 64, 13, 7};
+    int64_t begin = 0;
+    for (int p = 0; begin < n_out; ++p) {
+      const int64_t len = std::min(pieces[p % 7], n_out - begin);
+      a.nbr = nbr.data() + begin * K;
+      a.n_out = len;
+      a.out = split.data() + begin * L.cout;
+      a.residual = L.residual ? res.data() + begin * L.cout : nullptr;
+      fn(a);
+      begin += len;
+    }
+    CHECK(std::memcmp(whole.data(), split.data(), whole.size() * sizeof(float)) == 0);
+  }
+}
+
+}  // namespace
+
+TEST_CASE("fast_kernels_match_reference_on_dense_3x3x3_grids_whose_lines_are_not_tile_multiples") {
+  uint64_t seed = 1;
+  for (int ch : {16, 32, 64})
+    for (int cout : {16, 13, 32, 33, 64, 80}) {
+      Layer L;
+      L.in = Grid{13, 5, 4};  // 13-voxel lines: tiles of 24/12/8/6 rows wrap
+      L.cin = ch;
+      L.cout = cout;
+      L.residual = (++seed) % 2;
+      L.relu = seed % 3 != 0;
+      L.bias = seed % 4 != 1;
+      L.seed = seed;
+      check_layer(L);
+    }
+}
+
+TEST_CASE("fast_kernels_match_reference_on_grid_tables_with_strides_dilations_and_inactive_voxels") {
+  uint64_t seed = 100;
+  const Geometry geoms[] = {{3, 1, 2, 2}, {3, 2, 1, 1}, {1, 1, 1, 0}, {4, 2, 1, 1}, {5, 1, 1, 2}, {2, 2, 1, 0}};
+  for (const Geometry& g : geoms)
+    for (int ch : {16, 32, 64})
+      for (double p : {1.0, 0.6}) {
+        Layer L;
+        L.in = Grid{27, 6, 5};
+        L.g = g;
+        L.cin = ch;
+        L.cout = ch == 64 ? 48 : ch;
+        L.p_active = p;
+        L.residual = (++seed) % 2;
+        L.seed = seed;
+        check_layer(L);
+      }
+}
+
+TEST_CASE("fast_kernels_match_reference_on_grid_tables_over_sliced_or_odd_width_inputs") {
+  uint64_t seed = 300;
+  for (int cin : {1, 8, 17, 48})
+    for (int pad : {0, 3}) {
+      Layer L;
+      L.in = Grid{29, 4, 5};
+      L.cin = cin;
+      L.cout = 24;
+      L.in_pad = pad;
+      L.seed = ++seed;
+      check_layer(L);
+    }
+  for (int ch : {16, 32, 64}) {  // packed channel counts, but a slice of a wider matrix
+    Layer L;
+    L.in = Grid{29, 4, 5};
+    L.cin = ch;
+    L.cout = 32;
+    L.in_pad = 16;
+    L.seed = ++seed;
+    check_layer(L);
+  }
+}
+
+TEST_CASE("fast_kernels_match_reference_on_the_first_layer_shape_7x7x7_stride_2_one_channel") {
+  Layer L;
+  L.in = Grid{30, 18, 10};
+  L.g = Geometry{7, 2, 1, 3};
+  L.cin = 1;
+  L.cout = 16;
+  L.seed = 7;
+  check_layer(L);
+  L.p_active = 0.3;  // sparse input (an F-TSDF's informative voxels)
+  L.cout = 8;
+  L.seed = 8;
+  check_layer(L);
+}
+
+// The portable path is what conv_kernel() runs when SSC_ISA=portable: re-run
+// these cases in such a child process.
+TEST_CASE("portable_kernel_matches_reference_on_grid_tables_when_forced_by_SSC_ISA") {
+  if (conv_kernel_fast() == nullptr) return;  // this process already tests it
+  run_self_with_portable_isa("fast_kernels_match_reference_on_*");
+}
