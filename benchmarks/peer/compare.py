@@ -1,7 +1,7 @@
 """ssc against the PyTorch peer, side by side in one run.
 
     /usr/bin/python3 benchmarks/peer/compare.py --ssc build/bin/ssc [--arch A ...|--all]
-        [--models-dir D] [--rounds 2] [--runs 20] [--threads 2] [--policy dense]
+        [--models-dir D] [--rounds 2] [--runs 20] [--threads 2] [--policy dense|frustum] [--profile-runs 1]
         [--format md|json|csv] [--out FILE]
 
 For each round and each model it runs `ssc bench` and then the peer
@@ -30,7 +30,7 @@ ARCHS = ["sscnet", "edgenet-d", "realtime", "cgs-sscnet", "cgs-edgenet-d", "cgs-
 def run_ssc(args, arch, tmpdir):
     out = os.path.join(tmpdir, f"ssc-{arch}.json")
     cmd = [args.ssc, "bench", "--threads", str(args.threads), "--runs", str(args.runs), "--policy", args.policy,
-           "--json", out]
+           "--profile-runs", str(args.profile_runs), "--json", out]
     cmd += ["--model", os.path.join(args.models_dir, arch + ".sscm")] if args.models_dir else ["--arch", arch]
     p = subprocess.run(cmd, capture_output=True, text=True)
     if p.returncode != 0:
@@ -61,7 +61,10 @@ def main(argv):
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--runs", type=int, default=20)
     ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--policy", default="dense")
+    ap.add_argument("--policy", default="dense",
+                    help="ssc's policy; frustum without a region uses ssc bench's built-in NYU-like scenes")
+    ap.add_argument("--profile-runs", type=int, default=1,
+                    help="profiled ssc runs (for the executed GFLOP; 0 = none)")
     ap.add_argument("--format", choices=["md", "json", "csv"], default="md")
     ap.add_argument("--out")
     args = ap.parse_args(argv)
@@ -96,6 +99,10 @@ def main(argv):
                 "pytorch_best_peak_rss_mib": max(r["peak_rss_bytes"] for r in d["best"]) / 2**20,
                 "pytorch_convtranspose3d_s": statistics.median(r["convtranspose3d_s"] for r in d["best"]),
                 "gflop_dense": d["ssc"][0]["gflop_dense"],
+                # What ssc really computed (frustum skips voxels, padding taps are not work);
+                # None from an ssc bench that predates the profiling hook.
+                "gflop_executed": d["ssc"][0].get("gflop_executed"),
+                "ssc_region_fraction": d["ssc"][0].get("region_fraction"),
                 "rounds": args.rounds,
                 "runs": args.runs,
                 "threads": args.threads,
@@ -107,10 +114,11 @@ def main(argv):
         keys = list(rows[0].keys())
         text = ",".join(keys) + "\n" + "".join(",".join(str(r[k]) for k in keys) + "\n" for r in rows)
     else:
-        text = ("| model | GFLOP | ssc FPS | PyTorch best FPS | ratio | PyTorch installed FPS | ssc MiB | PyTorch MiB "
-                "| PyTorch ConvTranspose3d s |\n|---|---|---|---|---|---|---|---|---|\n")
+        text = ("| model | GFLOP | ssc GFLOP executed | ssc FPS | PyTorch best FPS | ratio | PyTorch installed FPS "
+                "| ssc MiB | PyTorch MiB | PyTorch ConvTranspose3d s |\n|---|---|---|---|---|---|---|---|---|---|\n")
         for r in rows:
-            text += (f"| {r['arch']} | {r['gflop_dense']:.1f} | {r['ssc_fps']:.3f} | {r['pytorch_best_fps']:.3f} "
+            gx = "-" if r["gflop_executed"] is None else f"{r['gflop_executed']:.1f}"
+            text += (f"| {r['arch']} | {r['gflop_dense']:.1f} | {gx} | {r['ssc_fps']:.3f} | {r['pytorch_best_fps']:.3f} "
                      f"| {r['ratio_vs_best']:.2f}x | {r['pytorch_installed_fps']:.3f} | {r['ssc_peak_rss_mib']:.0f} "
                      f"| {r['pytorch_best_peak_rss_mib']:.0f} | {r['pytorch_convtranspose3d_s']:.3f} |\n")
     if args.out:

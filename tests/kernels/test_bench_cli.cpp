@@ -1,34 +1,95 @@
-// Smoke tests of `ssc bench`: it runs a model end to end, its JSON parses (with
-// Python's json module, an independent parser), and bad requests are errors.
+// Smoke tests of `ssc bench`: it runs a model end to end, its JSON (checked
+// with Python's json module, an independent parser) carries the Table V
+// columns and the per-layer table, the frustum policy runs on its built-in
+// NYU-like scene and on the real sample, and bad requests are errors.
 #include <doctest/doctest.h>
 
 #include <string>
 
 #include "test_support.h"
 
-TEST_CASE("ssc_bench_runs_a_model_and_writes_json_that_parses") {
+namespace {
+
+// Runs a Python check on a JSON file; `body` sees the parsed object as d.
+ssc::test::RunResult check_json(const std::string& json, const std::string& body) {
+  return ssc::test::run_shell("python3 -c \"import json,sys; d=json.load(open(sys.argv[1])); " + body + "\" '" + json +
+                              "'");
+}
+
+}  // namespace
+
+TEST_CASE("ssc_bench_runs_a_model_and_writes_json_with_the_per_layer_table") {
   const std::string dir = ssc::test::temp_dir("bench");
-  const std::string json = dir + "/rt.json";
+  const std::string json = dir + "/rt.json", csv = dir + "/rt.csv";
   auto r = ssc::test::run_ssc({"bench", "--arch", "realtime", "--runs", "1", "--warmup", "0", "--threads", "1",
-                               "--json", json});
+                               "--profile-runs", "1", "--json", json, "--csv", csv});
   INFO(r.out << r.err);
   REQUIRE(r.exit_code == 0);
-  CHECK(r.out.find("FPS") != std::string::npos);
-  const std::string check =
-      "python3 -c \"import json,sys; d=json.load(open(sys.argv[1])); "
-      "assert d['model']=='realtime' and d['runs']==1 and d['fps_median']>0 and d['params']>0 "
-      "and d['gflop_dense']>0 and d['peak_rss_bytes']>0, d\" '" + json + "'";
-  auto p = ssc::test::run_shell(check);
+  CHECK(r.out.find("FPS median") != std::string::npos);
+  CHECK(r.out.find("| conv1 | conv3d+relu |") != std::string::npos);
+  // Keys compare.py reads, executed <= dense, and the layers' dense FLOPs add
+  // up to the model's (ssc::model_cost).
+  auto p = check_json(json,
+                      "assert d['model']=='realtime' and d['runs']==1 and d['fps_median']>0 and d['params']>0 "
+                      "and d['gflop_dense']>0 and d['peak_rss_bytes']>0, d; "
+                      "L=d['per_layer']; assert len(L)>10 and L[0]['op']=='input', L; "
+                      "assert 0<d['gflop_executed']<=d['gflop_dense'], d; "
+                      "assert abs(sum(l['layer_gflop_dense'] for l in L)-d['gflop_dense'])<2e-3, d; "
+                      "c=[l for l in L if l['layer_gflop_dense']>0]; "
+                      "assert all(l['arith_ms']>0 and l['gflops']>0 and l['active_fraction']==1 for l in c), c; "
+                      "assert all(abs(l['table_ms']+l['move_ms']+l['arith_ms']-l['wall_ms'])<1e-2 for l in L), L");
+  INFO(p.out << p.err);
+  CHECK(p.exit_code == 0);
+  auto c = ssc::test::run_shell("python3 -c \"import csv,sys; r=list(csv.DictReader(open(sys.argv[1]))); "
+                                "assert len(r)>10 and r[1]['layer']=='conv1' and float(r[1]['arith_ms'])>0, r\" '" +
+                                csv + "'");
+  INFO(c.out << c.err);
+  CHECK(c.exit_code == 0);
+}
+
+TEST_CASE("ssc_bench_frustum_without_a_region_uses_a_synthesised_nyu_like_scene") {
+  const std::string dir = ssc::test::temp_dir("bench-frustum");
+  const std::string json = dir + "/fr.json";
+  auto r = ssc::test::run_ssc({"bench", "--arch", "realtime", "--policy", "frustum", "--scenes", "2", "--runs", "2",
+                               "--warmup", "0", "--threads", "1", "--profile-runs", "1", "--json", json});
+  INFO(r.out << r.err);
+  REQUIRE(r.exit_code == 0);
+  CHECK(r.out.find("synthetic NYU-style scene") != std::string::npos);
+  CHECK(r.out.find("% of the output grid") != std::string::npos);
+  // Two scenes cycled: every timed run builds a new plan.
+  auto p = check_json(json,
+                      "assert d['policy']=='frustum' and d['frames']==2 and d['plans_built_timed']==2, d; "
+                      "assert 0<d['region_fraction']<1, d; assert 0<d['gflop_executed']<d['gflop_dense'], d; "
+                      "assert d['per_layer'][-1]['active_fraction']<1, d; assert d['plan_ms']>0, d");
   INFO(p.out << p.err);
   CHECK(p.exit_code == 0);
 }
 
-TEST_CASE("ssc_bench_refuses_missing_or_conflicting_model_choices") {
+TEST_CASE("ssc_bench_frustum_runs_on_the_real_nyu_sample") {
+  auto sample = ssc::test::nyu_sample_dir();
+  if (!sample) return;
+  const std::string dir = ssc::test::temp_dir("bench-nyu");
+  const std::string json = dir + "/nyu.json";
+  auto r = ssc::test::run_ssc({"bench", "--arch", "realtime", "--policy", "frustum", "--depth",
+                               *sample + "/NYU0001_0000.png", "--bin", *sample + "/NYU0001_0000.bin", "--runs", "1",
+                               "--warmup", "0", "--threads", "1", "--profile-runs", "1", "--json", json});
+  INFO(r.out << r.err);
+  REQUIRE(r.exit_code == 0);
+  CHECK(r.out.find("NYU0001_0000.png") != std::string::npos);
+  auto p = check_json(json, "assert d['frames']==1 and 0<d['region_fraction']<1 and d['gflop_executed']<d['gflop_dense'], d");
+  INFO(p.out << p.err);
+  CHECK(p.exit_code == 0);
+}
+
+TEST_CASE("ssc_bench_refuses_missing_or_conflicting_choices") {
   CHECK(ssc::test::run_ssc({"bench"}).exit_code != 0);
   CHECK(ssc::test::run_ssc({"bench", "--arch", "realtime", "--model", "x.sscm"}).exit_code != 0);
-  auto r = ssc::test::run_ssc({"bench", "--arch", "realtime", "--policy", "frustum", "--runs", "1"});
+  auto r = ssc::test::run_ssc({"bench", "--arch", "realtime", "--region", "r.npy", "--runs", "1"});
   CHECK(r.exit_code != 0);
   CHECK(r.err.find("--region") != std::string::npos);
+  auto d = ssc::test::run_ssc({"bench", "--arch", "realtime", "--depth", "x.png", "--runs", "1"});
+  CHECK(d.exit_code != 0);
+  CHECK(d.err.find("--bin") != std::string::npos);
   auto m = ssc::test::run_ssc({"bench", "--model", "/nonexistent/model.sscm"});
   CHECK(m.exit_code != 0);
   CHECK(m.err.find("model.sscm") != std::string::npos);

@@ -46,6 +46,46 @@ struct ModelInfo {
   GridDims output_grid{};  // informational; the true grid comes from shape inference
 };
 
+// Per-layer profile of one run: set RunOptions::profile to a RunProfile and
+// run() fills it (it is cleared first). Off (nullptr) costs nothing: no clock
+// is read. Results are the same with profiling on and off.
+struct LayerProfile {
+  std::string name;  // node name; a conv that absorbed a relu/add keeps the conv's name
+  std::string op;    // conv3d, deconv3d, maxpool3d, affine, relu, add, concat, softmax, input;
+                     // fused parts appended: "conv3d+residual+relu"
+  int cin = 0, cout = 0, kernel_volume = 0;  // kernel_volume: taps (k^3) of conv/deconv/pool, else 0
+  int64_t rows_active = 0;  // output voxels computed
+  int64_t rows_dense = 0;   // voxels of the output grid
+  // Seconds. build + move + arith = wall_s, the layer's time in the run: it
+  // is split in proportion to the thread time spent in each part.
+  double build_s = 0;  // neighbour-table rows computed on the fly (maps between full grids store none)
+  double move_s = 0;   // data movement: input gather, copies, concat, pooling, elementwise ops
+  double arith_s = 0;  // the conv kernels (including their own panel fills)
+  double wall_s = 0;
+  double cpu_s = 0;    // process CPU time over the same span (all threads)
+  double map_build_s = 0;  // building this layer's kernel map with the plan (0 when the plan
+                           // was reused or another layer built the same map); not in wall_s
+  // 2 x multiply-adds. executed: present taps only (an output row times the
+  // taps that name an input row; padding and inactive inputs are not work);
+  // dense: the layer on full grids, zero padding counted (ssc::model_cost's count).
+  int64_t flops_executed = 0;
+  int64_t flops_dense = 0;
+};
+
+struct RunProfile {
+  std::vector<LayerProfile> layers;  // every executed op in order, graph inputs first
+  bool plan_built = false;           // this run built a new execution plan
+  double plan_s = 0;         // building it (0 when reused), of which:
+  double plan_masks_s = 0;   //   frustum: the voxels each layer must compute
+  double plan_sets_s = 0;    //   coordinate sets of the active voxels
+  double plan_maps_s = 0;    //   kernel maps (also in the layers' build_s)
+  double plan_arena_s = 0;   //   lifetimes and arena layout
+  double outputs_s = 0;      // dense outputs and the refinement
+  double total_s = 0;        // the whole run() call
+  int64_t flops_executed() const;
+  int64_t flops_dense() const;
+};
+
 struct RunOptions {
   Policy policy = Policy::dense;
   // frustum: a mask at the output grid (non-zero = evaluated). Required for frustum.
@@ -55,6 +95,7 @@ struct RunOptions {
   std::optional<std::vector<int>> ranks;
   bool labels = true;  // compute Workspace::labels()
   int threads = 0;     // OpenMP threads for this call; 0 = the OpenMP default
+  RunProfile* profile = nullptr;  // non-null: per-layer timings and FLOPs of this run
 };
 
 // Dense output of one role: shape [channels, z, y, x], float32, C order.

@@ -9,7 +9,10 @@
 #include <omp.h>
 #include <sys/mman.h>
 
+#include <time.h>
+
 #include <algorithm>
+#include <chrono>
 #include <cmath>
 #include <cstdlib>
 #include <cstring>
@@ -38,6 +41,19 @@ ArenaPtr alloc_arena(size_t floats) {
   if (align > 64) madvise(p, rounded, MADV_HUGEPAGE);
   return ArenaPtr(static_cast<float*>(p));
 }
+
+using Clock = std::chrono::steady_clock;
+double seconds(Clock::time_point t0, Clock::time_point t1) { return std::chrono::duration<double>(t1 - t0).count(); }
+double cpu_seconds() {
+  timespec ts{};
+  clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &ts);
+  return double(ts.tv_sec) + 1e-9 * double(ts.tv_nsec);
+}
+
+// Plan-build timings, filled only when the run is profiled.
+struct PlanTimes {
+  double masks = 0, sets = 0, maps = 0, arena = 0, total = 0;
+};
 
 constexpr int64_t kAlignFloats = 16;
 int64_t align_up(int64_t x) { return (x + kAlignFloats - 1) / kAlignFloats * kAlignFloats; }
@@ -70,6 +86,11 @@ struct Plan {
   int64_t arena_floats = 0;
   size_t scratch_floats = 0, scratch_table = 0;  // per thread
   KernelMapCache cache;
+  // Profiling: seconds spent building each value's map at plan time (only
+  // when the plan was built by a profiled run), and present entries of each
+  // map (-1 = not counted yet; counted on the first profiled run).
+  std::vector<double> map_build_s;
+  std::vector<int64_t> present;
 };
 
 struct WorkspaceState {
@@ -81,10 +102,70 @@ struct WorkspaceState {
   std::map<std::string, std::pair<std::vector<int64_t>, std::vector<float>>> outputs;
   LabelVolume labels;
   int plans_built = 0;
+  std::vector<OpTimes> times;  // profiling, one per thread
 };
 
+// One layer's profile from its measured wall/CPU time and the threads' part times.
+static LayerProfile layer_profile(const CompiledModel& m, Plan& p, int i, const WorkspaceState& ws, int threads,
+                                  double wall, double cpu, bool plan_built) {
+  const CNode& n = m.values[size_t(i)];
+  const ValuePlan& vp = p.values[size_t(i)];
+  LayerProfile L;
+  L.name = n.name;
+  L.op = op_kind_name(n.op);
+  if (n.residual >= 0) L.op += "+residual";
+  if (n.relu) L.op += "+relu";
+  L.cout = n.channels;
+  L.cin = n.inputs.empty() ? n.channels : m.values[size_t(n.inputs[0])].channels;
+  L.rows_active = vp.set->size();
+  L.rows_dense = vp.dims.count();
+  OpTimes sum;
+  for (int t = 0; t < threads; ++t) {
+    sum.build += ws.times[size_t(t)].build;
+    sum.move += ws.times[size_t(t)].move;
+    sum.arith += ws.times[size_t(t)].arith;
+  }
+  const double parts = sum.build + sum.move + sum.arith;
+  const bool conv = n.op == OpKind::conv || n.op == OpKind::deconv;
+  if (parts > 0) {
+    L.build_s = wall * sum.build / parts;
+    L.arith_s = wall * sum.arith / parts;
+    L.move_s = std::max(0.0, wall - L.build_s - L.arith_s);
+  } else if (conv) {
+    L.arith_s = wall;
+  } else {
+    L.move_s = wall;
+  }
+  if (plan_built) L.map_build_s = p.map_build_s[size_t(i)];
+  L.wall_s = wall;
+  L.cpu_s = cpu;
+  if (n.op == OpKind::conv || n.op == OpKind::deconv || n.op == OpKind::maxpool) {
+    const KernelMap& map = *p.maps[size_t(i)];
+    L.kernel_volume = map.volume();
+    if (conv) {
+      if (p.present[size_t(i)] < 0) p.present[size_t(i)] = map.present_entries();
+      const int64_t macs_per_tap = int64_t(L.cin) * L.cout;
+      L.flops_executed = 2 * macs_per_tap * p.present[size_t(i)];
+      // Dense equivalent as ssc::model_cost counts it: a conv computes K taps
+      // for every output voxel, a deconv scatters every input voxel into K outputs.
+      const int64_t dense_rows = n.op == OpKind::conv ? vp.dims.count() : p.values[size_t(n.inputs[0])].dims.count();
+      L.flops_dense = 2 * macs_per_tap * map.volume() * dense_rows;
+    }
+  }
+  return L;
+}
+
 static std::unique_ptr<Plan> build_plan(const CompiledModel& m, GridDims input, Policy policy,
-                                        const LabelVolume* region) {
+                                        const LabelVolume* region, int threads, PlanTimes* times) {
+  Clock::time_point t_start, t_mark;
+  if (times) t_start = t_mark = Clock::now();
+  // Adds the time since the last mark to `slot` (profiling only).
+  auto lap = [&](double& slot) {
+    if (!times) return;
+    const Clock::time_point t = Clock::now();
+    slot += seconds(t_mark, t);
+    t_mark = t;
+  };
   auto plan = std::make_unique<Plan>();
   plan->model_id = m.id;
   plan->input = input;
@@ -93,6 +174,8 @@ static std::unique_ptr<Plan> build_plan(const CompiledModel& m, GridDims input, 
   const size_t nv = m.values.size();
   plan->values.resize(nv);
   plan->maps.resize(nv);
+  plan->map_build_s.assign(nv, 0.0);
+  plan->present.assign(nv, -1);
 
   // Active sets: one per distinct grid (every layer at a resolution shares its
   // set, so layers share kernel maps). Frustum: the union over the layers at
@@ -112,6 +195,7 @@ static std::unique_ptr<Plan> build_plan(const CompiledModel& m, GridDims input, 
     if (!region) throw Error("frustum policy: no evaluated region given");
     plan->region = region->data;
     const auto req = required_masks(m, dims, *region);
+    if (times) lap(times->masks);
     std::vector<std::pair<GridDims, std::vector<uint8_t>>> unions;
     for (size_t i = 0; i < nv; ++i) {
       auto it = std::find_if(unions.begin(), unions.end(), [&](auto& u) { return u.first == dims[i]; });
@@ -127,13 +211,19 @@ static std::unique_ptr<Plan> build_plan(const CompiledModel& m, GridDims input, 
           std::find_if(sets.begin(), sets.end(), [&](auto& s) { return s.first == dims[i]; })->second;
   }
   for (size_t i = 0; i < nv; ++i) plan->values[i].dims = dims[i];
+  if (times) lap(times->sets);
 
   // Kernel maps and scratch sizes.
   int max_k = 1;
   for (size_t i = 0; i < nv; ++i) {
     const CNode& n = m.values[i];
     if (n.op != OpKind::conv && n.op != OpKind::deconv && n.op != OpKind::maxpool) continue;
-    plan->maps[i] = plan->cache.get(plan->values[size_t(n.inputs[0])].set, plan->values[i].set, n.geom);
+    plan->maps[i] = plan->cache.get(plan->values[size_t(n.inputs[0])].set, plan->values[i].set, n.geom, threads);
+    if (times) {
+      const double before = times->maps;
+      lap(times->maps);
+      plan->map_build_s[i] = times->maps - before;  // ~0 for a map another layer built
+    }
     max_k = std::max(max_k, n.geom.volume());
     if (n.op != OpKind::maxpool)
       plan->scratch_floats = std::max(plan->scratch_floats,
@@ -219,6 +309,10 @@ static std::unique_ptr<Plan> build_plan(const CompiledModel& m, GridDims input, 
     b.offset = off;
     plan->arena_floats = std::max(plan->arena_floats, off + align_up(b.floats));
     placed.push_back(bi);
+  }
+  if (times) {
+    lap(times->arena);
+    times->total = seconds(t_start, Clock::now());
   }
   return plan;
 }
@@ -333,18 +427,39 @@ void execute(const CompiledModel& m, std::span<const float> input, const std::ve
   if (opt.policy == Policy::frustum && !opt.region) throw Error("frustum policy: no evaluated region given");
 
   const int threads = opt.threads > 0 ? opt.threads : omp_get_max_threads();
+  RunProfile* prof = opt.profile;
+  Clock::time_point t_run;
+  if (prof) {
+    t_run = Clock::now();
+    *prof = RunProfile{};
+  }
+  bool built = false;
+  PlanTimes pt;
   if (!ws.plan || !plan_matches(*ws.plan, m, grid, opt.policy, opt.region)) {
-    ws.plan = build_plan(m, grid, opt.policy, opt.region);
+    ws.plan.reset();  // the old plan's maps and sets go before the new ones are built
+    ws.plan = build_plan(m, grid, opt.policy, opt.region, threads, prof ? &pt : nullptr);
     ++ws.plans_built;
+    built = true;
   }
   Plan& p = *ws.plan;
+  if (prof) {
+    prof->plan_built = built;
+    prof->plan_s = pt.total;
+    prof->plan_masks_s = pt.masks;
+    prof->plan_sets_s = pt.sets;
+    prof->plan_maps_s = pt.maps;
+    prof->plan_arena_s = pt.arena;
+    if (ws.times.size() < size_t(threads)) ws.times.resize(size_t(threads));
+    prof->layers.reserve(m.values.size());
+  }
   if (ws.arena_floats < p.arena_floats) {
     ws.arena = alloc_arena(size_t(p.arena_floats));
     ws.arena_floats = p.arena_floats;
   }
   if (ws.scratch.size() < p.scratch_floats * size_t(threads)) ws.scratch.resize(p.scratch_floats * size_t(threads));
   if (ws.table.size() < p.scratch_table * size_t(threads)) ws.table.resize(p.scratch_table * size_t(threads));
-  OpScratch sc{threads, ws.scratch.data(), p.scratch_floats, ws.table.data(), p.scratch_table};
+  OpScratch sc{threads, ws.scratch.data(), p.scratch_floats, ws.table.data(), p.scratch_table,
+               prof ? ws.times.data() : nullptr};
 
   auto view = [&](int v) {
     const ValuePlan& vp = p.values[size_t(v)];
@@ -355,6 +470,13 @@ void execute(const CompiledModel& m, std::span<const float> input, const std::ve
   for (size_t i = 0; i < m.values.size(); ++i) {
     const CNode& n = m.values[i];
     const FeatureView out = view(int(i));
+    Clock::time_point t_layer;
+    double c_layer = 0;
+    if (prof) {
+      for (int t = 0; t < threads; ++t) ws.times[size_t(t)] = OpTimes{};
+      c_layer = cpu_seconds();
+      t_layer = Clock::now();
+    }
     auto in = [&](size_t k) { return ConstFeatureView(view(n.inputs[k])); };
     switch (n.op) {
       case OpKind::input: gather_dense(input.data(), n.channels, *p.values[i].set, out); break;
@@ -384,7 +506,11 @@ void execute(const CompiledModel& m, std::span<const float> input, const std::ve
         break;
       }
     }
+    if (prof) prof->layers.push_back(layer_profile(m, p, int(i), ws, threads, seconds(t_layer, Clock::now()),
+                                                   cpu_seconds() - c_layer, built));
   }
+  Clock::time_point t_out;
+  if (prof) t_out = Clock::now();
 
   for (const auto& [role, o] : m.outputs) {
     const ValuePlan& vp = p.values[size_t(o)];
@@ -401,6 +527,11 @@ void execute(const CompiledModel& m, std::span<const float> input, const std::ve
     }
   }
   if (opt.labels) refine_labels(m, ws, ranks, opt.policy == Policy::frustum ? opt.region : nullptr, threads);
+  if (prof) {
+    const Clock::time_point t_end = Clock::now();
+    prof->outputs_s = seconds(t_out, t_end);
+    prof->total_s = seconds(t_run, t_end);
+  }
 }
 
 }  // namespace ssc::engine
@@ -467,5 +598,16 @@ size_t Workspace::bytes() const {
   return b;
 }
 int Workspace::plans_built() const { return state_->plans_built; }
+
+int64_t RunProfile::flops_executed() const {
+  int64_t f = 0;
+  for (const auto& l : layers) f += l.flops_executed;
+  return f;
+}
+int64_t RunProfile::flops_dense() const {
+  int64_t f = 0;
+  for (const auto& l : layers) f += l.flops_dense;
+  return f;
+}
 
 }  // namespace ssc

@@ -59,7 +59,20 @@ CoordSetPtr CoordSet::full(GridDims dims) {
   return s;
 }
 
-CoordSetPtr CoordSet::from_mask(GridDims dims, const uint8_t* mask) {
+void CoordSet::index_rows(Lookup lookup) {
+  if (lookup == Lookup::automatic && dims_.count() <= kDenseLookupVoxels) {
+    rows_.assign(size_t(dims_.count()), -1);
+    for (size_t r = 0; r < linear_.size(); ++r) rows_[size_t(linear_[r])] = int32_t(r);
+    return;
+  }
+  hash_.reserve(linear_.size());
+  for (size_t r = 0; r < linear_.size(); ++r) {
+    const Coord c = coord(int64_t(r));
+    hash_.insert(pack_coord(c.x, c.y, c.z), int32_t(r));
+  }
+}
+
+CoordSetPtr CoordSet::from_mask(GridDims dims, const uint8_t* mask, Lookup lookup) {
   check_dims(dims);
   const int64_t n = dims.count();
   int64_t active = 0;
@@ -69,13 +82,9 @@ CoordSetPtr CoordSet::from_mask(GridDims dims, const uint8_t* mask) {
   s->dims_ = dims;
   s->id_ = next_set_id();
   s->linear_.reserve(size_t(active));
-  s->hash_.reserve(size_t(active));
   for (int64_t i = 0; i < n; ++i)
     if (mask[i]) s->linear_.push_back(i);
-  for (size_t r = 0; r < s->linear_.size(); ++r) {
-    const Coord c = s->coord(int64_t(r));
-    s->hash_.insert(pack_coord(c.x, c.y, c.z), int32_t(r));
-  }
+  s->index_rows(lookup);
   return s;
 }
 
@@ -97,11 +106,7 @@ CoordSetPtr CoordSet::from_coords(GridDims dims, std::vector<Coord> coords) {
   s->dims_ = dims;
   s->id_ = next_set_id();
   s->linear_ = std::move(lin);
-  s->hash_.reserve(s->linear_.size());
-  for (size_t r = 0; r < s->linear_.size(); ++r) {
-    const Coord c = s->coord(int64_t(r));
-    s->hash_.insert(pack_coord(c.x, c.y, c.z), int32_t(r));
-  }
+  s->index_rows(Lookup::automatic);
   return s;
 }
 

@@ -65,11 +65,19 @@ class HashGrid {
 
 class CoordSet {
  public:
+  // Sparse sets on grids up to this many voxels find rows through a dense
+  // table (one int32 per voxel: 33 MB for 240x144x240) instead of the hash
+  // grid: one load instead of a hash and a probe, which is what makes
+  // building kernel maps for a new frustum region cheap. Larger grids hash.
+  static constexpr int64_t kDenseLookupVoxels = int64_t(1) << 24;
+  enum class Lookup { automatic, hash };  // hash: force the hash grid (tests)
+
   // Every voxel of the grid; row = linear index.
   static std::shared_ptr<const CoordSet> full(GridDims dims);
   // Voxels whose mask byte is non-zero (mask has dims.count() bytes). A mask
   // with every voxel set gives a full set.
-  static std::shared_ptr<const CoordSet> from_mask(GridDims dims, const uint8_t* mask);
+  static std::shared_ptr<const CoordSet> from_mask(GridDims dims, const uint8_t* mask,
+                                                   Lookup lookup = Lookup::automatic);
   // Explicit coordinates; out-of-grid or duplicate coordinates are ssc::Error.
   // Rows are re-ordered by linear index.
   static std::shared_ptr<const CoordSet> from_coords(GridDims dims, std::vector<Coord> coords);
@@ -89,11 +97,19 @@ class CoordSet {
   int32_t find(int32_t x, int32_t y, int32_t z) const {
     if (!dims_.contains(x, y, z)) return -1;
     if (full_) return int32_t(dims_.index(x, y, z));
+    if (!rows_.empty()) return rows_[size_t(dims_.index(x, y, z))];
+    return hash_.find(pack_coord(x, y, z));
+  }
+  // find() for a voxel known to be inside the grid, with its linear index.
+  int32_t find_in_grid(int64_t index, int32_t x, int32_t y, int32_t z) const {
+    if (full_) return int32_t(index);
+    if (!rows_.empty()) return rows_[size_t(index)];
     return hash_.find(pack_coord(x, y, z));
   }
   // Non-zero byte per active voxel, dims.count() bytes.
   std::vector<uint8_t> mask() const;
   bool same_voxels(const CoordSet& other) const;
+  bool dense_lookup() const { return !rows_.empty(); }
 
  private:
   CoordSet() = default;
@@ -101,7 +117,9 @@ class CoordSet {
   GridDims dims_{};
   bool full_ = false;
   std::vector<int64_t> linear_;  // sparse only, increasing
-  HashGrid hash_;                // sparse only: packed coord -> row
+  HashGrid hash_;                // sparse, large grids: packed coord -> row
+  std::vector<int32_t> rows_;    // sparse, grids <= kDenseLookupVoxels: voxel -> row or -1
+  void index_rows(Lookup lookup);
   uint64_t id_ = 0;
 };
 

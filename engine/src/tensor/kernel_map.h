@@ -15,6 +15,7 @@
 // any range by index arithmetic, which is as fast as reading a table.
 #pragma once
 #include <cstdint>
+#include <array>
 #include <map>
 #include <memory>
 #include <mutex>
@@ -42,7 +43,10 @@ class KernelMap {
   // Tables larger than this are not stored but recomputed per range.
   static constexpr int64_t kDefaultStoreLimitBytes = int64_t(256) << 20;
 
-  KernelMap(CoordSetPtr in, CoordSetPtr out, MapGeometry g, int64_t store_limit_bytes = kDefaultStoreLimitBytes);
+  // A stored table is filled by `threads` OpenMP threads (fixed row chunks:
+  // the table does not depend on the count).
+  KernelMap(CoordSetPtr in, CoordSetPtr out, MapGeometry g, int64_t store_limit_bytes = kDefaultStoreLimitBytes,
+            int threads = 1);
 
   const CoordSet& input() const { return *in_; }
   const CoordSet& output() const { return *out_; }
@@ -61,11 +65,16 @@ class KernelMap {
     return scratch;
   }
   void fill(int64_t begin, int64_t end, int32_t* dst) const;
+  // Entries that name an input row (>= 0) over the whole table: the taps a
+  // conv through this map actually multiplies (profiling). Between full grids
+  // it is counted per axis (validity is separable), otherwise by reading rows.
+  int64_t present_entries() const;
 
  private:
   CoordSetPtr in_, out_;
   MapGeometry g_;
   std::vector<int32_t> table_;
+  std::vector<int32_t> taps_[3];  // x, y, z: [out coordinate][tap] -> input coordinate or -1
   bool identity_ = false;
 };
 
@@ -75,7 +84,7 @@ using KernelMapPtr = std::shared_ptr<const KernelMap>;
 // the sets alive through the maps keeps the ids unique.
 class KernelMapCache {
  public:
-  KernelMapPtr get(const CoordSetPtr& in, const CoordSetPtr& out, const MapGeometry& g);
+  KernelMapPtr get(const CoordSetPtr& in, const CoordSetPtr& out, const MapGeometry& g, int threads = 1);
   size_t size() const;
   size_t builds() const { return builds_; }
 

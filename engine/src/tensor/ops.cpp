@@ -3,6 +3,7 @@
 #include <omp.h>
 
 #include <algorithm>
+#include <chrono>
 #include <cmath>
 #include <cstring>
 
@@ -10,6 +11,10 @@ namespace ssc::engine {
 
 size_t conv_scratch_floats(int cin, int K, int cout) { return conv_kernel_scratch_floats(cin, K, cout); }
 size_t map_scratch_entries(int K) { return size_t(kOpTileRows) * size_t(K); }
+
+static double since(std::chrono::steady_clock::time_point t0, std::chrono::steady_clock::time_point t1) {
+  return std::chrono::duration<double>(t1 - t0).count();
+}
 
 template <class F>
 static void for_tiles(int64_t rows, int threads, F&& body) {
@@ -30,7 +35,12 @@ void run_conv(const KernelMap& map, ConstFeatureView in, const float* packed_wei
     a.in_stride = in.stride;
     a.cin = in.channels;
     a.K = K;
+    using clock = std::chrono::steady_clock;
+    clock::time_point t0;
+    if (sc.times) t0 = clock::now();
     a.nbr = map.identity() ? nullptr : map.range(begin, end, sc.table + size_t(thread) * sc.table_per_thread);
+    clock::time_point t1;
+    if (sc.times) t1 = clock::now();
     a.n_out = end - begin;
     if (map.identity()) a.in = in.data + begin * in.stride;
     a.weights = packed_weights;
@@ -45,13 +55,23 @@ void run_conv(const KernelMap& map, ConstFeatureView in, const float* packed_wei
     a.relu = relu;
     a.scratch = sc.floats + size_t(thread) * sc.floats_per_thread;
     conv_kernel(a);
+    if (sc.times) {
+      const clock::time_point t2 = clock::now();
+      sc.times[thread].build += since(t0, t1);
+      sc.times[thread].arith += since(t1, t2);
+    }
   });
 }
 
 void run_maxpool(const KernelMap& map, ConstFeatureView in, FeatureView out, const OpScratch& sc) {
   const int K = map.volume();
   for_tiles(out.rows, sc.threads, [&](int thread, int64_t begin, int64_t end) {
+    using clock = std::chrono::steady_clock;
+    clock::time_point t0;
+    if (sc.times) t0 = clock::now();
     const int32_t* nbr = map.range(begin, end, sc.table + size_t(thread) * sc.table_per_thread);
+    clock::time_point t1;
+    if (sc.times) t1 = clock::now();
     for (int64_t o = begin; o < end; ++o) {
       const int32_t* e = nbr + (o - begin) * K;
       float* dst = out.row(o);
@@ -67,6 +87,10 @@ void run_maxpool(const KernelMap& map, ConstFeatureView in, FeatureView out, con
         }
       }
       if (!any) std::memset(dst, 0, sizeof(float) * size_t(out.channels));
+    }
+    if (sc.times) {
+      sc.times[thread].build += since(t0, t1);
+      sc.times[thread].move += since(t1, clock::now());
     }
   });
 }

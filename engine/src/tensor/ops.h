@@ -13,6 +13,14 @@ namespace ssc::engine {
 
 inline constexpr int64_t kOpTileRows = 4 * kConvTileRows;
 
+// Profiling (RunOptions::profile): thread seconds per part, one slot per
+// thread (own cache line), accumulated by run_conv / run_maxpool.
+struct alignas(64) OpTimes {
+  double build = 0;  // neighbour-table rows computed on the fly
+  double move = 0;   // pooling
+  double arith = 0;  // conv kernels
+};
+
 // Per-thread scratch for the ops, sized once by the executor.
 struct OpScratch {
   int threads = 1;
@@ -20,6 +28,7 @@ struct OpScratch {
   size_t floats_per_thread = 0;
   int32_t* table = nullptr;  // threads x table_per_thread
   size_t table_per_thread = 0;
+  OpTimes* times = nullptr;  // threads slots when profiling, else nullptr (no clock is read)
 };
 size_t conv_scratch_floats(int cin, int K, int cout);
 size_t map_scratch_entries(int K);
