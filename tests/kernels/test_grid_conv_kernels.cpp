@@ -130,6 +130,19 @@ void check_layer(const Layer& L) {
   std::vector<float> ref(size_t(n_out) * L.cout);
   a.out = ref.data();
   conv_kernel_reference(a);
+  if (L.p_active == 1.0) {  // the implied table of a dense geometry is this test's table
+    DenseConvGeometry dg;
+    dg.in_x = L.in.x, dg.in_y = L.in.y, dg.in_z = L.in.z;
+    dg.out_x = out.x, dg.out_y = out.y, dg.out_z = out.z;
+    dg.kernel = L.g.kernel, dg.stride = L.g.stride, dg.dilation = L.g.dilation, dg.padding = L.g.padding;
+    std::vector<int32_t> implied(nbr.size());
+    dg.fill_table(0, n_out, implied.data());
+    CHECK(implied == nbr);
+    int64_t mismatches = 0;
+    for (int64_t o = 0; o < n_out; o += 7)
+      for (int k = 0; k < K; ++k) mismatches += dg.tap_row(o, k) != nbr[size_t(o * K + k)];
+    CHECK(mismatches == 0);
+  }
   float scale = 1.f;
   for (float v : ref) scale = std::max(scale, std::fabs(v));
   const float tol = 2e-5f * scale;
@@ -161,6 +174,34 @@ void check_layer(const Layer& L) {
       begin += len;
     }
     CHECK(std::memcmp(whole.data(), split.data(), whole.size() * sizeof(float)) == 0);
+    if (L.p_active < 1.0) continue;
+    // The same layer described by its geometry (ConvKernelArgs::dense, no
+    // table): the same bits as through the table, whole or in pieces.
+    DenseConvGeometry dg;
+    dg.in_x = L.in.x, dg.in_y = L.in.y, dg.in_z = L.in.z;
+    dg.out_x = out.x, dg.out_y = out.y, dg.out_z = out.z;
+    dg.kernel = L.g.kernel, dg.stride = L.g.stride, dg.dilation = L.g.dilation, dg.padding = L.g.padding;
+    ConvKernelArgs b = a;
+    b.nbr = nullptr;
+    b.dense = &dg;
+    std::vector<float> dense_whole(ref.size()), dense_split(ref.size());
+    dg.row0 = 0;
+    b.n_out = n_out;
+    b.out = dense_whole.data();
+    b.residual = L.residual ? res.data() : nullptr;
+    fn(b);
+    CHECK(std::memcmp(whole.data(), dense_whole.data(), whole.size() * sizeof(float)) == 0);
+    begin = 0;
+    for (int p = 0; begin < n_out; ++p) {
+      const int64_t len = std::min(pieces[(p + 3) % 7], n_out - begin);
+      dg.row0 = begin;
+      b.n_out = len;
+      b.out = dense_split.data() + begin * L.cout;
+      b.residual = L.residual ? res.data() + begin * L.cout : nullptr;
+      fn(b);
+      begin += len;
+    }
+    CHECK(std::memcmp(whole.data(), dense_split.data(), whole.size() * sizeof(float)) == 0);
   }
 }
 
@@ -231,6 +272,13 @@ TEST_CASE("fast_kernels_match_reference_on_the_first_layer_shape_7x7x7_stride_2_
   L.cout = 16;
   L.seed = 7;
   check_layer(L);
+  L.in = Grid{64, 9, 8};  // 32-voxel output lines: whole 24-row tiles inside a line
+  L.cout = 13;
+  L.residual = true;
+  L.seed = 9;
+  check_layer(L);
+  L.in = Grid{30, 18, 10};
+  L.residual = false;
   L.p_active = 0.3;  // sparse input (an F-TSDF's informative voxels)
   L.cout = 8;
   L.seed = 8;

@@ -229,6 +229,7 @@ void run(const ConvKernelArgs& a) {
 
 void conv_kernel_avx2(const ConvKernelArgs& a) {
   if (a.n_out <= 0 || a.cout <= 0) return;
+  if (a.dense) return conv_dense_via_table(a, &conv_kernel_avx2);
   if (a.cout <= 8) run<12, 1>(a);
   else if (a.cout <= 16) run<6, 2>(a);
   else if (a.cout <= 24) run<4, 3>(a);

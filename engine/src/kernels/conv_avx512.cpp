@@ -33,6 +33,7 @@
 #include <immintrin.h>
 
 #include <cstdint>
+#include <type_traits>
 
 #include "kernels/conv_dispatch.h"
 
@@ -409,10 +410,131 @@ void run_rows_for_cout(const ConvKernelArgs& a) {
   else run_rows<6, 4, CIN>(a);
 }
 
+// ---- Dense grids with one input channel (SSCNet's conv1_1, EdgeNet-D's conv1)
+// The call says the geometry (ConvKernelArgs::dense) instead of a table, so
+// the taps are computed: for output rows on one grid line (same oy, oz) the
+// valid (kz, ky) pairs name input lines, and output row ox + t reads input
+// x = (ox + t)*stride - padding + kx*dilation, i.e. a fixed step of
+// stride*in_stride floats per row. The micro-kernel broadcasts straight from
+// the input at displacements t*STEP (STEP = 1 or 2 floats, compile time): no
+// table, no panel, one weight vector load per MR rows. Rows whose x taps
+// leave the grid (the first and last few of each line) are done one at a
+// time over their valid kx range. Every row sums its valid taps in increasing
+// k with one FMA chain, as the table kernels do (which add 0 for a -1), so the
+// result does not depend on how rows are grouped.
+struct DenseLine {
+  int64_t off;  // input element offset of (iz, iy, x = 0)
+  int k0;       // offset index of (kz, ky, kx = 0)
+};
+constexpr int kMaxDenseKernel = 11;
+
+template <int MR, int NV, int STEP>
+void dense_rows(const ConvKernelArgs& a, const DenseLine* lines, int nlines, int kx_lo, int kx_hi, int64_t xoff,
+                int64_t kxstep, int64_t o, int c0, int width) {
+  const __mmask16 m = low_mask(width - 16 * (NV - 1));
+  __m512 acc[MR][NV];
+  init_acc<MR, NV>(a, c0, m, acc);
+  const int64_t cout = a.cout;
+  for (int l = 0; l < nlines; ++l) {
+    const float* p = a.in + (lines[l].off + xoff + int64_t(kx_lo) * kxstep);
+    const float* w = a.weights + int64_t(lines[l].k0 + kx_lo) * cout + c0;
+    for (int kx = kx_lo; kx <= kx_hi; ++kx, p += kxstep, w += cout) fma_terms<MR, NV, STEP>(p, w, 1, cout, m, acc);
+  }
+  store_acc<MR, NV>(a, o, MR, c0, m, acc);
+}
+
+// Rows o.. (n of them, all with every x tap inside the grid) as tiles of MR,
+// then 16, 8, 4, 2, 1 rows.
+template <int MR, int NV, int STEP>
+void dense_interior(const ConvKernelArgs& a, const DenseLine* lines, int nlines, int ks, int64_t xoff,
+                    int64_t rowstep, int64_t kxstep, int64_t o, int64_t n, int c0, int width) {
+  auto go = [&](auto mr) {
+    constexpr int R = decltype(mr)::value;
+    while (n >= R) {
+      dense_rows<R, NV, STEP>(a, lines, nlines, 0, ks - 1, xoff, kxstep, o, c0, width);
+      o += R;
+      n -= R;
+      xoff += R * rowstep;
+    }
+  };
+  go(std::integral_constant<int, MR>{});
+  if constexpr (MR > 16) go(std::integral_constant<int, 16>{});
+  if constexpr (MR > 8) go(std::integral_constant<int, 8>{});
+  go(std::integral_constant<int, 4>{});
+  go(std::integral_constant<int, 2>{});
+  go(std::integral_constant<int, 1>{});
+}
+
+template <int MR, int NV, int STEP>
+void dense_cin1(const ConvKernelArgs& a) {
+  const DenseConvGeometry& g = *a.dense;
+  const int ks = g.kernel, s = g.stride, d = g.dilation, pad = g.padding;
+  const int64_t rowstep = int64_t(s) * a.in_stride, kxstep = int64_t(d) * a.in_stride;
+  // Output x with every tap inside the input line: ox*s - pad >= 0 and
+  // ox*s - pad + (ks-1)*d <= in_x - 1.
+  const int64_t int_lo = (pad + s - 1) / s;
+  const int64_t hi_num = int64_t(g.in_x) - 1 - int64_t(ks - 1) * d + pad;
+  const int64_t int_hi = hi_num < 0 ? -1 : hi_num / s;
+  constexpr int block = 16 * NV;
+  DenseLine lines[kMaxDenseKernel * kMaxDenseKernel];
+  for (int64_t o = 0; o < a.n_out;) {
+    const int64_t lin = g.row0 + o;
+    const int64_t ox0 = lin % g.out_x, q = lin / g.out_x, oy = q % g.out_y, oz = q / g.out_y;
+    const int64_t run = min64(a.n_out - o, g.out_x - ox0);
+    int nlines = 0;
+    for (int kz = 0; kz < ks; ++kz) {
+      const int64_t iz = oz * s - pad + int64_t(kz) * d;
+      if (iz < 0 || iz >= g.in_z) continue;
+      for (int ky = 0; ky < ks; ++ky) {
+        const int64_t iy = oy * s - pad + int64_t(ky) * d;
+        if (iy < 0 || iy >= g.in_y) continue;
+        lines[nlines++] = DenseLine{(iz * g.in_y + iy) * g.in_x * a.in_stride, (kz * ks + ky) * ks};
+      }
+    }
+    for (int64_t j = 0; j < run;) {
+      const int64_t ox = ox0 + j;
+      const int64_t xoff = (ox * s - pad) * a.in_stride;
+      if (ox >= int_lo && ox <= int_hi) {
+        const int64_t n = min64(run - j, int_hi - ox + 1);
+        for (int c0 = 0; c0 < a.cout; c0 += block)
+          dense_interior<MR, NV, STEP>(a, lines, nlines, ks, xoff, rowstep, kxstep, o + j, n, c0,
+                                       int(min64(block, a.cout - c0)));
+        j += n;
+        continue;
+      }
+      // A row whose x taps leave the grid: its valid kx are lo..hi.
+      const int64_t x0 = ox * s - pad;
+      int lo = 0, hi = ks - 1;
+      while (lo < ks && x0 + int64_t(lo) * d < 0) ++lo;
+      while (hi >= 0 && x0 + int64_t(hi) * d >= g.in_x) --hi;
+      for (int c0 = 0; c0 < a.cout; c0 += block)
+        dense_rows<1, NV, STEP>(a, lines, lo <= hi ? nlines : 0, lo, hi, xoff, kxstep, o + j, c0,
+                                int(min64(block, a.cout - c0)));
+      ++j;
+    }
+    o += run;
+  }
+}
+
+template <int MR, int NV>
+bool try_dense_cin1(const ConvKernelArgs& a) {
+  const int64_t step = int64_t(a.dense->stride) * a.in_stride;
+  if (step == 1) return dense_cin1<MR, NV, 1>(a), true;
+  if (step == 2) return dense_cin1<MR, NV, 2>(a), true;
+  return false;
+}
+
 }  // namespace
 
 void conv_kernel_avx512(const ConvKernelArgs& a) {
   if (a.n_out <= 0 || a.cout <= 0) return;
+  if (a.dense) {
+    if (a.cin == 1 && a.dense->kernel <= kMaxDenseKernel) {
+      if (a.cout <= 16 && try_dense_cin1<24, 1>(a)) return;
+      if (a.cout > 16 && try_dense_cin1<12, 2>(a)) return;
+    }
+    return conv_dense_via_table(a, &conv_kernel_avx512);
+  }
   if (a.in_stride == a.cin && (a.nbr || a.K == 1)) {
     switch (a.cin) {
       case 16: return run_rows_for_cout<16>(a);

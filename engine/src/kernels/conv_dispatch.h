@@ -29,4 +29,9 @@ ConvKernelFn conv_kernel_for(Isa isa);
 //   if (const ConvKernelFn f = conv_kernel_fast()) return f(a);
 ConvKernelFn conv_kernel_fast();
 
+// Runs a call with a.dense set through `fn` on its implied table, built for
+// chunks of rows in a stack buffer (no allocation): how the kernels without a
+// direct dense path serve such calls.
+void conv_dense_via_table(const ConvKernelArgs& a, ConvKernelFn fn);
+
 }  // namespace ssc::engine

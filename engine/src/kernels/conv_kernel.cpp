@@ -21,6 +21,14 @@
 namespace ssc::engine {
 
 namespace {
+// The table entry of call row o (relative) for offset k, whichever way the
+// call gives its table.
+inline int64_t entry(const ConvKernelArgs& a, int64_t o, int k) {
+  if (a.nbr) return a.nbr[o * a.K + k];
+  if (a.dense) return a.dense->tap_row(a.dense->row0 + o, k);
+  return o;
+}
+
 constexpr int kRows = 4;   // output rows per block
 constexpr int kCols = 16;  // output channels per block
 
@@ -39,7 +47,7 @@ void block(const ConvKernelArgs& a, int64_t o0, int rows, int c0, int width) {
     bool any = false;
     for (int t = 0; t < kRows; ++t) {
       int64_t r = -1;
-      if (t < rows) r = a.nbr ? int64_t(a.nbr[(o0 + t) * K + k]) : o0 + t;
+      if (t < rows) r = entry(a, o0 + t, k);
       src[t] = r >= 0 ? a.in + r * a.in_stride : nullptr;
       any |= r >= 0;
     }
@@ -77,6 +85,7 @@ size_t conv_kernel_scratch_floats(int cin, int K, int cout) {
 void conv_kernel(const ConvKernelArgs& a) {
   // An ISA-specific kernel (AVX-512 / AVX2) when the CPU has it; see conv_dispatch.h.
   if (const ConvKernelFn f = conv_kernel_fast()) return f(a);
+  if (a.dense) return conv_dense_via_table(a, &conv_kernel);
   for (int64_t o0 = 0; o0 < a.n_out; o0 += kRows) {
     const int rows = int(std::min<int64_t>(kRows, a.n_out - o0));
     for (int c0 = 0; c0 < a.cout; c0 += kCols) {
@@ -92,7 +101,7 @@ void conv_kernel_reference(const ConvKernelArgs& a) {
     for (int c = 0; c < a.cout; ++c) {
       double acc = a.bias ? a.bias[c] : 0.0;
       for (int k = 0; k < a.K; ++k) {
-        const int64_t r = a.nbr ? a.nbr[o * a.K + k] : o;
+        const int64_t r = entry(a, o, k);
         if (r < 0) continue;
         for (int i = 0; i < a.cin; ++i)
           acc += double(a.in[r * a.in_stride + i]) * double(a.weights[(int64_t(k) * a.cin + i) * a.cout + c]);
@@ -102,6 +111,60 @@ void conv_kernel_reference(const ConvKernelArgs& a) {
       if (a.relu) v = v > 0.f ? v : 0.f;
       a.out[o * a.out_stride + c] = v;
     }
+  }
+}
+
+int64_t DenseConvGeometry::tap_row(int64_t o, int k) const {
+  const int64_t ox = o % out_x, q = o / out_x, oy = q % out_y, oz = q / out_y;
+  const int kx = k % kernel, ky = (k / kernel) % kernel, kz = k / (kernel * kernel);
+  const int64_t x = ox * stride - padding + int64_t(kx) * dilation;
+  const int64_t y = oy * stride - padding + int64_t(ky) * dilation;
+  const int64_t z = oz * stride - padding + int64_t(kz) * dilation;
+  if (x < 0 || x >= in_x || y < 0 || y >= in_y || z < 0 || z >= in_z) return -1;
+  return (z * in_y + y) * in_x + x;
+}
+
+void DenseConvGeometry::fill_table(int64_t o, int64_t n, int32_t* dst) const {
+  const int ks = kernel, K = ks * ks * ks;
+  int32_t tx[16], ty[16], tz[16];
+  for (int64_t r = o; r < o + n; ++r, dst += K) {
+    const int64_t ox = r % out_x, q = r / out_x, oy = q % out_y, oz = q / out_y;
+    for (int k = 0; k < ks && k < 16; ++k) {
+      const int64_t x = ox * stride - padding + int64_t(k) * dilation;
+      const int64_t y = oy * stride - padding + int64_t(k) * dilation;
+      const int64_t z = oz * stride - padding + int64_t(k) * dilation;
+      tx[k] = x >= 0 && x < in_x ? int32_t(x) : -1;
+      ty[k] = y >= 0 && y < in_y ? int32_t(y) : -1;
+      tz[k] = z >= 0 && z < in_z ? int32_t(z) : -1;
+    }
+    if (ks > 16) {  // not a shape the models use: the plain per-entry rule
+      for (int k = 0; k < K; ++k) dst[k] = int32_t(tap_row(r, k));
+      continue;
+    }
+    int k = 0;
+    for (int kz = 0; kz < ks; ++kz)
+      for (int ky = 0; ky < ks; ++ky)
+        for (int kx = 0; kx < ks; ++kx, ++k)
+          dst[k] = tz[kz] < 0 || ty[ky] < 0 || tx[kx] < 0 ? -1 : int32_t((int64_t(tz[kz]) * in_y + ty[ky]) * in_x + tx[kx]);
+  }
+}
+
+void conv_dense_via_table(const ConvKernelArgs& a, ConvKernelFn fn) {
+  constexpr int64_t kEntries = 16384;  // 64 KiB of table on the stack
+  alignas(64) int32_t table[kEntries];
+  const int K = a.K;
+  int64_t chunk = std::max<int64_t>(1, kEntries / K);
+  if (chunk >= 24) chunk -= chunk % 24;  // whole micro-tiles of every kernel
+  for (int64_t o = 0; o < a.n_out; o += chunk) {
+    const int64_t n = std::min(chunk, a.n_out - o);
+    a.dense->fill_table(a.dense->row0 + o, n, table);
+    ConvKernelArgs b = a;
+    b.dense = nullptr;
+    b.nbr = table;
+    b.n_out = n;
+    b.out = a.out + o * a.out_stride;
+    if (a.residual) b.residual = a.residual + o * a.residual_stride;
+    fn(b);
   }
 }
 

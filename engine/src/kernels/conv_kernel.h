@@ -11,7 +11,16 @@
 //     if residual: acc += residual[o*residual_stride + c]
 //     if relu:     acc = max(acc, 0)
 //     out[o*out_stride + c] = acc
-//   * nbr == nullptr means the identity table (K must be 1): row o reads input row o.
+//   * nbr == nullptr means the identity table (K must be 1): row o reads input row o,
+//     unless `dense` is set (below).
+//   * dense != nullptr (nbr must then be nullptr, K == kernel^3): a forward
+//     convolution between two full grids, rows in x-fastest order, whose table
+//     is implied: output row o is the output voxel at linear index
+//     dense->row0 + o, and its entry for offset k = (kz*ks + ky)*ks + kx is the
+//     input voxel out*stride - padding + tap*dilation (per axis) when inside
+//     the input grid, else -1 (DenseConvGeometry::tap_row). The kernels derive
+//     the taps themselves: no table is built or read (what makes the 7x7x7
+//     first layers cheap; conv_avx512.cpp reads their x-runs in place).
 //   * nbr entries are input rows or -1 (= zero contribution). Rows may repeat.
 //   * weights are packed once at model load: [K][cin][cout], cout contiguous
 //     (pack_conv_weights / pack_deconv_weights).
@@ -31,6 +40,18 @@
 
 namespace ssc::engine {
 
+// The geometry of a dense (full grid -> full grid, forward) convolution.
+struct DenseConvGeometry {
+  int32_t in_x = 1, in_y = 1, in_z = 1;     // input grid; row = (z*in_y + y)*in_x + x
+  int32_t out_x = 1, out_y = 1, out_z = 1;  // output grid, same row order
+  int kernel = 1, stride = 1, dilation = 1, padding = 0;
+  int64_t row0 = 0;  // output row of the call's first row (the tile's begin)
+  // The implied table entry of output row `o` (absolute) for offset k, or -1.
+  int64_t tap_row(int64_t o, int k) const;
+  // Rows [o, o + n) of the implied table (absolute rows), K entries each.
+  void fill_table(int64_t o, int64_t n, int32_t* dst) const;
+};
+
 struct ConvKernelArgs {
   const float* in = nullptr;
   int64_t in_stride = 0;
@@ -47,6 +68,7 @@ struct ConvKernelArgs {
   int cout = 0;
   bool relu = false;
   float* scratch = nullptr;
+  const DenseConvGeometry* dense = nullptr;  // implied table (see the contract)
 };
 
 // Rows the kernel processes at once; tiles handed to it should be multiples.
