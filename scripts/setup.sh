@@ -15,6 +15,7 @@ esac
 packages=(
   build-essential cmake ninja-build pkg-config ccache
   libeigen3-dev libembree-dev libcereal-dev doctest-dev libpng-dev zlib1g-dev libcli11-dev
+  libopenmpi-dev openmpi-bin    # data-parallel training (ssc train under mpirun) and its test
   python3-torch python3-numpy   # golden tests and the PyTorch peer benchmark only
 )
 missing=()
