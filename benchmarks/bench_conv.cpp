@@ -12,6 +12,13 @@
 //   conv1_1: 7x7x7 stride-2 conv, 1 -> 16 channels, 240x144x240 input; timed on
 //            an 8-slice slab of its 120x72x120 output (69,120 rows) so that the
 //            neighbour table (343 entries a row) stays small
+//   conv1_1_fill:  the same slab, its table built per 256-row tile (what the
+//            engine does for a map too big to store, as conv1_1's 1.4 GB is)
+//   conv1_1_dense: the same slab described by its geometry (no table at all,
+//            ConvKernelArgs::dense)
+//   conv1_1_full:  the whole 120x72x120 output (1,036,800 rows), geometry
+//   e_conv1_dense: EdgeNet-D's conv1 (3x3x3, 1 -> 8, stride 1) on an 8-slice
+//            slab of the 240x144x240 grid, geometry
 // Rows are split over threads statically in 256-row tiles, as the engine does;
 // each configuration reports the median and the min..max of --runs runs
 // (default 20) after 2 warm-up runs.
@@ -71,6 +78,8 @@ Peak fma_peak(bool wide, int threads) {
 struct Layer {
   std::string name;
   int cin = 0, cout = 0, K = 1;
+  bool use_dense = false, fill_per_tile = false;  // give the geometry / build the table per tile
+  DenseConvGeometry dense;
   int64_t n_out = 0, n_in = 0;
   std::vector<int32_t> nbr;  // empty = identity
 };
@@ -132,11 +141,30 @@ Layer conv1_1(int X, int Y, int Z, int z0, int nz) {
               L.nbr[size_t(o) * 343 + size_t(k)] = in ? int32_t((int64_t(z) * Y + y) * X + x) : -1;
             }
       }
+  L.dense = DenseConvGeometry{X, Y, Z, OX, OY, Z / 2, 7, 2, 1, 3, int64_t(z0) * OX * OY};
+  return L;
+}
+
+// A dense layer given by its geometry only (no table).
+Layer dense_layer(const std::string& name, int X, int Y, int Z, int kernel, int stride, int pad, int cin, int cout,
+                  int z0, int nz) {
+  Layer L;
+  L.name = name;
+  L.cin = cin;
+  L.cout = cout;
+  L.K = kernel * kernel * kernel;
+  const int OX = (X + 2 * pad - kernel) / stride + 1, OY = (Y + 2 * pad - kernel) / stride + 1,
+            OZ = (Z + 2 * pad - kernel) / stride + 1;
+  L.n_in = int64_t(X) * Y * Z;
+  L.n_out = int64_t(OX) * OY * std::min(nz, OZ - z0);
+  L.use_dense = true;
+  L.dense = DenseConvGeometry{X, Y, Z, OX, OY, OZ, kernel, stride, 1, pad, int64_t(z0) * OX * OY};
   return L;
 }
 
 struct Buffers {
   std::vector<float> in, w, bias, out;
+  std::vector<std::vector<int32_t>> tables;  // per thread, for fill_per_tile
   std::vector<float*> scratch;
   ~Buffers() {
     for (float* p : scratch) std::free(p);
@@ -150,6 +178,9 @@ void run_layer(const Layer& L, Buffers& b, ConvKernelFn fn, int threads) {
 #pragma omp parallel for schedule(static) num_threads(threads)
   for (int64_t t = 0; t < tiles; ++t) {
     const int64_t begin = t * kTile, end = std::min(L.n_out, begin + kTile);
+    DenseConvGeometry g = L.dense;
+    g.row0 += begin;
+    int32_t* table = b.tables.empty() ? nullptr : b.tables[size_t(omp_get_thread_num())].data();
     ConvKernelArgs a;
     a.in = b.in.data();
     a.in_stride = L.cin;
@@ -165,6 +196,14 @@ void run_layer(const Layer& L, Buffers& b, ConvKernelFn fn, int threads) {
     a.cout = L.cout;
     a.relu = true;
     a.scratch = b.scratch[size_t(omp_get_thread_num())];
+    if (L.use_dense) {
+      a.in = b.in.data();
+      a.nbr = nullptr;
+      a.dense = &g;
+    } else if (L.fill_per_tile) {
+      g.fill_table(g.row0, end - begin, table);
+      a.nbr = table;
+    }
     fn(a);
   }
 }
@@ -269,7 +308,21 @@ int run_main(int argc, char** argv) {
     if (want("k3_c" + std::to_string(ch))) layers.push_back(dense_k3(60, 36, 60, ch));
   for (int ch : {16, 32, 64})
     if (want("k1_c" + std::to_string(ch))) layers.push_back(dense_k1(60, 36, 60, ch));
-  if (want("conv1_1")) layers.push_back(conv1_1(240, 144, 240, 56, 8));
+  if (want("conv1_1") || want("conv1_1_fill") || want("conv1_1_dense")) {
+    Layer L = conv1_1(240, 144, 240, 56, 8);
+    if (want("conv1_1")) layers.push_back(L);
+    L.nbr.clear();
+    L.nbr.shrink_to_fit();
+    L.name = "conv1_1_fill";
+    L.fill_per_tile = true;
+    if (want(L.name)) layers.push_back(L);
+    L.name = "conv1_1_dense";
+    L.fill_per_tile = false;
+    L.use_dense = true;
+    if (want(L.name)) layers.push_back(L);
+  }
+  if (want("conv1_1_full")) layers.push_back(dense_layer("conv1_1_full", 240, 144, 240, 7, 2, 3, 1, 16, 0, 120));
+  if (want("e_conv1_dense")) layers.push_back(dense_layer("e_conv1_dense", 240, 144, 240, 3, 1, 1, 1, 8, 112, 8));
 
   std::string csv_text =
       "layer,isa,threads,rows,gflop,median_ms,min_ms,max_ms,gflops,fraction_of_peak,cpu_median_ms,cpu_gflops,"
@@ -288,6 +341,7 @@ int run_main(int argc, char** argv) {
     for (float& x : b.bias) x = uni(rng);
     b.out.assign(size_t(L.n_out) * L.cout, 0.f);
     const size_t sf = conv_kernel_scratch_floats(L.cin, L.K, L.cout);
+    if (L.fill_per_tile) b.tables.assign(size_t(max_threads), std::vector<int32_t>(size_t(kTile) * L.K));
     for (int th = 0; th < max_threads; ++th) {
       auto* p = static_cast<float*>(std::aligned_alloc(64, ((sf * sizeof(float) + 63) / 64) * 64));
       if (!p) ssc::fail("bench_conv", "out of memory for scratch");

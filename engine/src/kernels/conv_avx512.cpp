@@ -338,6 +338,24 @@ void rows_block(const ConvKernelArgs& a, int64_t o0, int rows, int c0, int width
   const float* const in = a.in;
   const int32_t* const e = a.nbr ? a.nbr + o0 * K : nullptr;
   const bool full = rows == MR;
+  // Bit k set: the tile's rows for offset k are e[k], e[k] + 1, ... (a run).
+  // Found with vector compares over each row's contiguous entries, which is
+  // cheaper than MR strided scalar compares per offset when MR is 24 (16
+  // output channels; measured no gain, even a loss, at MR <= 12).
+  constexpr bool vector_test = MR >= 24;
+  uint64_t runs = 0;
+  if (vector_test && e && full && K <= 64) {
+    for (int k0 = 0; k0 < K; k0 += 16) {
+      const __mmask16 km = low_mask(K - k0);
+      const __m512i r0 = _mm512_maskz_loadu_epi32(km, e + k0);
+      __mmask16 ok = _mm512_mask_cmpge_epi32_mask(km, r0, _mm512_setzero_si512());
+      for (int t = 1; t < MR && ok; ++t) {
+        const __m512i rt = _mm512_maskz_loadu_epi32(km, e + int64_t(t) * K + k0);
+        ok &= _mm512_cmpeq_epi32_mask(rt, _mm512_add_epi32(r0, _mm512_set1_epi32(t)));
+      }
+      runs |= uint64_t(ok) << k0;
+    }
+  }
   const float* bases[kBatch];
   const float* ws[kBatch];
   int k = 0;
@@ -349,8 +367,13 @@ void rows_block(const ConvKernelArgs& a, int64_t o0, int rows, int c0, int width
         if (full) base = in + o0 * CIN;
       } else {
         const int32_t r0 = e[k];
-        bool run = full && r0 >= 0;
-        for (int t = 1; t < MR && run; ++t) run = e[int64_t(t) * K + k] == r0 + t;
+        bool run;
+        if (vector_test && K <= 64) {
+          run = (runs >> k) & 1u;
+        } else {
+          run = full && r0 >= 0;
+          for (int t = 1; t < MR && run; ++t) run = e[int64_t(t) * K + k] == r0 + t;
+        }
         if (run) base = in + int64_t(r0) * CIN;
       }
       if (!base) {  // copy the rows into a panel slot (zeros for -1 and padding rows)
