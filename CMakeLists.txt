@@ -35,6 +35,25 @@ find_package(PNG REQUIRED)
 find_package(ZLIB REQUIRED)
 find_package(CLI11 REQUIRED)
 
+# MPI data-parallel training (docs/training.md): AUTO uses MPI when
+# find_package finds it, ON requires it, OFF builds without it. Only
+# ssc::trainer links it (PRIVATE); no public header mentions MPI.
+set(SSC_WITH_MPI AUTO CACHE STRING "MPI data-parallel training: AUTO, ON or OFF")
+set_property(CACHE SSC_WITH_MPI PROPERTY STRINGS AUTO ON OFF)
+set(SSC_HAVE_MPI 0)
+if(SSC_WITH_MPI STREQUAL "ON")
+  find_package(MPI REQUIRED COMPONENTS C)
+  set(SSC_HAVE_MPI 1)
+elseif(SSC_WITH_MPI STREQUAL "AUTO")
+  find_package(MPI QUIET COMPONENTS C)
+  if(MPI_C_FOUND)
+    set(SSC_HAVE_MPI 1)
+  endif()
+elseif(NOT SSC_WITH_MPI STREQUAL "OFF")
+  message(FATAL_ERROR "SSC_WITH_MPI must be AUTO, ON or OFF, not '${SSC_WITH_MPI}'")
+endif()
+message(STATUS "ssc: MPI data-parallel training: ${SSC_HAVE_MPI} (SSC_WITH_MPI=${SSC_WITH_MPI})")
+
 if(SSC_SANITIZE)
   add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined -g1)
   add_link_options(-fsanitize=address,undefined)

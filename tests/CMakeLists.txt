@@ -40,3 +40,9 @@ foreach(area ${areas})
     TEST_PREFIX "${area}/"
     PROPERTIES SKIP_REGULAR_EXPRESSION "\\[ssc-skip\\]" TIMEOUT 600)
 endforeach()
+
+# MPI data-parallel training tests (tests/trainer/test_mpi.cpp) exist only when
+# the trainer was built with MPI (SSC_WITH_MPI).
+if(SSC_HAVE_MPI AND TARGET test_trainer)
+  target_compile_definitions(test_trainer PRIVATE SSC_TEST_MPIEXEC="${MPIEXEC_EXECUTABLE}")
+endif()

@@ -62,6 +62,7 @@ ssc::tools::Command reg("train", "Train a model on SSCNet .bin/.png scenes; writ
     if (w.size() != 4) throw ssc::Error("--rank-weights needs four numbers (alpha,beta,gamma,delta)");
     for (size_t i = 0; i < 4; ++i) opts.rank_weights[i] = w[i];
     const ssc::TrainResult r = ssc::train_model(opts);
+    if (r.rank != 0) return;  // data parallel: rank 0 reports for the run
     for (const auto& s : r.skipped) std::fprintf(stderr, "skipped: %s\n", s.c_str());
     std::printf("steps %lld/%lld loss %.6g%s%s\n", (long long)r.steps_done, (long long)r.total_steps, r.last_loss,
                 r.finished ? (" wrote " + opts.out).c_str() : " (stopped; --resume continues)",

@@ -7,6 +7,7 @@
 #include <optional>
 #include <type_traits>
 
+#include "dist.h"
 #include "fast_conv.h"
 #include "ssc/formats/error.h"
 #include "tensor/coord_set.h"
@@ -132,6 +133,7 @@ struct TrainGraph<T>::Impl {
     // kept by forward for backward
     std::vector<uint8_t> arg;
     std::vector<double> mean, invstd;
+    double bn_count = 0;  // values per channel of the global batch (synchronised batch norm)
     std::vector<T> packed;  // conv/deconv packed weights of this forward
   };
   std::vector<Node> nodes;  // graph inputs first
@@ -327,6 +329,12 @@ const Batch<T>& TrainGraph<T>::output(const std::string& role) const {
 }
 
 template <class T>
+dist::Reducer TrainGraph<T>::reducer() const {
+  const dist::Comm* c = comm_;
+  return [c](double* v, size_t count) { c->allreduce_sum(v, count); };
+}
+
+template <class T>
 void TrainGraph<T>::forward(const T* input, int n, ParamTable<T>& p, BnMode mode, bool update_running) {
   auto& I = *impl_;
   if (n < 1) throw Error("trainer: batch must hold at least one sample");
@@ -369,7 +377,11 @@ void TrainGraph<T>::forward(const T* input, int n, ParamTable<T>& p, BnMode mode
         const T* b = p.values[size_t(nd.b)].data();
         if (mode == BnMode::train) {
           std::vector<double> var_unbiased;
-          batchnorm_train_forward(x, g, b, nd.eps, y, nd.mean, nd.invstd, var_unbiased, th);
+          if (comm_ && comm_->distributed())
+            dist::sync_batchnorm_forward(x, g, b, nd.eps, y, nd.mean, nd.invstd, var_unbiased, nd.bn_count,
+                                         reducer(), th);
+          else
+            batchnorm_train_forward(x, g, b, nd.eps, y, nd.mean, nd.invstd, var_unbiased, th);
           if (update_running) {
             auto& rm = p.values[size_t(nd.rm)];
             auto& rv = p.values[size_t(nd.rv)];
@@ -505,8 +517,13 @@ void TrainGraph<T>::backward(const std::map<std::string, const Batch<T>*>& doutp
         Batch<T> dx = I.make(I.n, x.rows, x.c);
         const T* g = p.values[size_t(nd.w)].data();
         if (I.mode == BnMode::train) {
-          batchnorm_train_backward(x, dy, g, nd.mean, nd.invstd, dx, grads.values[size_t(nd.w)].data(),
-                                   grads.values[size_t(nd.b)].data(), th);
+          if (comm_ && comm_->distributed())
+            dist::sync_batchnorm_backward(x, dy, g, nd.mean, nd.invstd, nd.bn_count, dx,
+                                          grads.values[size_t(nd.w)].data(), grads.values[size_t(nd.b)].data(),
+                                          reducer(), th);
+          else
+            batchnorm_train_backward(x, dy, g, nd.mean, nd.invstd, dx, grads.values[size_t(nd.w)].data(),
+                                     grads.values[size_t(nd.b)].data(), th);
         } else {
           // Evaluation mode is an affine map of the input.
           std::vector<T> a(size_t(x.c));

@@ -5,6 +5,7 @@
 // momentum 0.1 and the unbiased variance) or in evaluation mode.
 #pragma once
 #include <cstdint>
+#include <functional>
 #include <map>
 #include <memory>
 #include <string>
@@ -15,6 +16,10 @@
 #include "ssc/formats/volume.h"
 
 namespace ssc::train {
+
+namespace dist {
+class Comm;
+}
 
 // Every tensor of GraphDef::params, in that order, with its values.
 template <class T>
@@ -46,6 +51,12 @@ class TrainGraph {
   TrainGraph& operator=(const TrainGraph&) = delete;
 
   void set_threads(int threads) { threads_ = threads < 1 ? 1 : threads; }
+  // Data-parallel training: the batch given to forward is this process's part
+  // of a global batch split over `comm`; batch norm in training mode then uses
+  // the statistics of the whole global batch (synchronised batch norm), and its
+  // weight/bias gradients are this process's share (sum them over the
+  // processes with the other gradients). Null or one process: plain batch norm.
+  void set_comm(const dist::Comm* comm) { comm_ = comm; }
   GridDims input_grid() const;
   GridDims grid_of(const std::string& role) const;  // grid of an output role
   int channels_of(const std::string& role) const;
@@ -64,8 +75,10 @@ class TrainGraph {
 
  private:
   struct Impl;
+  std::function<void(double*, size_t)> reducer() const;
   std::unique_ptr<Impl> impl_;
   int threads_ = 1;
+  const dist::Comm* comm_ = nullptr;
 };
 
 // Trainer version string written into checkpoints and .sscm provenance.

@@ -29,8 +29,16 @@ struct StepResult {
 
 // labels12: [n][output rows] fine ids (255 ignored); weights: [n][output rows].
 // Computes the loss and gradients only (no update) when sgd is null.
+//
+// Data parallel (comm with more than one process): the n samples are this
+// process's part of the global batch. Batch norm is synchronised, each loss is
+// normalised by the global sum of weights, the returned losses are those of
+// the global batch and `grads` holds the gradient summed over the processes
+// (identical on every process), so the step equals the single-process step on
+// the concatenated batch up to floating-point summation order.
 StepResult train_step(TrainGraph<float>& graph, ParamTable<float>& params, Sgd* sgd, const float* input, int n,
                       const uint8_t* labels12, const float* weights, const std::vector<LossTerm>& terms, double lr,
-                      int threads, ParamTable<float>& grads, const Taxonomy& taxonomy = Taxonomy::default_taxonomy());
+                      int threads, ParamTable<float>& grads, const Taxonomy& taxonomy = Taxonomy::default_taxonomy(),
+                      const dist::Comm* comm = nullptr);
 
 }  // namespace ssc::train

@@ -50,8 +50,15 @@ struct TrainResult {
   bool finished = false;                  // reached the last step (and wrote `out`)
   std::vector<std::string> skipped;       // scenes skipped, with reasons
   double last_val_miou = -1;              // -1 when never validated
+  // Data-parallel runs (mpirun -np K ssc train): this process's rank and K.
+  // Rank 0 alone writes the checkpoints, the log and `out`.
+  int rank = 0, processes = 1;
 };
 
+// Under an MPI launcher (builds with SSC_WITH_MPI) every process calls this
+// with the same options: data parallel with synchronised batch norm, the
+// result equals one process with the same global batch (docs/training.md).
+// An error on any process ends all of them (MPI_Abort after its message).
 TrainResult train_model(const TrainOptions& options);
 
 // Draws the learning curves of a train.csv (as written by train_model) to an
