@@ -16,13 +16,14 @@
 namespace ssc::engine::test {
 
 // Every ISA this CPU can run. conv_kernel() dispatches to the fast kernel
-// unless SSC_ISA=portable, so the portable entry is included only in such a
-// process (run_self_with_portable_isa).
+// unless SSC_ISA=portable, so the portable path is tested only in such a
+// process (run_self_with_portable_isa), where the fast ISAs, already tested
+// by the parent, are left out to keep the child short.
 inline std::vector<Isa> kernel_isas() {
+  if (conv_kernel_fast() == nullptr) return {Isa::portable};
   std::vector<Isa> v;
   for (Isa i : {Isa::avx512, Isa::avx2})
     if (isa_supported(i)) v.push_back(i);
-  if (conv_kernel_fast() == nullptr) v.push_back(Isa::portable);
   return v;
 }
 
@@ -35,11 +36,11 @@ struct AlignedFloats {
   float* get() const { return p.get(); }
 };
 
-// Re-runs this test binary with SSC_ISA=portable on the test cases matching
+// Re-runs this test binary with SSC_ISA=`isa` on the test cases matching
 // `filter` (doctest -tc) and checks that they pass.
-inline void run_self_with_portable_isa(const std::string& filter) {
+inline void run_self_with_isa(const std::string& isa, const std::string& filter) {
   const std::string cmd =
-      "SSC_ISA=portable /proc/" + std::to_string(::getpid()) + "/exe -tc='" + filter + "' 2>&1";
+      "SSC_ISA=" + isa + " /proc/" + std::to_string(::getpid()) + "/exe -tc='" + filter + "' 2>&1";
   std::string out;
   FILE* p = popen(cmd.c_str(), "r");
   REQUIRE(p != nullptr);
@@ -51,5 +52,7 @@ inline void run_self_with_portable_isa(const std::string& filter) {
   CHECK(status == 0);
   CHECK(out.find("Status: SUCCESS") != std::string::npos);
 }
+
+inline void run_self_with_portable_isa(const std::string& filter) { run_self_with_isa("portable", filter); }
 
 }  // namespace ssc::engine::test

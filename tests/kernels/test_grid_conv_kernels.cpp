@@ -19,6 +19,7 @@
 #include <string>
 #include <vector>
 
+#include <omp.h>
 #include <unistd.h>
 
 #include "kernels/conv_dispatch.h"
@@ -229,6 +230,7 @@ TEST_CASE("fast_kernels_match_reference_on_grid_tables_with_strides_dilations_an
   for (const Geometry& g : geoms)
     for (int ch : {16, 32, 64})
       for (double p : {1.0, 0.6}) {
+        if (g.kernel > 3 && ch != 32) continue;  // big kernels: one packed width (the double reference is slow)
         Layer L;
         L.in = Grid{27, 6, 5};
         L.g = g;
@@ -283,6 +285,81 @@ TEST_CASE("fast_kernels_match_reference_on_the_first_layer_shape_7x7x7_stride_2_
   L.cout = 8;
   L.seed = 8;
   check_layer(L);
+}
+
+// The engine splits rows into fixed tiles and hands them to OpenMP threads
+// statically: 1 and 2 threads must give the same bits, through a table and
+// through a dense geometry.
+TEST_CASE("fast_kernels_give_identical_bits_with_1_and_2_threads_over_fixed_tiles") {
+  const Grid in{33, 7, 6};
+  for (const Geometry g : {Geometry{3, 1, 1, 1}, Geometry{7, 2, 1, 3}})
+    for (int cin : {1, 32}) {
+      const Grid out = output_grid(in, g);
+      const int K = g.kernel * g.kernel * g.kernel, cout = 16;
+      INFO("kernel " << g.kernel << " cin " << cin);
+      const int64_t n_out = out.count();
+      std::mt19937_64 rng(uint64_t(K + cin));
+      std::uniform_real_distribution<float> uni(-1.f, 1.f);
+      std::vector<float> x(size_t(in.count()) * cin), w(size_t(K) * cin * cout), bias(static_cast<size_t>(cout));
+      for (float& v : x) v = uni(rng);
+      for (float& v : w) v = uni(rng);
+      for (float& v : bias) v = uni(rng);
+      const std::vector<int32_t> nbr = grid_table(in, out, g, std::vector<bool>(size_t(in.count()), true));
+      DenseConvGeometry dg{in.x, in.y, in.z, out.x, out.y, out.z, g.kernel, g.stride, g.dilation, g.padding, 0};
+      for (Isa isa : kernel_isas())
+        for (bool dense : {false, true}) {
+          INFO("isa=" << std::string(isa_name(isa)) << " dense=" << dense);
+          const ConvKernelFn fn = conv_kernel_for(isa);
+          std::vector<float> result[2];
+          for (int threads : {1, 2}) {
+            std::vector<float>& o = result[threads - 1];
+            o.assign(size_t(n_out) * cout, 0.f);
+            const int64_t tile = 64, tiles = (n_out + tile - 1) / tile;
+#pragma omp parallel for schedule(static) num_threads(threads)
+            for (int64_t t = 0; t < tiles; ++t) {
+              const int64_t begin = t * tile, end = std::min(n_out, begin + tile);
+              DenseConvGeometry tg = dg;
+              tg.row0 = begin;
+              ConvKernelArgs a;
+              a.in = x.data();
+              a.in_stride = cin;
+              a.cin = cin;
+              a.K = K;
+              a.nbr = dense ? nullptr : nbr.data() + begin * K;
+              a.dense = dense ? &tg : nullptr;
+              a.n_out = end - begin;
+              a.weights = w.data();
+              a.bias = bias.data();
+              a.out = o.data() + begin * cout;
+              a.out_stride = cout;
+              a.cout = cout;
+              a.relu = true;
+              fn(a);
+            }
+          }
+          CHECK(std::memcmp(result[0].data(), result[1].data(), result[0].size() * sizeof(float)) == 0);
+        }
+    }
+}
+
+// SSC_ISA=avx2 must send conv_kernel() itself to the AVX2 kernel (the
+// fallback a machine without AVX-512 runs): checked in a child process.
+TEST_CASE("conv_kernel_dispatches_to_the_isa_SSC_ISA_names") {
+  const char* env = std::getenv("SSC_ISA");
+  if (env && std::string(env) == "avx2") {
+    CHECK(selected_isa() == Isa::avx2);
+    CHECK(bool(conv_kernel_fast() == &conv_kernel_avx2));
+    Layer L;
+    L.in = Grid{27, 6, 5};
+    L.cin = 32;
+    L.cout = 24;
+    L.seed = 41;
+    check_layer(L);  // includes conv_kernel_for(avx2) == what conv_kernel() now runs
+    return;
+  }
+  if (env) return;  // another forced ISA: nothing to check here
+  if (isa_supported(Isa::avx512)) CHECK(bool(conv_kernel_fast() == &conv_kernel_avx512));
+  if (isa_supported(Isa::avx2)) run_self_with_isa("avx2", "conv_kernel_dispatches_to_the_isa_SSC_ISA_names");
 }
 
 // The portable path is what conv_kernel() runs when SSC_ISA=portable: re-run
