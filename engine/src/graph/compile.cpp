@@ -1,5 +1,6 @@
 // GraphDef -> CompiledModel: validation, weight packing, fusion; shape
 // inference and the frustum policy's backward pass over receptive fields.
+#include <algorithm>
 #include <atomic>
 #include <cmath>
 #include <set>
@@ -363,8 +364,11 @@ void dilate_through(const std::vector<uint8_t>& out_mask, GridDims od, const Map
     const int i = num / s;
     return i < extent ? i : -1;
   };
+  // The two intermediates keep their storage per thread: planning region
+  // after region then touches no fresh pages (a page fault costs ~10 us here).
+  static thread_local std::vector<uint8_t> t1, t2;
   // x: [oz][oy][ox] -> [oz][oy][ix]
-  std::vector<uint8_t> t1(size_t(od.z) * od.y * id.x, 0);
+  t1.assign(size_t(od.z) * od.y * id.x, 0);
   for (int z = 0; z < od.z; ++z)
     for (int y = 0; y < od.y; ++y) {
       const uint8_t* src = out_mask.data() + (size_t(z) * od.y + y) * od.x;
@@ -375,7 +379,7 @@ void dilate_through(const std::vector<uint8_t>& out_mask, GridDims od, const Map
             if (int i = tap(x, k, id.x); i >= 0) dst[i] = 1;
     }
   // y: [oz][oy][ix] -> [oz][iy][ix]
-  std::vector<uint8_t> t2(size_t(od.z) * id.y * id.x, 0);
+  t2.assign(size_t(od.z) * id.y * id.x, 0);
   for (int z = 0; z < od.z; ++z)
     for (int y = 0; y < od.y; ++y) {
       const uint8_t* src = t1.data() + (size_t(z) * od.y + y) * id.x;
@@ -399,9 +403,11 @@ void dilate_through(const std::vector<uint8_t>& out_mask, GridDims od, const Map
   }
 }
 
-std::vector<std::vector<uint8_t>> required_masks(const CompiledModel& m, const std::vector<GridDims>& dims,
-                                                 const LabelVolume& region) {
-  std::vector<std::vector<uint8_t>> req(m.values.size());
+void required_masks(const CompiledModel& m, const std::vector<GridDims>& dims, const LabelVolume& region,
+                    std::vector<std::vector<uint8_t>>& req, std::vector<char>& full) {
+  // assign() keeps the storage of a previous call: no fresh pages to fault in
+  // when a workspace plans region after region.
+  req.resize(m.values.size());
   for (size_t i = 0; i < m.values.size(); ++i) req[i].assign(size_t(dims[i].count()), 0);
   for (const auto& [role, o] : m.outputs) {
     if (!(region.dims == dims[size_t(o)]))
@@ -409,21 +415,45 @@ std::vector<std::vector<uint8_t>> required_masks(const CompiledModel& m, const s
                   "' is " + dims_str(dims[size_t(o)]));
     for (size_t e = 0; e < region.data.size(); ++e) req[size_t(o)][e] |= region.data[e] != 0;
   }
+  // Deep stacks often need every voxel (the receptive field covers the grid):
+  // once a value's mask is known to be full, everything it passes on unchanged
+  // or through a stride-1 'same' conv is full too, and no more work is spent
+  // on masks that cannot grow.
+  full.assign(m.values.size(), 0);
+  auto set_full = [&](int x) {
+    if (full[size_t(x)]) return;
+    std::fill(req[size_t(x)].begin(), req[size_t(x)].end(), uint8_t(1));
+    full[size_t(x)] = 1;
+  };
   for (size_t i = m.values.size(); i-- > 0;) {
     const CNode& n = m.values[i];
     if (n.op == OpKind::input) continue;
+    // req[i] is final here (every consumer comes later in the list).
+    if (!full[i]) full[i] = std::find(req[i].begin(), req[i].end(), uint8_t(0)) == req[i].end();
     auto same = [&](int x) {
+      if (full[size_t(x)]) return;
+      if (full[i]) return set_full(x);
       auto& dst = req[size_t(x)];
       for (size_t e = 0; e < dst.size(); ++e) dst[e] |= req[i][e];
     };
     if (n.op == OpKind::conv || n.op == OpKind::deconv || n.op == OpKind::maxpool) {
-      dilate_through(req[i], dims[i], n.geom, dims[size_t(n.inputs[0])], req[size_t(n.inputs[0])]);
+      const int x = n.inputs[0];
+      const MapGeometry& g = n.geom;
+      const bool same_conv = !g.transposed && g.stride == 1 && g.kernel % 2 == 1 && g.padding == g.dilation * (g.kernel - 1) / 2;
+      if (full[size_t(x)]) {
+        // nothing can be added
+      } else if (full[i] && same_conv) {
+        set_full(x);
+      } else {
+        dilate_through(req[i], dims[i], g, dims[size_t(x)], req[size_t(x)]);
+      }
     } else {
       for (int x : n.inputs) same(x);
     }
     if (n.residual >= 0) same(n.residual);
   }
-  return req;
+  for (size_t i = 0; i < m.values.size(); ++i)  // inputs, and values nothing reads
+    if (!full[i]) full[i] = std::find(req[i].begin(), req[i].end(), uint8_t(0)) == req[i].end();
 }
 
 }  // namespace ssc::engine

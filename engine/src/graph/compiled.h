@@ -47,9 +47,10 @@ std::shared_ptr<CompiledModel> compile_graph(const GraphDef& graph, const Weight
 std::vector<GridDims> infer_dims(const CompiledModel& m, GridDims input);
 
 // Frustum: the voxels each value must have so that the outputs are exact on
-// `region` (at the outputs' grid). One mask per value (dims.count() bytes).
-std::vector<std::vector<uint8_t>> required_masks(const CompiledModel& m, const std::vector<GridDims>& dims,
-                                                 const LabelVolume& region);
+// `region` (at the outputs' grid). One mask per value (dims.count() bytes) in
+// `req`, whose storage is reused from call to call; full[i] = every voxel.
+void required_masks(const CompiledModel& m, const std::vector<GridDims>& dims, const LabelVolume& region,
+                    std::vector<std::vector<uint8_t>>& req, std::vector<char>& full);
 
 // Marks, in `in_mask` (input grid), every input voxel that some voxel of
 // `out_mask` reads through geometry g (forward or transposed); separable per axis.

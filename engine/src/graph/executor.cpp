@@ -93,6 +93,12 @@ struct Plan {
   std::vector<int64_t> present;
 };
 
+// Frustum planning scratch kept by the workspace from plan to plan.
+struct MaskScratch {
+  std::vector<std::vector<uint8_t>> req;
+  std::vector<char> full;
+};
+
 struct WorkspaceState {
   std::unique_ptr<Plan> plan;
   ArenaPtr arena;
@@ -103,6 +109,7 @@ struct WorkspaceState {
   LabelVolume labels;
   int plans_built = 0;
   std::vector<OpTimes> times;  // profiling, one per thread
+  MaskScratch masks;           // frustum planning, reused from region to region
 };
 
 // One layer's profile from its measured wall/CPU time and the threads' part times.
@@ -156,7 +163,8 @@ static LayerProfile layer_profile(const CompiledModel& m, Plan& p, int i, const 
 }
 
 static std::unique_ptr<Plan> build_plan(const CompiledModel& m, GridDims input, Policy policy,
-                                        const LabelVolume* region, int threads, PlanTimes* times) {
+                                        const LabelVolume* region, int threads, MaskScratch& scratch,
+                                        PlanTimes* times) {
   Clock::time_point t_start, t_mark;
   if (times) t_start = t_mark = Clock::now();
   // Adds the time since the last mark to `slot` (profiling only).
@@ -194,18 +202,33 @@ static std::unique_ptr<Plan> build_plan(const CompiledModel& m, GridDims input, 
   } else {
     if (!region) throw Error("frustum policy: no evaluated region given");
     plan->region = region->data;
-    const auto req = required_masks(m, dims, *region);
+    auto& req = scratch.req;
+    required_masks(m, dims, *region, req, scratch.full);
     if (times) lap(times->masks);
-    std::vector<std::pair<GridDims, std::vector<uint8_t>>> unions;
+    // Per grid, the union of its layers' masks, accumulated in place into the
+    // first layer's mask; a grid where some layer needs every voxel is simply
+    // full (no mask pass, no lookup table).
+    struct Union {
+      GridDims dims;
+      size_t first = 0;  // value whose mask holds the union
+      bool full = false;
+    };
+    std::vector<Union> unions;
     for (size_t i = 0; i < nv; ++i) {
-      auto it = std::find_if(unions.begin(), unions.end(), [&](auto& u) { return u.first == dims[i]; });
+      auto it = std::find_if(unions.begin(), unions.end(), [&](auto& u) { return u.dims == dims[i]; });
       if (it == unions.end()) {
-        unions.emplace_back(dims[i], req[i]);
-      } else {
-        for (size_t e = 0; e < req[i].size(); ++e) it->second[e] |= req[i][e];
+        unions.push_back(Union{dims[i], i, bool(scratch.full[i])});
+      } else if (!it->full) {
+        if (scratch.full[i]) {
+          it->full = true;
+        } else {
+          auto& dst = req[it->first];
+          for (size_t e = 0; e < req[i].size(); ++e) dst[e] |= req[i][e];
+        }
       }
     }
-    for (auto& [d, mask] : unions) sets.emplace_back(d, CoordSet::from_mask(d, mask.data()));
+    for (auto& u : unions)
+      sets.emplace_back(u.dims, u.full ? CoordSet::full(u.dims) : CoordSet::from_mask(u.dims, req[u.first].data()));
     for (size_t i = 0; i < nv; ++i)
       plan->values[i].set =
           std::find_if(sets.begin(), sets.end(), [&](auto& s) { return s.first == dims[i]; })->second;
@@ -437,7 +460,7 @@ void execute(const CompiledModel& m, std::span<const float> input, const std::ve
   PlanTimes pt;
   if (!ws.plan || !plan_matches(*ws.plan, m, grid, opt.policy, opt.region)) {
     ws.plan.reset();  // the old plan's maps and sets go before the new ones are built
-    ws.plan = build_plan(m, grid, opt.policy, opt.region, threads, prof ? &pt : nullptr);
+    ws.plan = build_plan(m, grid, opt.policy, opt.region, threads, ws.masks, prof ? &pt : nullptr);
     ++ws.plans_built;
     built = true;
   }
@@ -595,6 +618,7 @@ size_t Workspace::bytes() const {
   size_t b = size_t(state_->arena_floats) * sizeof(float) + state_->scratch.size() * sizeof(float) +
              state_->table.size() * sizeof(int32_t) + state_->labels.data.size();
   for (auto& [r, o] : state_->outputs) b += o.second.size() * sizeof(float);
+  for (auto& mask : state_->masks.req) b += mask.capacity();
   return b;
 }
 int Workspace::plans_built() const { return state_->plans_built; }
