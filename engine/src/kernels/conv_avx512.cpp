@@ -33,6 +33,7 @@
 #include <immintrin.h>
 
 #include <cstdint>
+#include <cstring>
 #include <type_traits>
 
 #include "kernels/conv_dispatch.h"
@@ -450,16 +451,17 @@ struct DenseLine {
   int k0;       // offset index of (kz, ky, kx = 0)
 };
 constexpr int kMaxDenseKernel = 11;
+constexpr int64_t kStageFloats = 16384;  // 64 KiB: conv1_1's 49 lines x 246 floats fit
 
 template <int MR, int NV, int STEP>
-void dense_rows(const ConvKernelArgs& a, const DenseLine* lines, int nlines, int kx_lo, int kx_hi, int64_t xoff,
-                int64_t kxstep, int64_t o, int c0, int width) {
+void dense_rows(const ConvKernelArgs& a, const float* src, const DenseLine* lines, int nlines, int kx_lo, int kx_hi,
+                int64_t xoff, int64_t kxstep, int64_t o, int c0, int width) {
   const __mmask16 m = low_mask(width - 16 * (NV - 1));
   __m512 acc[MR][NV];
   init_acc<MR, NV>(a, c0, m, acc);
   const int64_t cout = a.cout;
   for (int l = 0; l < nlines; ++l) {
-    const float* p = a.in + (lines[l].off + xoff + int64_t(kx_lo) * kxstep);
+    const float* p = src + (lines[l].off + xoff + int64_t(kx_lo) * kxstep);
     const float* w = a.weights + int64_t(lines[l].k0 + kx_lo) * cout + c0;
     for (int kx = kx_lo; kx <= kx_hi; ++kx, p += kxstep, w += cout) fma_terms<MR, NV, STEP>(p, w, 1, cout, m, acc);
   }
@@ -469,12 +471,12 @@ void dense_rows(const ConvKernelArgs& a, const DenseLine* lines, int nlines, int
 // Rows o.. (n of them, all with every x tap inside the grid) as tiles of MR,
 // then 16, 8, 4, 2, 1 rows.
 template <int MR, int NV, int STEP>
-void dense_interior(const ConvKernelArgs& a, const DenseLine* lines, int nlines, int ks, int64_t xoff,
-                    int64_t rowstep, int64_t kxstep, int64_t o, int64_t n, int c0, int width) {
+void dense_interior(const ConvKernelArgs& a, const float* src, const DenseLine* lines, int nlines, int ks,
+                    int64_t xoff, int64_t rowstep, int64_t kxstep, int64_t o, int64_t n, int c0, int width) {
   auto go = [&](auto mr) {
     constexpr int R = decltype(mr)::value;
     while (n >= R) {
-      dense_rows<R, NV, STEP>(a, lines, nlines, 0, ks - 1, xoff, kxstep, o, c0, width);
+      dense_rows<R, NV, STEP>(a, src, lines, nlines, 0, ks - 1, xoff, kxstep, o, c0, width);
       o += R;
       n -= R;
       xoff += R * rowstep;
@@ -499,7 +501,8 @@ void dense_cin1(const ConvKernelArgs& a) {
   const int64_t hi_num = int64_t(g.in_x) - 1 - int64_t(ks - 1) * d + pad;
   const int64_t int_hi = hi_num < 0 ? -1 : hi_num / s;
   constexpr int block = 16 * NV;
-  DenseLine lines[kMaxDenseKernel * kMaxDenseKernel];
+  DenseLine lines[kMaxDenseKernel * kMaxDenseKernel], staged[kMaxDenseKernel * kMaxDenseKernel];
+  alignas(64) float stage[kStageFloats];
   for (int64_t o = 0; o < a.n_out;) {
     const int64_t lin = g.row0 + o;
     const int64_t ox0 = lin % g.out_x, q = lin / g.out_x, oy = q % g.out_y, oz = q / g.out_y;
@@ -514,13 +517,39 @@ void dense_cin1(const ConvKernelArgs& a) {
         lines[nlines++] = DenseLine{(iz * g.in_y + iy) * g.in_x * a.in_stride, (kz * ks + ky) * ks};
       }
     }
+    // Packed input (in_stride 1): copy the segment's x-range of every valid
+    // input line into a zero-padded stage, so that every row of the segment,
+    // border rows included, runs as an interior row of whole MR-row tiles
+    // (the border rows alone were one FMA chain each, latency-bound). The
+    // zeros add exact zeros, as a table kernel's -1 entries do.
+    const int64_t L = (run - 1) * s + int64_t(ks - 1) * d + 1;
+    if (a.in_stride == 1 && int64_t(nlines) * L <= kStageFloats) {
+      const int64_t xs = ox0 * s - pad;
+      const int64_t v0 = xs < 0 ? 0 : xs, v1 = xs + L < g.in_x ? xs + L : g.in_x;
+      for (int l = 0; l < nlines; ++l) {
+        float* dst = stage + int64_t(l) * L;
+        const float* line = a.in + lines[l].off;
+        if (v1 <= v0) {
+          std::memset(dst, 0, sizeof(float) * size_t(L));
+        } else {
+          std::memset(dst, 0, sizeof(float) * size_t(v0 - xs));
+          std::memcpy(dst + (v0 - xs), line + v0, sizeof(float) * size_t(v1 - v0));
+          std::memset(dst + (v1 - xs), 0, sizeof(float) * size_t(xs + L - v1));
+        }
+        staged[l] = DenseLine{int64_t(l) * L, lines[l].k0};
+      }
+      for (int c0 = 0; c0 < a.cout; c0 += block)
+        dense_interior<MR, NV, STEP>(a, stage, staged, nlines, ks, 0, s, d, o, run, c0, int(min64(block, a.cout - c0)));
+      o += run;
+      continue;
+    }
     for (int64_t j = 0; j < run;) {
       const int64_t ox = ox0 + j;
       const int64_t xoff = (ox * s - pad) * a.in_stride;
       if (ox >= int_lo && ox <= int_hi) {
         const int64_t n = min64(run - j, int_hi - ox + 1);
         for (int c0 = 0; c0 < a.cout; c0 += block)
-          dense_interior<MR, NV, STEP>(a, lines, nlines, ks, xoff, rowstep, kxstep, o + j, n, c0,
+          dense_interior<MR, NV, STEP>(a, a.in, lines, nlines, ks, xoff, rowstep, kxstep, o + j, n, c0,
                                        int(min64(block, a.cout - c0)));
         j += n;
         continue;
@@ -531,7 +560,7 @@ void dense_cin1(const ConvKernelArgs& a) {
       while (lo < ks && x0 + int64_t(lo) * d < 0) ++lo;
       while (hi >= 0 && x0 + int64_t(hi) * d >= g.in_x) --hi;
       for (int c0 = 0; c0 < a.cout; c0 += block)
-        dense_rows<1, NV, STEP>(a, lines, lo <= hi ? nlines : 0, lo, hi, xoff, kxstep, o + j, c0,
+        dense_rows<1, NV, STEP>(a, a.in, lines, lo <= hi ? nlines : 0, lo, hi, xoff, kxstep, o + j, c0,
                                 int(min64(block, a.cout - c0)));
       ++j;
     }
