@@ -27,7 +27,7 @@ struct Options {
   std::string ranks = "1,2,3", rank_weights = "1,1,1,1";
 };
 
-ssc::tools::Command reg("train", "Train a model on SSCNet .bin/.png scenes; writes a frozen .sscm", [](CLI::App& app) {
+ssc::tools::Command reg("train", "Train a model on SSCNet .bin/.png scenes; writes a frozen .sscm (data parallel under mpirun -np K)", [](CLI::App& app) {
   auto o = std::make_shared<Options>();
   auto& t = o->t;
   app.add_option("--arch", t.arch, "Architecture (ssc models lists them)")->required();

@@ -25,6 +25,7 @@ bool built_with_mpi() { return SSC_HAVE_MPI != 0; }
 
 namespace {
 
+#if SSC_HAVE_MPI
 // Started by an MPI launcher (Open MPI's mpirun, or a PMI/PMIx one such as
 // srun or MPICH's hydra)? Without one, MPI is never initialised: a plain
 // `ssc train` must not try to reach a launcher or start daemons.
@@ -34,7 +35,6 @@ bool launched_by_mpi() {
   return false;
 }
 
-#if SSC_HAVE_MPI
 // Finalises MPI when the process exits normally (static destruction).
 struct MpiSession {
   bool active = false;
@@ -74,6 +74,13 @@ Comm& Comm::world() {
       MPI_Comm_size(node, &c.local_size_);
       MPI_Comm_free(&node);
     }
+#else
+    // Several copies of a build without MPI under mpirun would each train
+    // alone into the same files: refuse.
+    for (const char* v : {"OMPI_COMM_WORLD_SIZE", "PMI_SIZE"})
+      if (const char* n = std::getenv(v); n && std::atoi(n) > 1)
+        throw Error(std::string("this ssc was built without MPI (SSC_WITH_MPI=OFF or MPI not found), but ") + v +
+                    " = " + n + ": it cannot train data-parallel; rebuild with MPI or run one process");
 #endif
     return c;
   }();
