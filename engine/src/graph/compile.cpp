@@ -403,6 +403,17 @@ void dilate_through(const std::vector<uint8_t>& out_mask, GridDims od, const Map
   }
 }
 
+bool input_read_through_maps_only(const CompiledModel& m, int x) {
+  if (m.values[size_t(x)].op != OpKind::input) return false;
+  for (const auto& [role, o] : m.outputs)
+    if (o == x) return false;
+  for (const CNode& n : m.values) {
+    const bool reads = std::find(n.inputs.begin(), n.inputs.end(), x) != n.inputs.end() || n.residual == x;
+    if (reads && n.op != OpKind::conv && n.op != OpKind::deconv && n.op != OpKind::maxpool) return false;
+  }
+  return true;
+}
+
 void required_masks(const CompiledModel& m, const std::vector<GridDims>& dims, const LabelVolume& region,
                     std::vector<std::vector<uint8_t>>& req, std::vector<char>& full) {
   // assign() keeps the storage of a previous call: no fresh pages to fault in
@@ -442,7 +453,7 @@ void required_masks(const CompiledModel& m, const std::vector<GridDims>& dims, c
       const bool same_conv = !g.transposed && g.stride == 1 && g.kernel % 2 == 1 && g.padding == g.dilation * (g.kernel - 1) / 2;
       if (full[size_t(x)]) {
         // nothing can be added
-      } else if (full[i] && same_conv) {
+      } else if ((full[i] && same_conv) || input_read_through_maps_only(m, x)) {  // the latter: kept whole
         set_full(x);
       } else {
         dilate_through(req[i], dims[i], g, dims[size_t(x)], req[size_t(x)]);

@@ -46,6 +46,10 @@ std::shared_ptr<CompiledModel> compile_graph(const GraphDef& graph, const Weight
 // Grid of every value for the given input grid; ssc::Error if a layer would be empty.
 std::vector<GridDims> infer_dims(const CompiledModel& m, GridDims input);
 
+// Graph input x is read only by conv/deconv/maxpool (through kernel maps) and
+// is no output: the frustum policy then keeps it whole (every voxel).
+bool input_read_through_maps_only(const CompiledModel& m, int x);
+
 // Frustum: the voxels each value must have so that the outputs are exact on
 // `region` (at the outputs' grid). One mask per value (dims.count() bytes) in
 // `req`, whose storage is reused from call to call; full[i] = every voxel.

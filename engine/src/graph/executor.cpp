@@ -214,7 +214,15 @@ static std::unique_ptr<Plan> build_plan(const CompiledModel& m, GridDims input, 
       bool full = false;
     };
     std::vector<Union> unions;
+    // A graph input read only through kernel maps is kept whole: gathering it
+    // is a copy, its neighbour tables are index arithmetic (no row lookups,
+    // no coordinate set at 240x144x240), and voxels a needed one reads have
+    // their true values either way. Voxels outside the needed sets then read
+    // true inputs instead of zeros, which no needed voxel can see.
+    std::vector<char> whole(nv, 0);
+    for (size_t i = 0; i < size_t(m.num_inputs); ++i) whole[i] = input_read_through_maps_only(m, int(i));
     for (size_t i = 0; i < nv; ++i) {
+      if (whole[i]) continue;
       auto it = std::find_if(unions.begin(), unions.end(), [&](auto& u) { return u.dims == dims[i]; });
       if (it == unions.end()) {
         unions.push_back(Union{dims[i], i, bool(scratch.full[i])});
@@ -229,9 +237,14 @@ static std::unique_ptr<Plan> build_plan(const CompiledModel& m, GridDims input, 
     }
     for (auto& u : unions)
       sets.emplace_back(u.dims, u.full ? CoordSet::full(u.dims) : CoordSet::from_mask(u.dims, req[u.first].data()));
-    for (size_t i = 0; i < nv; ++i)
+    for (size_t i = 0; i < nv; ++i) {
+      if (whole[i]) {
+        plan->values[i].set = CoordSet::full(dims[i]);
+        continue;
+      }
       plan->values[i].set =
           std::find_if(sets.begin(), sets.end(), [&](auto& s) { return s.first == dims[i]; })->second;
+    }
   }
   for (size_t i = 0; i < nv; ++i) plan->values[i].dims = dims[i];
   if (times) lap(times->sets);

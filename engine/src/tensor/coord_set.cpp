@@ -105,7 +105,7 @@ CoordSetPtr CoordSet::from_coords(GridDims dims, std::vector<Coord> coords) {
   auto s = std::shared_ptr<CoordSet>(new CoordSet());
   s->dims_ = dims;
   s->id_ = next_set_id();
-  s->linear_ = std::move(lin);
+  s->linear_.assign(lin.begin(), lin.end());
   s->index_rows(Lookup::automatic);
   return s;
 }

@@ -9,6 +9,7 @@
 #include <vector>
 
 #include "ssc/formats/volume.h"
+#include "tensor/huge_alloc.h"
 
 namespace ssc::engine {
 
@@ -116,9 +117,9 @@ class CoordSet {
   static void check_dims(GridDims dims);
   GridDims dims_{};
   bool full_ = false;
-  std::vector<int64_t> linear_;  // sparse only, increasing
+  std::vector<int64_t, HugeAlloc<int64_t>> linear_;  // sparse only, increasing
   HashGrid hash_;                // sparse, large grids: packed coord -> row
-  std::vector<int32_t> rows_;    // sparse, grids <= kDenseLookupVoxels: voxel -> row or -1
+  std::vector<int32_t, HugeAlloc<int32_t>> rows_;  // sparse, grids <= kDenseLookupVoxels: voxel -> row or -1
   void index_rows(Lookup lookup);
   uint64_t id_ = 0;
 };

@@ -23,6 +23,7 @@
 #include <vector>
 
 #include "tensor/coord_set.h"
+#include "tensor/huge_alloc.h"
 
 namespace ssc::engine {
 
@@ -73,7 +74,7 @@ class KernelMap {
  private:
   CoordSetPtr in_, out_;
   MapGeometry g_;
-  std::vector<int32_t> table_;
+  std::vector<int32_t, HugeAlloc<int32_t>> table_;
   std::vector<int32_t> taps_[3];  // x, y, z: [out coordinate][tap] -> input coordinate or -1
   bool identity_ = false;
 };
