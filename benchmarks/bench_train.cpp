@@ -1,12 +1,15 @@
 // Training-step time of the trainer (forward, weighted cross-entropy of every
-// rank, backward, SGD update) on dense 60x36x60 grids, as `ssc train` runs it.
+// rank, backward, SGD update) on dense grids, as `ssc train` runs it (default
+// 60x36x60, Real-Time's input; --grid 240,144,240 for SSCNet and EdgeNet-D).
 //
 //   bench_train [--arch realtime|cgs-realtime|...] [--batch N] [--threads T]
 //               [--steps S] [--warmup W] [--grid X,Y,Z]
 //
 // Prints one line per configuration: median and min..max of S timed steps
 // after W warm-up steps (the warm-up fills the executor's buffer arena and the
-// kernel-map caches), as `key value` pairs so a driver can parse them.
+// kernel-map caches), the median CPU time (user + system, all threads) per
+// step, the peak resident set size of the process and the minor page faults
+// per timed step, as `key value` pairs so a driver can parse them.
 #include <sys/resource.h>
 
 #include <algorithm>
@@ -66,29 +69,38 @@ int main(int argc, char** argv) {
       labels[e] = uint8_t(rng.below(12));
       weights[e] = float(rng.below(3));
     }
-    std::vector<double> times;
+    std::vector<double> times, cpu_times;
     double loss = 0;
-    auto minflt = [] {
+    auto usage = [] {
       rusage u{};
       getrusage(RUSAGE_SELF, &u);
-      return int64_t(u.ru_minflt);
+      return u;
+    };
+    auto cpu_s = [](const rusage& u) {
+      return double(u.ru_utime.tv_sec + u.ru_stime.tv_sec) + 1e-6 * double(u.ru_utime.tv_usec + u.ru_stime.tv_usec);
     };
     int64_t faults = 0;
     for (int k = 0; k < warmup + steps; ++k) {
-      const int64_t f0 = minflt();
+      const rusage u0 = usage();
       const auto t0 = std::chrono::steady_clock::now();
       loss = train_step(g, p, &sgd, input.data(), batch, labels.data(), weights.data(), terms, 0.01, threads, grads)
                  .loss;
       const double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+      const rusage u1 = usage();
       if (k >= warmup) {
         times.push_back(s);
-        faults += minflt() - f0;
+        cpu_times.push_back(cpu_s(u1) - cpu_s(u0));
+        faults += int64_t(u1.ru_minflt - u0.ru_minflt);
       }
     }
     std::sort(times.begin(), times.end());
-    std::printf("impl ssc arch %s batch %d threads %d grid %d,%d,%d median_s %.4f min_s %.4f max_s %.4f steps %d loss %.6f page_faults_per_step %lld\n",
+    std::sort(cpu_times.begin(), cpu_times.end());
+    const double peak_rss_mb = double(usage().ru_maxrss) / 1024.0;  // Linux: ru_maxrss is in KiB
+    std::printf("impl ssc arch %s batch %d threads %d grid %d,%d,%d median_s %.4f min_s %.4f max_s %.4f cpu_s %.4f "
+                "steps %d loss %.6f page_faults_per_step %lld peak_rss_mb %.1f\n",
                 arch.c_str(), batch, threads, grid.x, grid.y, grid.z, times[times.size() / 2], times.front(),
-                times.back(), steps, loss, static_cast<long long>(faults / steps));
+                times.back(), cpu_times[cpu_times.size() / 2], steps, loss, static_cast<long long>(faults / steps),
+                peak_rss_mb);
     return 0;
   } catch (const std::exception& e) {
     std::fprintf(stderr, "error: %s\n", e.what());
