@@ -23,6 +23,8 @@
 namespace ssc::engine {
 namespace {
 
+#include "kernels/rows_gather.h"
+
 constexpr int kChunk = 8;          // panel row width in floats (one ymm)
 constexpr int kPanelFloats = 6144;  // 24 KiB on the stack
 constexpr int kMaxPairs = kPanelFloats / (4 * kChunk);
@@ -119,56 +121,28 @@ struct PanelFill {
   }
 };
 
+// acc[t][v] = bias (or 0) for the block's channels c0.., last vector masked by m.
 template <int MR, int NV>
-inline __attribute__((always_inline)) void accumulate(const float* panel, const Pair* pairs, int np, int64_t cout,
-                                                      int c0, __m256i m, __m256 (&acc)[MR][NV]) {
-  for (int p = 0; p < np; ++p) {
-    const float* w = pairs[p].w + c0;
-    const float* b = panel + int64_t(p) * MR * kChunk;
-    const int n = pairs[p].n;
-    for (int i = 0; i < n; ++i) {
-      __m256 wv[NV];
+inline __attribute__((always_inline)) void init_acc(const ConvKernelArgs& a, int c0, __m256i m,
+                                                    __m256 (&acc)[MR][NV]) {
+  const __m256i full = _mm256_set1_epi32(-1);
+  __m256 b[NV];
 #pragma GCC unroll 8
-      for (int v = 0; v < NV - 1; ++v) wv[v] = _mm256_loadu_ps(w + 8 * v);
-      wv[NV - 1] = _mm256_maskload_ps(w + 8 * (NV - 1), m);
-#pragma GCC unroll 32
-      for (int t = 0; t < MR; ++t) {
-        const __m256 x = _mm256_broadcast_ss(b + t * kChunk + i);
-#pragma GCC unroll 8
-        for (int v = 0; v < NV; ++v) acc[t][v] = _mm256_fmadd_ps(wv[v], x, acc[t][v]);
-      }
-      w += cout;
-    }
+  for (int v = 0; v < NV; ++v) {
+    const __m256i mv = v == NV - 1 ? m : full;
+    b[v] = a.bias ? _mm256_maskload_ps(a.bias + c0 + 8 * v, mv) : _mm256_setzero_ps();
   }
+#pragma GCC unroll 32
+  for (int t = 0; t < MR; ++t)
+#pragma GCC unroll 8
+    for (int v = 0; v < NV; ++v) acc[t][v] = b[v];
 }
 
+// The single store of a micro-tile: + residual, ReLU, masked last vector.
 template <int MR, int NV>
-void tile_block(const ConvKernelArgs& a, int64_t o0, int rows, int c0, int width, float* panel, Pair* pairs,
-                int max_pairs, bool panel_ready, int ready_np) {
-  const __m256i m = low_mask(width - 8 * (NV - 1));
+inline __attribute__((always_inline)) void store_acc(const ConvKernelArgs& a, int64_t o0, int rows, int c0,
+                                                     __m256i m, const __m256 (&acc)[MR][NV]) {
   const __m256i full = _mm256_set1_epi32(-1);
-  __m256 acc[MR][NV];
-  {
-    __m256 b[NV];
-#pragma GCC unroll 8
-    for (int v = 0; v < NV; ++v) {
-      const __m256i mv = v == NV - 1 ? m : full;
-      b[v] = a.bias ? _mm256_maskload_ps(a.bias + c0 + 8 * v, mv) : _mm256_setzero_ps();
-    }
-#pragma GCC unroll 32
-    for (int t = 0; t < MR; ++t)
-#pragma GCC unroll 8
-      for (int v = 0; v < NV; ++v) acc[t][v] = b[v];
-  }
-  if (panel_ready) {
-    accumulate<MR, NV>(panel, pairs, ready_np, a.cout, c0, m, acc);
-  } else {
-    PanelFill<MR> f{a, o0, rows};
-    while (!f.done()) {
-      const int np = f.fill(panel, pairs, max_pairs);
-      accumulate<MR, NV>(panel, pairs, np, a.cout, c0, m, acc);
-    }
-  }
 #pragma GCC unroll 32
   for (int t = 0; t < MR; ++t) {
     if (t >= rows) break;
@@ -183,6 +157,51 @@ void tile_block(const ConvKernelArgs& a, int64_t o0, int rows, int c0, int width
       _mm256_maskstore_ps(o + 8 * v, mv, x);
     }
   }
+}
+
+// acc[t][v] += sum_{i < n} b[t*RS + i] * w[i*cout + 8v ..] (RS: row stride of
+// the broadcast source in floats): the FMA core of every path.
+template <int MR, int NV, int RS>
+inline __attribute__((always_inline)) void fma_terms(const float* b, const float* w, int n, int64_t cout, __m256i m,
+                                                     __m256 (&acc)[MR][NV]) {
+  for (int i = 0; i < n; ++i) {
+    __m256 wv[NV];
+#pragma GCC unroll 8
+    for (int v = 0; v < NV - 1; ++v) wv[v] = _mm256_loadu_ps(w + 8 * v);
+    wv[NV - 1] = _mm256_maskload_ps(w + 8 * (NV - 1), m);
+#pragma GCC unroll 32
+    for (int t = 0; t < MR; ++t) {
+      const __m256 x = _mm256_broadcast_ss(b + t * RS + i);
+#pragma GCC unroll 8
+      for (int v = 0; v < NV; ++v) acc[t][v] = _mm256_fmadd_ps(wv[v], x, acc[t][v]);
+    }
+    w += cout;
+  }
+}
+
+template <int MR, int NV>
+inline __attribute__((always_inline)) void accumulate(const float* panel, const Pair* pairs, int np, int64_t cout,
+                                                      int c0, __m256i m, __m256 (&acc)[MR][NV]) {
+  for (int p = 0; p < np; ++p)
+    fma_terms<MR, NV, kChunk>(panel + int64_t(p) * MR * kChunk, pairs[p].w + c0, pairs[p].n, cout, m, acc);
+}
+
+template <int MR, int NV>
+void tile_block(const ConvKernelArgs& a, int64_t o0, int rows, int c0, int width, float* panel, Pair* pairs,
+                int max_pairs, bool panel_ready, int ready_np) {
+  const __m256i m = low_mask(width - 8 * (NV - 1));
+  __m256 acc[MR][NV];
+  init_acc<MR, NV>(a, c0, m, acc);
+  if (panel_ready) {
+    accumulate<MR, NV>(panel, pairs, ready_np, a.cout, c0, m, acc);
+  } else {
+    PanelFill<MR> f{a, o0, rows};
+    while (!f.done()) {
+      const int np = f.fill(panel, pairs, max_pairs);
+      accumulate<MR, NV>(panel, pairs, np, a.cout, c0, m, acc);
+    }
+  }
+  store_acc<MR, NV>(a, o0, rows, c0, m, acc);
 }
 
 template <int MR>
@@ -225,11 +244,81 @@ void run(const ConvKernelArgs& a) {
   }
 }
 
+// ---- Packed inputs with 16, 32 or 64 channels: runs of consecutive rows and
+// the identity table are read in place (as in conv_avx512.cpp, see there);
+// other offsets are copied into a [row][CIN] panel slot. Used where it
+// measured faster (see conv_kernel_avx2).
+template <int MR, int NV, int CIN>
+void rows_block(const ConvKernelArgs& a, int64_t o0, int rows, int c0, int width, float* panel) {
+  constexpr int kSlots = kPanelFloats / (MR * CIN);
+  constexpr int kBatch = 64;
+  static_assert(kSlots >= 1, "panel too small");
+  const __m256i m = low_mask(width - 8 * (NV - 1));
+  __m256 acc[MR][NV];
+  init_acc<MR, NV>(a, c0, m, acc);
+  const int K = a.K;
+  const int64_t cout = a.cout;
+  const float* bases[kBatch];
+  const float* ws[kBatch];
+  int k = 0;
+  while (k < K) {
+    const int np = gather_row_offsets<MR, CIN, kSlots, kBatch>(a, o0, rows, k, panel, false, 0, bases, ws);
+    for (int p = 0; p < np; ++p) fma_terms<MR, NV, CIN>(bases[p], ws[p] + c0, CIN, cout, m, acc);
+  }
+  store_acc<MR, NV>(a, o0, rows, c0, m, acc);
+}
+
+template <int MR, int NV, int CIN>
+void run_rows(const ConvKernelArgs& a) {
+  alignas(64) float panel[kPanelFloats];
+  constexpr int block = 8 * NV;
+  for (int64_t o0 = 0; o0 < a.n_out; o0 += MR) {
+    const int rows = int(min64(MR, a.n_out - o0));
+    for (int c0 = 0; c0 < a.cout; c0 += block) {
+      const int width = int(min64(block, a.cout - c0));
+      switch ((width + 7) / 8) {
+        case 1: rows_block<MR, 1, CIN>(a, o0, rows, c0, width, panel); break;
+        case 2:
+          if constexpr (NV >= 2) rows_block<MR, 2, CIN>(a, o0, rows, c0, width, panel);
+          break;
+        default:
+          if constexpr (NV >= 3) rows_block<MR, 3, CIN>(a, o0, rows, c0, width, panel);
+          break;
+      }
+    }
+  }
+}
+
+template <int CIN>
+void run_rows_for_cout(const ConvKernelArgs& a) {
+  if (a.cout <= 8) run_rows<12, 1, CIN>(a);
+  else if (a.cout <= 16) run_rows<6, 2, CIN>(a);
+  else if (a.cout <= 24) run_rows<4, 3, CIN>(a);
+  else run_rows<6, 2, CIN>(a);
+}
+
 }  // namespace
 
 void conv_kernel_avx2(const ConvKernelArgs& a) {
   if (a.n_out <= 0 || a.cout <= 0) return;
   if (a.dense) return conv_dense_via_table(a, &conv_kernel_avx2);
+  // The in-place path where it measured faster than the panel path on this
+  // machine (bench_conv --isa avx2, alternated): 64 input channels (3x3x3
+  // and 1x1) and the identity table; 3x3x3 with 16 or 32 channels ran about
+  // 30% slower in place, so they keep the panel.
+  if (a.in_stride == a.cin && (a.nbr || a.K == 1)) {
+    const bool identity = !a.nbr;
+    switch (a.cin) {
+      case 16:
+        if (identity) return run_rows_for_cout<16>(a);
+        break;
+      case 32:
+        if (identity) return run_rows_for_cout<32>(a);
+        break;
+      case 64: return run_rows_for_cout<64>(a);
+      default: break;
+    }
+  }
   if (a.cout <= 8) run<12, 1>(a);
   else if (a.cout <= 16) run<6, 2>(a);
   else if (a.cout <= 24) run<4, 3>(a);

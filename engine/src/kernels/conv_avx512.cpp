@@ -44,6 +44,8 @@
 namespace ssc::engine {
 namespace {
 
+#include "kernels/rows_gather.h"
+
 constexpr int kChunk = 16;            // panel row width in floats (one zmm)
 constexpr int kPanelFloats = 6144;    // 24 KiB on the stack: fits L1 beside the weight stream
 constexpr int kMaxPairs = kPanelFloats / (6 * kChunk);
@@ -336,7 +338,6 @@ void rows_block(const ConvKernelArgs& a, int64_t o0, int rows, int c0, int width
   init_acc<MR, NV>(a, c0, m, acc);
   const int K = a.K;
   const int64_t cout = a.cout;
-  const float* const in = a.in;
   const int32_t* const e = a.nbr ? a.nbr + o0 * K : nullptr;
   const bool full = rows == MR;
   // Bit k set: the tile's rows for offset k are e[k], e[k] + 1, ... (a run).
@@ -361,42 +362,7 @@ void rows_block(const ConvKernelArgs& a, int64_t o0, int rows, int c0, int width
   const float* ws[kBatch];
   int k = 0;
   while (k < K) {
-    int np = 0, slots = 0;
-    for (; k < K && np < kBatch && slots < kSlots; ++k) {
-      const float* base = nullptr;
-      if (!e) {  // identity (K == 1)
-        if (full) base = in + o0 * CIN;
-      } else {
-        const int32_t r0 = e[k];
-        bool run;
-        if (vector_test && K <= 64) {
-          run = (runs >> k) & 1u;
-        } else {
-          run = full && r0 >= 0;
-          for (int t = 1; t < MR && run; ++t) run = e[int64_t(t) * K + k] == r0 + t;
-        }
-        if (run) base = in + int64_t(r0) * CIN;
-      }
-      if (!base) {  // copy the rows into a panel slot (zeros for -1 and padding rows)
-        float* d = panel + int64_t(slots) * MR * CIN;
-        int32_t all_neg = -1;
-        for (int t = 0; t < MR; ++t) {
-          int64_t r = -1;
-          if (t < rows) r = e ? int64_t(e[int64_t(t) * K + k]) : o0 + t;
-          all_neg &= int32_t(r);
-          const float* src = r >= 0 ? in + r * CIN : in;
-#pragma GCC unroll 4
-          for (int j = 0; j < CIN; j += 16)
-            _mm512_store_ps(d + t * CIN + j, r >= 0 ? _mm512_loadu_ps(src + j) : _mm512_setzero_ps());
-        }
-        if (all_neg < 0) continue;  // every row -1: the offset adds nothing
-        base = d;
-        ++slots;
-      }
-      bases[np] = base;
-      ws[np] = a.weights + int64_t(k) * CIN * cout;
-      ++np;
-    }
+    const int np = gather_row_offsets<MR, CIN, kSlots, kBatch>(a, o0, rows, k, panel, vector_test && K <= 64, runs, bases, ws);
     accumulate_rows<MR, NV, CIN>(bases, ws, np, cout, c0, m, acc);
   }
   store_acc<MR, NV>(a, o0, rows, c0, m, acc);
