@@ -160,10 +160,11 @@ std::vector<std::string> train_args(const std::string& out, const std::string& c
 // local launch only (plm isolated), TCP over lo between the processes (no
 // shared-memory transport, whose single-copy mechanism containers often
 // forbid), PMIx's hash store instead of its shared-memory one, no binding
-// (the processes share the cores; each is given --threads 1).
+// (the processes share the cores; each is given --threads 1). A run that
+// hangs is ended by timeout (exit code 124) instead of blocking ctest.
 std::string mpirun(int np, const std::vector<std::string>& args) {
   std::string s =
-      "env OMPI_ALLOW_RUN_AS_ROOT=1 OMPI_ALLOW_RUN_AS_ROOT_CONFIRM=1 OMPI_MCA_plm=isolated PMIX_MCA_gds=hash "
+      "timeout 300 env OMPI_ALLOW_RUN_AS_ROOT=1 OMPI_ALLOW_RUN_AS_ROOT_CONFIRM=1 OMPI_MCA_plm=isolated PMIX_MCA_gds=hash "
       "OMPI_MCA_rmaps_base_oversubscribe=1 OMPI_MCA_btl_base_warn_component_unused=0 ";
   s += std::string(SSC_TEST_MPIEXEC) + " -np " + std::to_string(np) +
        " --oversubscribe --bind-to none --mca btl self,tcp --mca btl_tcp_if_include lo --mca oob_tcp_if_include lo "
@@ -268,7 +269,7 @@ TEST_CASE("mpi_error_on_one_process_ends_every_process_with_its_message") {
   // the first collective forever if the run were not aborted.
   fs::create_directories(dir + "/ck");
   std::ofstream(dir + "/ck/checkpoint.bin") << "x";
-  const auto r = run_shell("timeout 120 " + mpirun(2, train_args(dir + "/m.sscm", dir + "/ck", 1)));
+  const auto r = run_shell(mpirun(2, train_args(dir + "/m.sscm", dir + "/ck", 1)));
   CHECK(r.exit_code != 0);
   CHECK(r.exit_code != 124);  // not ended by the timeout
   CHECK(r.err.find("a checkpoint exists already") != std::string::npos);
@@ -277,7 +278,7 @@ TEST_CASE("mpi_error_on_one_process_ends_every_process_with_its_message") {
   // A batch that the processes cannot share evenly is refused on every process.
   auto odd = train_args(dir + "/m.sscm", dir + "/ck2", 1);
   odd[8] = "3";  // --batch
-  const auto r2 = run_shell("timeout 120 " + mpirun(2, odd));
+  const auto r2 = run_shell(mpirun(2, odd));
   CHECK(r2.exit_code != 0);
   CHECK(r2.exit_code != 124);
   CHECK(r2.err.find("multiple of the 2 processes") != std::string::npos);
