@@ -25,6 +25,7 @@
 // random weights (the speed does not depend on the weights' values); --table
 // runs every architecture, each in its own child process so that each
 // peak-memory figure is that model's alone.
+#include <malloc.h>
 #include <omp.h>
 #include <sys/wait.h>
 #include <unistd.h>
@@ -394,7 +395,9 @@ void summarise_profiles(const std::vector<ssc::RunProfile>& profs, Result& r) {
 
 // Resets VmHWM to the current RSS (Linux >= 4.0), so the peak excludes input
 // preparation (scene synthesis, Embree masks); false if the kernel refuses.
+// The prepared inputs themselves stay resident and count, as they do for the peer.
 bool reset_peak_rss() {
+  malloc_trim(0);  // hand the heap that input preparation freed back first, so it leaves the RSS
   std::ofstream f("/proc/self/clear_refs");
   if (!f) return false;
   f << "5";
