@@ -4,9 +4,12 @@ Reads from DIR: names.txt (one state_dict key per line, in the order of the
 p<i>.npy files), p<i>.npy, input.npy [n,1,D,H,W] float32, labels.npy [n,D,H,W]
 uint8 (fine ids, 255 ignored), weights.npy [n,D,H,W] float32, config.txt
 ("arch A", "ranks 1,2,3", "lr L", "momentum M", "wd W", "steps S",
-"rank_weights a,b,c,d"). Runs S SGD steps in training mode with ssc's loss
-(weighted cross-entropy per rank, eq. 3-4) and writes loss<k>.txt per step and
-out<i>.npy (every state_dict tensor after the last step).
+"rank_weights a,b,c,d", "cast" tables, optional "float64 1"). Runs S SGD steps
+in training mode with ssc's loss (weighted cross-entropy per rank, eq. 3-4) and
+writes loss<k>.txt per step and out<i>.npy (every state_dict tensor after the
+last step, float32). With "float64 1" it also runs the same steps in float64
+and writes out64_<i>.npy (float64): the reference that tells how far any
+float32 implementation may drift on this model and input.
 """
 import os
 import sys
@@ -18,11 +21,9 @@ import torch.nn.functional as F
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "tools", "pytorch"))
 import ssc_models  # noqa: E402
 
-FINE_TO = None
 
-
-def main(d):
-    cfg = dict(line.split(" ", 1) for line in open(os.path.join(d, "config.txt")).read().splitlines() if line)
+def run(d, cfg, dtype):
+    """S SGD steps from the saved weights in `dtype`; returns the losses and the state_dict."""
     arch = cfg["arch"]
     ranks = [int(r) for r in cfg.get("ranks", "1,2,3").split(",") if r.strip()]
     lr, mom, wd, steps = float(cfg["lr"]), float(cfg["momentum"]), float(cfg["wd"]), int(cfg["steps"])
@@ -35,11 +36,13 @@ def main(d):
     for i, n in enumerate(names):
         sd[n] = torch.from_numpy(np.load(os.path.join(d, "p%d.npy" % i)).copy())
     net.load_state_dict(sd)
+    net = net.to(dtype)
     net.train()
-    x = torch.from_numpy(np.load(os.path.join(d, "input.npy")))
+    x = torch.from_numpy(np.load(os.path.join(d, "input.npy"))).to(dtype)
     labels = np.load(os.path.join(d, "labels.npy")).astype(np.int64)
-    w = torch.from_numpy(np.load(os.path.join(d, "weights.npy")))
+    w = torch.from_numpy(np.load(os.path.join(d, "weights.npy"))).to(dtype)
     opt = torch.optim.SGD(net.parameters(), lr=lr, momentum=mom, weight_decay=wd)
+    losses = []
     for k in range(steps):
         opt.zero_grad()
         out = net(x)
@@ -57,16 +60,29 @@ def main(d):
             lab = cast[rank][np.minimum(labels, 255)]
             valid = lab != 255
             lab_t = torch.from_numpy(np.where(valid, lab, 0))
-            wt = w * torch.from_numpy(valid.astype(np.float32))
+            wt = w * torch.from_numpy(valid.astype(np.float32)).to(dtype)
             ce = F.cross_entropy(t, lab_t, reduction="none")
             total = total + weight * (ce * wt).sum() / wt.sum()
         total.backward()
         opt.step()
+        losses.append(total.item())
+    return losses, names, net.state_dict()
+
+
+def main(d):
+    cfg = dict(line.split(" ", 1) for line in open(os.path.join(d, "config.txt")).read().splitlines() if line)
+    losses, names, sd = run(d, cfg, torch.float32)
+    for k, loss in enumerate(losses):
         with open(os.path.join(d, "loss%d.txt" % k), "w") as f:
-            f.write("%.10g\n" % total.item())
-    sd = net.state_dict()
+            f.write("%.10g\n" % loss)
     for i, n in enumerate(names):
         np.save(os.path.join(d, "out%d.npy" % i), sd[n].detach().numpy().astype(np.float32))
+    if cfg.get("float64", "0") == "1":
+        # The same steps in float64: the reference against which both float32
+        # results (PyTorch's and ssc's) are measured.
+        _, _, sd64 = run(d, cfg, torch.float64)
+        for i, n in enumerate(names):
+            np.save(os.path.join(d, "out64_%d.npy" % i), sd64[n].detach().numpy().astype(np.float64))
 
 
 if __name__ == "__main__":
