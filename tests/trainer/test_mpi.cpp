@@ -208,9 +208,12 @@ TEST_CASE("mpi_two_processes_train_the_same_model_as_one_process_with_the_same_g
   // the two runs add the same float32 terms in another order (per-process
   // partial sums of batch-norm statistics, weight gradients and losses), about
   // 1e-7 relative per reduction; over 2 SGD steps and batch-norm folding
-  // (division by the batch standard deviation) the measured maximum is of the
-  // order of 1e-6 of each tensor's largest magnitude (docs/training.md), while
-  // per-process batch statistics change the weights by more than 1e-2 of it.
+  // (division by the batch standard deviation) the measured maximum was 1.4e-7
+  // of a tensor's largest magnitude (docs/training.md), so 1e-4 leaves a wide
+  // margin for other machines. (Batch statistics of part of a batch differ by
+  // more than 1e-3, test above; an experimental build with unsynchronised batch
+  // norm did not even get this far: the processes' running statistics differ
+  // and the weight check stops the run at its first checkpoint.)
   const ssc::SscmModel a = ssc::read_sscm(dir + "/one.sscm"), b = ssc::read_sscm(dir + "/two.sscm");
   REQUIRE(a.weights.size() == b.weights.size());
   double worst = 0;
