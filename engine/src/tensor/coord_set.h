@@ -107,6 +107,9 @@ class CoordSet {
     if (!rows_.empty()) return rows_[size_t(index)];
     return hash_.find(pack_coord(x, y, z));
   }
+  // Row of the voxel with this linear index (inside the grid); full sets and
+  // sets with a dense lookup only.
+  int32_t row_of_index(int64_t index) const { return full_ ? int32_t(index) : rows_[size_t(index)]; }
   // Non-zero byte per active voxel, dims.count() bytes.
   std::vector<uint8_t> mask() const;
   bool same_voxels(const CoordSet& other) const;

@@ -44,6 +44,16 @@ KernelMap::KernelMap(CoordSetPtr in, CoordSetPtr out, MapGeometry g, int64_t sto
         taps_[a][size_t(o) * size_t(g_.kernel) + size_t(k)] = i;
       }
   }
+  // Forward maps into a full or densely indexed input: the linear offset of
+  // each tap from the row's first tap, for interior rows.
+  if (!g_.transposed && (in_->is_full() || in_->dense_lookup())) {
+    delta_.resize(size_t(volume()));
+    const int ks = g_.kernel, d = g_.dilation;
+    for (int kz = 0; kz < ks; ++kz)
+      for (int ky = 0; ky < ks; ++ky)
+        for (int kx = 0; kx < ks; ++kx)
+          delta_[size_t((kz * ks + ky) * ks + kx)] = int32_t((int64_t(kz * d) * id.y + ky * d) * id.x + kx * d);
+  }
   const bool both_full = in_->is_full() && out_->is_full();
   const int64_t bytes = rows() * volume() * int64_t(sizeof(int32_t));
   if (!both_full && !identity_ && bytes <= store_limit_bytes && rows() > 0) {
@@ -72,18 +82,30 @@ void KernelMap::fill(int64_t begin, int64_t end, int32_t* dst) const {
     const int32_t* py = ay + size_t(c.y) * size_t(ks);
     const int32_t* pz = az + size_t(c.z) * size_t(ks);
     int32_t* row = dst + (o - begin) * K;
-    for (int kz = 0; kz < ks; ++kz) {
-      for (int ky = 0; ky < ks; ++ky) {
-        int32_t* e = row + (kz * ks + ky) * ks;
-        if (pz[kz] < 0 || py[ky] < 0) {
-          for (int kx = 0; kx < ks; ++kx) e[kx] = -1;
-          continue;
-        }
-        const int64_t base = (int64_t(pz[kz]) * idims.y + py[ky]) * idims.x;
-        if (in_full) {
-          for (int kx = 0; kx < ks; ++kx) e[kx] = px[kx] < 0 ? -1 : int32_t(base + px[kx]);
-        } else {
-          for (int kx = 0; kx < ks; ++kx) e[kx] = px[kx] < 0 ? -1 : in_->find_in_grid(base + px[kx], px[kx], py[ky], pz[kz]);
+    // Interior rows of a forward map (every tap inside the grid; taps grow
+    // with k, so the first and last decide): input voxel = base + delta[k].
+    if (!delta_.empty() && px[0] >= 0 && px[ks - 1] >= 0 && py[0] >= 0 && py[ks - 1] >= 0 && pz[0] >= 0 &&
+        pz[ks - 1] >= 0) {
+      const int32_t base = int32_t((int64_t(pz[0]) * idims.y + py[0]) * idims.x + px[0]);
+      if (in_full) {
+        for (int k = 0; k < K; ++k) row[k] = base + delta_[size_t(k)];
+      } else {
+        for (int k = 0; k < K; ++k) row[k] = in_->row_of_index(base + delta_[size_t(k)]);
+      }
+    } else {
+      for (int kz = 0; kz < ks; ++kz) {
+        for (int ky = 0; ky < ks; ++ky) {
+          int32_t* e = row + (kz * ks + ky) * ks;
+          if (pz[kz] < 0 || py[ky] < 0) {
+            for (int kx = 0; kx < ks; ++kx) e[kx] = -1;
+            continue;
+          }
+          const int64_t base = (int64_t(pz[kz]) * idims.y + py[ky]) * idims.x;
+          if (in_full) {
+            for (int kx = 0; kx < ks; ++kx) e[kx] = px[kx] < 0 ? -1 : int32_t(base + px[kx]);
+          } else {
+            for (int kx = 0; kx < ks; ++kx) e[kx] = px[kx] < 0 ? -1 : in_->find_in_grid(base + px[kx], px[kx], py[ky], pz[kz]);
+          }
         }
       }
     }

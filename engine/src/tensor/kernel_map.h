@@ -76,6 +76,7 @@ class KernelMap {
   MapGeometry g_;
   std::vector<int32_t, HugeAlloc<int32_t>> table_;
   std::vector<int32_t> taps_[3];  // x, y, z: [out coordinate][tap] -> input coordinate or -1
+  std::vector<int32_t> delta_;    // forward maps into full/dense-lookup inputs: tap -> linear offset
   bool identity_ = false;
 };
 
