@@ -29,8 +29,21 @@ static void for_tiles(int64_t rows, int threads, F&& body) {
 void run_conv(const KernelMap& map, ConstFeatureView in, const float* packed_weights, const float* bias,
               const ConstFeatureView* residual, FeatureView out, bool relu, const OpScratch& sc) {
   const int K = map.volume();
+  // A forward conv between full grids: the kernel derives its taps from the
+  // geometry (ConvKernelArgs::dense), so no table is built or read.
+  const MapGeometry& g = map.geometry();
+  const bool implied = map.input().is_full() && map.output().is_full() && !g.transposed && !map.identity();
+  DenseConvGeometry geom;
+  if (implied) {
+    const GridDims id = map.input().dims(), od = map.output().dims();
+    geom.in_x = id.x, geom.in_y = id.y, geom.in_z = id.z;
+    geom.out_x = od.x, geom.out_y = od.y, geom.out_z = od.z;
+    geom.kernel = g.kernel, geom.stride = g.stride, geom.dilation = g.dilation, geom.padding = g.padding;
+  }
   for_tiles(out.rows, sc.threads, [&](int thread, int64_t begin, int64_t end) {
     ConvKernelArgs a;
+    DenseConvGeometry tile_geom = geom;
+    tile_geom.row0 = begin;
     a.in = in.data;
     a.in_stride = in.stride;
     a.cin = in.channels;
@@ -38,7 +51,11 @@ void run_conv(const KernelMap& map, ConstFeatureView in, const float* packed_wei
     using clock = std::chrono::steady_clock;
     clock::time_point t0;
     if (sc.times) t0 = clock::now();
-    a.nbr = map.identity() ? nullptr : map.range(begin, end, sc.table + size_t(thread) * sc.table_per_thread);
+    if (implied) {
+      a.dense = &tile_geom;
+    } else if (!map.identity()) {
+      a.nbr = map.range(begin, end, sc.table + size_t(thread) * sc.table_per_thread);
+    }
     clock::time_point t1;
     if (sc.times) t1 = clock::now();
     a.n_out = end - begin;
