@@ -254,12 +254,13 @@ TEST_CASE("mpi_two_processes_train_the_same_model_as_one_process_with_the_same_g
 
   // Stopped after the first step, then resumed (both under mpirun): the same
   // bytes as the uninterrupted two-process run.
-  auto first = train_args(dir + "/three.sscm", dir + "/c3", 1, true);
+  // (Without validation, which does not change the weights: faster.)
+  auto first = train_args(dir + "/three.sscm", dir + "/c3", 1);
   first.insert(first.end(), {"--stop-after", "1"});
   const auto stopped = run_shell(mpirun(2, first));
   REQUIRE_MESSAGE(stopped.exit_code == 0, stopped.out << stopped.err);
   CHECK_FALSE(fs::exists(dir + "/three.sscm"));
-  auto rest = train_args(dir + "/three.sscm", dir + "/c3", 1, true);
+  auto rest = train_args(dir + "/three.sscm", dir + "/c3", 1);
   rest.push_back("--resume");
   const auto resumed = run_shell(mpirun(2, rest));
   REQUIRE_MESSAGE(resumed.exit_code == 0, resumed.out << resumed.err);
