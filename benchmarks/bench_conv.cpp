@@ -9,6 +9,7 @@
 // counted as work, as PyTorch would):
 //   k3_cN:   3x3x3 submanifold conv, 60x36x60 grid, N -> N channels (N = 16, 32, 64)
 //   k1_cN:   1x1x1 conv (identity table), 60x36x60 rows, N -> N channels
+//   k1_A_B:  the same, A -> B channels (SSCNet's head: 256->128, 128->128, 128->12)
 //   conv1_1: 7x7x7 stride-2 conv, 1 -> 16 channels, 240x144x240 input; timed on
 //            an 8-slice slab of its 120x72x120 output (69,120 rows) so that the
 //            neighbour table (343 entries a row) stays small
@@ -308,6 +309,13 @@ int run_main(int argc, char** argv) {
     if (want("k3_c" + std::to_string(ch))) layers.push_back(dense_k3(60, 36, 60, ch));
   for (int ch : {16, 32, 64})
     if (want("k1_c" + std::to_string(ch))) layers.push_back(dense_k1(60, 36, 60, ch));
+  // SSCNet's head: conv4_1 (256 -> 128), conv4_2 (128 -> 128), fc12 (128 -> 12)
+  for (auto [cin, cout] : {std::pair{256, 128}, std::pair{128, 128}, std::pair{128, 12}}) {
+    Layer L = dense_k1(60, 36, 60, cin);
+    L.name = "k1_" + std::to_string(cin) + "_" + std::to_string(cout);
+    L.cout = cout;
+    if (want(L.name)) layers.push_back(L);
+  }
   if (want("conv1_1") || want("conv1_1_fill") || want("conv1_1_dense")) {
     Layer L = conv1_1(240, 144, 240, 56, 8);
     if (want("conv1_1")) layers.push_back(L);

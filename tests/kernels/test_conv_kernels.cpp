@@ -183,8 +183,8 @@ TEST_CASE("fast_conv_kernels_match_reference_with_K125_and_K343") {
 
 TEST_CASE("fast_conv_kernels_match_reference_on_the_identity_table_with_strided_slices") {
   uint64_t seed = 77;
-  for (int cin : {1, 13, 16, 33, 64, 100})
-    for (int cout : {1, 16, 17, 48, 64, 80, 130}) {
+  for (int cin : {1, 13, 16, 33, 64, 100, 128, 256})
+    for (int cout : {1, 12, 16, 17, 48, 64, 80, 128, 130}) {
       Case c;
       c.cin = cin;
       c.cout = cout;
@@ -195,7 +195,7 @@ TEST_CASE("fast_conv_kernels_match_reference_on_the_identity_table_with_strided_
       c.bias = true;
       c.residual = (++seed) % 2;
       c.relu = true;
-      c.in_pad = 5;
+      c.in_pad = seed % 3 == 0 ? 5 : 0;  // mostly packed: the in-place path
       c.out_pad = 3;
       c.res_pad = 2;
       c.seed = seed;

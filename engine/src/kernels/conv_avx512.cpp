@@ -558,6 +558,12 @@ void conv_kernel_avx512(const ConvKernelArgs& a) {
       case 16: return run_rows_for_cout<16>(a);
       case 32: return run_rows_for_cout<32>(a);
       case 64: return run_rows_for_cout<64>(a);
+      case 128:  // SSCNet's conv4_2 / fc12 (1x1 after the 256-channel concat)
+        if (!a.nbr) return run_rows_for_cout<128>(a);
+        break;
+      case 256:  // SSCNet's conv4_1
+        if (!a.nbr) return run_rows_for_cout<256>(a);
+        break;
       default: break;
     }
   }
