@@ -362,6 +362,42 @@ TEST_CASE("conv_kernel_dispatches_to_the_isa_SSC_ISA_names") {
   if (isa_supported(Isa::avx2)) run_self_with_isa("avx2", "conv_kernel_dispatches_to_the_isa_SSC_ISA_names");
 }
 
+// A kernel whose implied table does not fit the 64 KiB stack chunk even for
+// one row (26^3 = 17,576 offsets) is still computed, entry by entry.
+TEST_CASE("dense_calls_whose_kernel_is_too_big_for_the_stack_table_match_reference") {
+  const Grid in{27, 26, 26};
+  const Geometry g{26, 1, 1, 0};
+  const Grid out = output_grid(in, g);  // 2 x 1 x 1
+  const int K = 26 * 26 * 26, cout = 3;
+  std::mt19937_64 rng(26);
+  std::uniform_real_distribution<float> uni(-1.f, 1.f);
+  std::vector<float> x(size_t(in.count())), w(size_t(K) * cout), bias(static_cast<size_t>(cout));
+  for (float& v : x) v = uni(rng);
+  for (float& v : w) v = uni(rng);
+  for (float& v : bias) v = uni(rng);
+  DenseConvGeometry dg{in.x, in.y, in.z, out.x, out.y, out.z, g.kernel, g.stride, g.dilation, g.padding, 0};
+  ConvKernelArgs a;
+  a.in = x.data();
+  a.in_stride = 1;
+  a.cin = 1;
+  a.K = K;
+  a.dense = &dg;
+  a.n_out = out.count();
+  a.weights = w.data();
+  a.bias = bias.data();
+  a.cout = cout;
+  a.out_stride = cout;
+  std::vector<float> ref(size_t(out.count()) * cout), got(ref.size());
+  a.out = ref.data();
+  conv_kernel_reference(a);
+  for (Isa isa : kernel_isas()) {
+    INFO("isa=" << std::string(isa_name(isa)));
+    a.out = got.data();
+    conv_kernel_for(isa)(a);
+    for (size_t i = 0; i < ref.size(); ++i) CHECK(std::fabs(got[i] - ref[i]) <= 1e-3f * (1.f + std::fabs(ref[i])));
+  }
+}
+
 // The portable path is what conv_kernel() runs when SSC_ISA=portable: re-run
 // these cases in such a child process.
 TEST_CASE("portable_kernel_matches_reference_on_grid_tables_when_forced_by_SSC_ISA") {

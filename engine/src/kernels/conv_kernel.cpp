@@ -82,10 +82,9 @@ size_t conv_kernel_scratch_floats(int cin, int K, int cout) {
   return 64;
 }
 
-void conv_kernel(const ConvKernelArgs& a) {
-  // An ISA-specific kernel (AVX-512 / AVX2) when the CPU has it; see conv_dispatch.h.
-  if (const ConvKernelFn f = conv_kernel_fast()) return f(a);
-  if (a.dense) return conv_dense_via_table(a, &conv_kernel);
+// The portable loops over the whole call (table, identity or dense geometry,
+// whose entries `entry` computes one by one).
+static void portable_blocks(const ConvKernelArgs& a) {
   for (int64_t o0 = 0; o0 < a.n_out; o0 += kRows) {
     const int rows = int(std::min<int64_t>(kRows, a.n_out - o0));
     for (int c0 = 0; c0 < a.cout; c0 += kCols) {
@@ -94,6 +93,13 @@ void conv_kernel(const ConvKernelArgs& a) {
       else block<true>(a, o0, rows, c0, width);
     }
   }
+}
+
+void conv_kernel(const ConvKernelArgs& a) {
+  // An ISA-specific kernel (AVX-512 / AVX2) when the CPU has it; see conv_dispatch.h.
+  if (const ConvKernelFn f = conv_kernel_fast()) return f(a);
+  if (a.dense) return conv_dense_via_table(a, &conv_kernel);
+  portable_blocks(a);
 }
 
 void conv_kernel_reference(const ConvKernelArgs& a) {
@@ -153,6 +159,7 @@ void conv_dense_via_table(const ConvKernelArgs& a, ConvKernelFn fn) {
   constexpr int64_t kEntries = 16384;  // 64 KiB of table on the stack
   alignas(64) int32_t table[kEntries];
   const int K = a.K;
+  if (K > kEntries) return portable_blocks(a);  // not even one row fits: entries computed one by one
   int64_t chunk = std::max<int64_t>(1, kEntries / K);
   if (chunk >= 24) chunk -= chunk % 24;  // whole micro-tiles of every kernel
   for (int64_t o = 0; o < a.n_out; o += chunk) {
