@@ -118,6 +118,25 @@ TEST_CASE("plot_of_a_real_training_log_replaces_the_png_atomically_with_the_curv
   CHECK(def.height == 640);
 }
 
+TEST_CASE("plot_skips_missing_and_non_finite_learning_rate_cells") {
+  const std::string dir = ssc::test::temp_dir("plot_lr_gaps");
+  const std::string csv = dir + "/gaps.csv", png = dir + "/gaps.png";
+  ssc::write_file_atomic(csv, "step,epoch,lr,loss,loss_fine,steps_per_s,val_miou\n1,1,0.01,2.5,2.5,1,\n"
+                              "2,1,,2.4,2.4,1,\n3,1,0.02,2.3,2.3,1,0.1\n4,1,inf,2.2,2.2,1,\n");
+  const auto r = run_ssc({"plot", "--log", csv, "--out", png, "--width", "320", "--height", "200"});
+  REQUIRE(r.exit_code == 0);
+  const ssc::RgbImage img = ssc::read_png_rgb(png);
+  // The grey lr curve joins steps 1 and 3 only: nothing of it on the bottom axis row
+  // (an empty or inf cell drawn at lr = 0 would put grey pixels there).
+  const int bot1 = img.height - 30;
+  int grey_on_axis = 0;
+  for (int x = 31; x < img.width - 30; ++x) {
+    const uint8_t* p = img.px(x, bot1);
+    grey_on_axis += (p[0] == 128 && p[1] == 128 && p[2] == 128);
+  }
+  CHECK(grey_on_axis == 0);
+}
+
 TEST_CASE("plot_refuses_a_malformed_training_log_with_one_line_naming_it_and_writes_nothing") {
   const std::string dir = ssc::test::temp_dir("plot_bad");
   const std::map<std::string, std::string> logs = {
@@ -126,6 +145,8 @@ TEST_CASE("plot_refuses_a_malformed_training_log_with_one_line_naming_it_and_wri
       {"not_a_log.csv", "a,b,c\n1,2,3\n"},
       {"text_cell.csv", "step,epoch,lr,loss,loss_fine,steps_per_s,val_miou\n1,1,0.01,2.5,2.5,1.0,\n2,1,0.01,oops,2.4,1.0,\n"},
       {"no_step.csv", "step,epoch,lr,loss\n1,1,0.01,2.5\n,1,0.01,2.4\n"},
+      {"trailing_garbage.csv", "step,epoch,lr,loss\n1,1,0.01,2.5abc\n"},
+      {"negative_step.csv", "step,epoch,lr,loss\n-3,1,0.01,2.5\n"},
   };
   for (const auto& [name, text] : logs) {
     INFO(name);

@@ -77,9 +77,11 @@ void plot_training_log(const std::string& csv_path, const std::string& png_path,
       if (c.empty()) continue;
       char* end = nullptr;
       v[i] = std::strtod(c.c_str(), &end);
-      if (end == c.c_str()) fail(csv_path, "line " + std::to_string(lineno) + ": '" + c + "' is not a number");
+      if (end == c.c_str() || *end != '\0')
+        fail(csv_path, "line " + std::to_string(lineno) + ": '" + c + "' is not a number");
     }
     if (!std::isfinite(v[size_t(cstep)])) fail(csv_path, "line " + std::to_string(lineno) + ": no step");
+    if (v[size_t(cstep)] < 0) fail(csv_path, "line " + std::to_string(lineno) + ": negative step");
     rows.push_back(std::move(v));
   }
   if (rows.empty()) fail(csv_path, "training log has no rows");
@@ -120,6 +122,7 @@ void plot_training_log(const std::string& csv_path, const std::string& png_path,
     const uint8_t c[3] = {128, 128, 128};
     int lx = -1, ly = -1;
     for (const auto& r : rows) {
+      if (!std::isfinite(r[size_t(clr)])) continue;  // a missing or non-finite cell: no point
       const int x = px(r[size_t(cstep)]), y = bot1 - int(std::lround((bot1 - bot0) * r[size_t(clr)] / lrmax));
       if (lx >= 0) cv.line(lx, ly, x, y, c);
       lx = x, ly = y;
