@@ -66,7 +66,10 @@ def main(argv):
     ap.add_argument("--profile-runs", type=int, default=1,
                     help="profiled ssc runs (for the executed GFLOP; 0 = none)")
     ap.add_argument("--format", choices=["md", "json", "csv"], default="md")
-    ap.add_argument("--out")
+    ap.add_argument("--out", help="write the table in --format to this file")
+    ap.add_argument("--md", help="also write the Markdown table here")
+    ap.add_argument("--json", help="also write the JSON rows here")
+    ap.add_argument("--csv", help="also write the CSV rows here")
     args = ap.parse_args(argv)
     archs = ARCHS if args.all else args.arch
     if not archs:
@@ -108,25 +111,34 @@ def main(argv):
                 "threads": args.threads,
                 "policy": args.policy,
             })
-    if args.format == "json":
-        text = json.dumps(rows, indent=1) + "\n"
-    elif args.format == "csv":
-        keys = list(rows[0].keys())
-        text = ",".join(keys) + "\n" + "".join(",".join(str(r[k]) for k in keys) + "\n" for r in rows)
-    else:
-        text = ("| model | GFLOP | ssc GFLOP executed | ssc FPS | PyTorch best FPS | ratio | PyTorch installed FPS "
-                "| ssc MiB | PyTorch MiB | PyTorch ConvTranspose3d s |\n|---|---|---|---|---|---|---|---|---|---|\n")
-        for r in rows:
-            gx = "-" if r["gflop_executed"] is None else f"{r['gflop_executed']:.1f}"
-            text += (f"| {r['arch']} | {r['gflop_dense']:.1f} | {gx} | {r['ssc_fps']:.3f} | {r['pytorch_best_fps']:.3f} "
-                     f"| {r['ratio_vs_best']:.2f}x | {r['pytorch_installed_fps']:.3f} | {r['ssc_peak_rss_mib']:.0f} "
-                     f"| {r['pytorch_best_peak_rss_mib']:.0f} | {r['pytorch_convtranspose3d_s']:.3f} |\n")
-    if args.out:
-        tmpf = args.out + ".tmp." + str(os.getpid())
+    texts = {fmt: render(rows, fmt) for fmt in ("md", "json", "csv")}
+    outs = [(args.out, args.format)] if args.out else []
+    outs += [(getattr(args, fmt), fmt) for fmt in ("md", "json", "csv") if getattr(args, fmt)]
+    for path, fmt in outs:
+        tmpf = path + ".tmp." + str(os.getpid())
         with open(tmpf, "w") as f:
-            f.write(text)
-        os.replace(tmpf, args.out)
-    sys.stdout.write(text)
+            f.write(texts[fmt])
+        os.replace(tmpf, path)
+    sys.stdout.write(texts[args.format])
+
+
+def render(rows, fmt):
+    if fmt == "json":
+        return json.dumps(rows, indent=1) + "\n"
+    if fmt == "csv":
+        keys = list(rows[0].keys())
+        return ",".join(keys) + "\n" + "".join(",".join(str(r[k]) for k in keys) + "\n" for r in rows)
+    text = ("| model | policy | GFLOP | ssc GFLOP executed | ssc FPS | PyTorch best FPS | ratio | PyTorch installed FPS "
+            "| ssc MiB | PyTorch MiB | memory ratio | PyTorch ConvTranspose3d s |\n"
+            "|---|---|---|---|---|---|---|---|---|---|---|---|\n")
+    for r in rows:
+        gx = "-" if r["gflop_executed"] is None else f"{r['gflop_executed']:.1f}"
+        text += (f"| {r['arch']} | {r['policy']} | {r['gflop_dense']:.1f} | {gx} | {r['ssc_fps']:.3f} "
+                 f"| {r['pytorch_best_fps']:.3f} | {r['ratio_vs_best']:.2f}x | {r['pytorch_installed_fps']:.3f} "
+                 f"| {r['ssc_peak_rss_mib']:.0f} | {r['pytorch_best_peak_rss_mib']:.0f} "
+                 f"| {r['ssc_peak_rss_mib'] / r['pytorch_best_peak_rss_mib']:.2f} "
+                 f"| {r['pytorch_convtranspose3d_s']:.3f} |\n")
+    return text
 
 
 if __name__ == "__main__":
