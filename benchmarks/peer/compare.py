@@ -41,8 +41,9 @@ def run_ssc(args, arch, tmpdir):
 
 def run_peer(args, arch, config, tmpdir):
     out = os.path.join(tmpdir, f"peer-{arch}-{config}.json")
+    runs = args.installed_runs if config == "installed" and args.installed_runs else args.runs
     cmd = ["/usr/bin/python3", os.path.join(HERE, "peer_bench.py"), "--arch", arch, "--config", config,
-           "--runs", str(args.runs), "--json", out]
+           "--runs", str(runs), "--json", out]
     if args.models_dir:
         cmd += ["--weights", os.path.join(args.models_dir, arch + ".pt")]
     p = subprocess.run(cmd, capture_output=True, text=True)
@@ -61,6 +62,8 @@ def main(argv):
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--runs", type=int, default=20)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--installed-runs", type=int, default=0,
+                    help="runs of the as-installed PyTorch configuration (default: --runs; it is the slow one)")
     ap.add_argument("--policy", default="dense",
                     help="ssc's policy; frustum without a region uses ssc bench's built-in NYU-like scenes")
     ap.add_argument("--profile-runs", type=int, default=1,
