@@ -10,6 +10,7 @@
 #include <vector>
 
 #include "autograd.h"
+#include "models_common.h"
 #include "optim.h"
 
 using namespace ssc;
@@ -17,34 +18,17 @@ using namespace ssc::train;
 
 namespace {
 
-void conv(GraphDef& g, const std::string& name, const std::string& x, int cin, int cout, int k, int stride, int dil,
-          int pad, bool bias, bool relu, bool deconv = false) {
-  GraphNode n;
-  n.name = name;
-  n.op = deconv ? "deconv3d" : "conv3d";
-  n.inputs = {x};
-  n.attrs = {{"cin", int64_t(cin)},     {"cout", int64_t(cout)},   {"kernel", int64_t(k)}, {"stride", int64_t(stride)},
-             {"dilation", int64_t(dil)}, {"padding", int64_t(pad)}, {"bias", int64_t(bias)}, {"relu", int64_t(relu)}};
-  n.params.push_back(name + ".weight");
-  g.params.push_back({name + ".weight", deconv ? std::vector<int64_t>{cin, cout, k, k, k}
-                                               : std::vector<int64_t>{cout, cin, k, k, k}});
-  if (bias) {
-    n.params.push_back(name + ".bias");
-    g.params.push_back({name + ".bias", {int64_t(cout)}});
-  }
-  g.nodes.push_back(n);
-}
-
+// The models' own graph builder (engine/src/models_common.h) makes the nodes.
 GraphDef every_geometry() {
-  GraphDef g;
-  g.inputs = {"x"};
-  conv(g, "c5", "x", 1, 17, 5, 1, 1, 2, true, true);          // cin 1, 125 offsets
-  conv(g, "s2", "c5", 17, 33, 3, 2, 1, 1, false, false);      // stride 2: sparse transposed map for dX
-  conv(g, "up", "s2", 33, 5, 2, 2, 1, 0, true, true, true);   // deconv k2 s2
-  conv(g, "d2", "up", 5, 70, 3, 1, 2, 2, true, false);        // dilation 2, cout above one 64-block
-  conv(g, "k1", "d2", 70, 6, 1, 1, 1, 0, true, false);        // 1x1: identity map
-  g.outputs["out"] = "k1";
-  return g;
+  models::GraphBuilder b("x", 1);
+  using A = models::ConvArgs;
+  b.conv("c5", "x", 17, A{.kernel = 5, .padding = 2, .relu = true});                 // cin 1, 125 offsets
+  b.conv("s2", "c5", 33, A{.kernel = 3, .stride = 2, .padding = 1, .bias = false});  // stride 2: sparse transposed map for dX
+  b.deconv("up", "s2", 5, true, true);                                                // deconv k2 s2
+  b.conv("d2", "up", 70, A{.kernel = 3, .dilation = 2, .padding = 2});                // dilation 2, cout above one 64-block
+  b.conv("k1", "d2", 6, A{.kernel = 1, .padding = 0});                                // 1x1: identity map
+  b.output("out", "k1");
+  return b.finish();
 }
 
 struct Result {
