@@ -2,6 +2,8 @@
 #define EIGEN_DONT_PARALLELIZE  // threads are ours; Eigen must not split GEMMs
 #include "backward_ops.h"
 
+#include "dist.h"
+
 #include <omp.h>
 
 #include <Eigen/Core>
@@ -235,81 +237,24 @@ void channel_sums(int n, int64_t rows, int C, int threads, std::vector<double>* 
 }
 }  // namespace
 
+// One process's batch norm is the synchronised one with nothing to reduce
+// (trainer/src/dist.cpp holds the arithmetic once; the sums and their order are
+// the same, so the bits are too).
 template <class T>
 void batchnorm_train_forward(const Batch<T>& in, const T* gamma, const T* beta, double eps, Batch<T>& out,
                              std::vector<double>& mean, std::vector<double>& invstd,
                              std::vector<double>& var_unbiased, int threads) {
-  const int C = in.c;
-  const double M = double(in.n) * double(in.rows);
-  std::vector<double> sum[1];
-  channel_sums(in.n, in.rows, C, threads, sum, 1, [&](int s, int64_t r, double* p) {
-    const T* x = in.sample(s) + r * C;
-    for (int c = 0; c < C; ++c) p[c] += double(x[c]);
-  });
-  mean.resize(size_t(C));
-  for (int c = 0; c < C; ++c) mean[size_t(c)] = sum[0][size_t(c)] / M;
-  std::vector<double> sq[1];
-  channel_sums(in.n, in.rows, C, threads, sq, 1, [&](int s, int64_t r, double* p) {
-    const T* x = in.sample(s) + r * C;
-    for (int c = 0; c < C; ++c) {
-      const double d = double(x[c]) - mean[size_t(c)];
-      p[c] += d * d;
-    }
-  });
-  invstd.resize(size_t(C));
-  var_unbiased.resize(size_t(C));
-  for (int c = 0; c < C; ++c) {
-    const double var = sq[0][size_t(c)] / M;
-    invstd[size_t(c)] = 1.0 / std::sqrt(var + eps);
-    var_unbiased[size_t(c)] = M > 1 ? sq[0][size_t(c)] / (M - 1) : var;
-  }
-  std::vector<T> a(static_cast<size_t>(C)), b(static_cast<size_t>(C));
-  for (int c = 0; c < C; ++c) {
-    a[size_t(c)] = T(invstd[size_t(c)] * double(gamma[c]));
-    b[size_t(c)] = T(double(beta[c]) - mean[size_t(c)] * invstd[size_t(c)] * double(gamma[c]));
-  }
-  affine_forward(in, a.data(), b.data(), out, threads);
+  double count = 0;
+  dist::sync_batchnorm_forward(in, gamma, beta, eps, out, mean, invstd, var_unbiased, count,
+                               [](double*, size_t) {}, threads);
 }
 
 template <class T>
 void batchnorm_train_backward(const Batch<T>& in, const Batch<T>& dout, const T* gamma,
                               const std::vector<double>& mean, const std::vector<double>& invstd, Batch<T>& din,
                               T* dgamma, T* dbeta, int threads) {
-  const int C = in.c;
-  const double M = double(in.n) * double(in.rows);
-  std::vector<double> sums[2];  // sum dy, sum dy * xhat
-  channel_sums(in.n, in.rows, C, threads, sums, 2, [&](int s, int64_t r, double* p) {
-    const T* x = in.sample(s) + r * C;
-    const T* dy = dout.sample(s) + r * C;
-    for (int c = 0; c < C; ++c) {
-      p[c] += double(dy[c]);
-      p[C + c] += double(dy[c]) * (double(x[c]) - mean[size_t(c)]) * invstd[size_t(c)];
-    }
-  });
-  for (int c = 0; c < C; ++c) {
-    if (dbeta) dbeta[c] = T(sums[0][size_t(c)]);
-    if (dgamma) dgamma[c] = T(sums[1][size_t(c)]);
-  }
-  // dx = gamma * invstd * (dy - sum(dy)/M - xhat * sum(dy*xhat)/M)
-  std::vector<double> k(static_cast<size_t>(C)), mdy(static_cast<size_t>(C)), mdyx(static_cast<size_t>(C));
-  for (int c = 0; c < C; ++c) {
-    k[size_t(c)] = double(gamma[c]) * invstd[size_t(c)];
-    mdy[size_t(c)] = sums[0][size_t(c)] / M;
-    mdyx[size_t(c)] = sums[1][size_t(c)] / M;
-  }
-  const int64_t total = int64_t(in.n) * in.rows, tiles = tiles_of(total);
-  parallel_for(tiles, threads, [&](int64_t t) {
-    const int64_t r0 = t * kTrainTileRows, r1 = std::min(total, r0 + kTrainTileRows);
-    for (int64_t r = r0; r < r1; ++r) {
-      const T* x = in.v.data() + r * C;
-      const T* dy = dout.v.data() + r * C;
-      T* dx = din.v.data() + r * C;
-      for (int c = 0; c < C; ++c) {
-        const double xhat = (double(x[c]) - mean[size_t(c)]) * invstd[size_t(c)];
-        dx[c] = T(k[size_t(c)] * (double(dy[c]) - mdy[size_t(c)] - xhat * mdyx[size_t(c)]));
-      }
-    }
-  });
+  dist::sync_batchnorm_backward(in, dout, gamma, mean, invstd, double(in.n) * double(in.rows), din, dgamma, dbeta,
+                                [](double*, size_t) {}, threads);
 }
 
 template <class T>
