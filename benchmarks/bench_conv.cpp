@@ -8,6 +8,7 @@
 // Layers (FLOPs = 2 x MAC of the dense-equivalent convolution, zero padding
 // counted as work, as PyTorch would):
 //   k3_cN:   3x3x3 submanifold conv, 60x36x60 grid, N -> N channels (N = 16, 32, 64)
+//   k3_cN_dense: the same conv described by its geometry (ConvKernelArgs::dense)
 //   k1_cN:   1x1x1 conv (identity table), 60x36x60 rows, N -> N channels
 //   k1_A_B:  the same, A -> B channels (SSCNet's head: 256->128, 128->128, 128->12)
 //   conv1_1: 7x7x7 stride-2 conv, 1 -> 16 channels, 240x144x240 input; timed on
@@ -20,7 +21,8 @@
 //   conv1_1_full:  the whole 120x72x120 output (1,036,800 rows), geometry
 //   e_conv1_dense: EdgeNet-D's conv1 (3x3x3, 1 -> 8, stride 1) on an 8-slice
 //            slab of the 240x144x240 grid, geometry
-// Rows are split over threads statically in 256-row tiles, as the engine does;
+// Rows are split over threads statically in 256-row tiles (whole output lines
+// of about 256 rows for a geometry), as the engine does;
 // each configuration reports the median and the min..max of --runs runs
 // (default 20) after 2 warm-up runs.
 #include <omp.h>
@@ -175,10 +177,11 @@ struct Buffers {
 constexpr int64_t kTile = 256;  // rows per call, as the engine's kOpTileRows
 
 void run_layer(const Layer& L, Buffers& b, ConvKernelFn fn, int threads) {
-  const int64_t tiles = (L.n_out + kTile - 1) / kTile;
+  const int64_t tile = L.use_dense ? dense_call_rows(L.dense, kTile) : kTile;  // whole lines, as the engine
+  const int64_t tiles = (L.n_out + tile - 1) / tile;
 #pragma omp parallel for schedule(static) num_threads(threads)
   for (int64_t t = 0; t < tiles; ++t) {
-    const int64_t begin = t * kTile, end = std::min(L.n_out, begin + kTile);
+    const int64_t begin = t * tile, end = std::min(L.n_out, begin + tile);
     DenseConvGeometry g = L.dense;
     g.row0 += begin;
     int32_t* table = b.tables.empty() ? nullptr : b.tables[size_t(omp_get_thread_num())].data();
@@ -307,6 +310,9 @@ int run_main(int argc, char** argv) {
   auto want = [&](const std::string& n) { return only.empty() || n.find(only) != std::string::npos; };
   for (int ch : {16, 32, 64})
     if (want("k3_c" + std::to_string(ch))) layers.push_back(dense_k3(60, 36, 60, ch));
+  for (int ch : {16, 32, 64})
+    if (want("k3_c" + std::to_string(ch) + "_dense"))
+      layers.push_back(dense_layer("k3_c" + std::to_string(ch) + "_dense", 60, 36, 60, 3, 1, 1, ch, ch, 0, 60));
   for (int ch : {16, 32, 64})
     if (want("k1_c" + std::to_string(ch))) layers.push_back(dense_k1(60, 36, 60, ch));
   // SSCNet's head: conv4_1 (256 -> 128), conv4_2 (128 -> 128), fc12 (128 -> 12)

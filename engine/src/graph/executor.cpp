@@ -56,6 +56,11 @@ struct PlanTimes {
 };
 
 constexpr int64_t kAlignFloats = 16;
+// Frustum: a grid whose needed voxels are at least this fraction of it is
+// computed whole. The dense 3x3x3 kernels run 1.1x (64 channels) to 1.3x (16)
+// faster per row than the table ones (bench_conv k3_cN vs k3_cN_dense), and a
+// whole grid needs no kernel maps.
+constexpr double kFullSetFraction = 0.75;
 int64_t align_up(int64_t x) { return (x + kAlignFloats - 1) / kAlignFloats * kAlignFloats; }
 
 }  // namespace
@@ -235,8 +240,18 @@ static std::unique_ptr<Plan> build_plan(const CompiledModel& m, GridDims input, 
         }
       }
     }
-    for (auto& u : unions)
+    // A grid needed almost everywhere is computed whole: the dense kernels
+    // (geometry, no tables, no row lookups) then beat the sparse ones over the
+    // needed voxels alone (kFullSetFraction). The extra voxels read only
+    // zeros or true values and no needed voxel reads them.
+    for (auto& u : unions) {
+      if (!u.full) {
+        const auto& mask = req[u.first];
+        const int64_t needed = std::count_if(mask.begin(), mask.end(), [](uint8_t v) { return v != 0; });
+        u.full = double(needed) >= kFullSetFraction * double(u.dims.count());
+      }
       sets.emplace_back(u.dims, u.full ? CoordSet::full(u.dims) : CoordSet::from_mask(u.dims, req[u.first].data()));
+    }
     for (size_t i = 0; i < nv; ++i) {
       if (whole[i]) {
         plan->values[i].set = CoordSet::full(dims[i]);

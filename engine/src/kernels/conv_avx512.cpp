@@ -542,6 +542,145 @@ bool try_dense_cin1(const ConvKernelArgs& a) {
   return false;
 }
 
+// ---- Dense grids with packed 16/32/64-channel inputs ----------------------
+// A conv between full grids (ConvKernelArgs::dense) with cin 16, 32 or 64
+// (packed, or a slice of a wider matrix) and stride 1 or 2: no table. The call's rows are cut into segments on one
+// output line (same oy, oz); for a segment the valid (kz, ky) pairs name
+// input lines, and the x-range the segment reads from each of them is copied
+// once into a zero-padded stage [line][x][CIN] (zeros where x leaves the
+// grid, as the table's -1 entries). Every row of the segment is then an
+// interior row: output row j, offset (line, kx) broadcasts from
+// stage + line*L*CIN + (j*stride + kx*dilation)*CIN, i.e. at compile-time
+// displacements t*stride*CIN from one base, so whole MR-row tiles run over
+// every row, border rows included (in the table path most tiles of a 60-voxel
+// line straddle a line end and go through panel copies). Each row sums its
+// valid offsets in increasing k, CIN terms each, with one FMA chain, and adds
+// exact zeros where the table kernels add the zeros of -1 entries: the same
+// bits as through the table (tested), whatever the grouping of rows.
+// The stage is the call's scratch (conv_kernel_scratch_floats reserves it).
+constexpr int64_t kDenseStageFloats = kConvDenseStageFloats;
+
+template <int MR, int NV, int CIN, int S>
+void dense_tile(const ConvKernelArgs& a, const float* stage, const DenseLine* lines, int nlines, int ks, int d,
+                int64_t j, int64_t o, int c0, int width) {
+  const __mmask16 m = low_mask(width - 16 * (NV - 1));
+  __m512 acc[MR][NV];
+  init_acc<MR, NV>(a, c0, m, acc);
+  const int64_t cout = a.cout;
+  for (int l = 0; l < nlines; ++l) {
+    const float* p = stage + lines[l].off + j * S * CIN;
+    const float* w = a.weights + int64_t(lines[l].k0) * CIN * cout + c0;
+    for (int kx = 0; kx < ks; ++kx, p += int64_t(d) * CIN, w += CIN * cout)
+      fma_terms<MR, NV, S * CIN>(p, w, CIN, cout, m, acc);
+  }
+  store_acc<MR, NV>(a, o, MR, c0, m, acc);
+}
+
+// Rows j.. of a staged segment (n of them) as tiles of MR rows, then smaller.
+template <int MR, int NV, int CIN, int S>
+void dense_segment(const ConvKernelArgs& a, const float* stage, const DenseLine* lines, int nlines, int ks, int d,
+                   int64_t o, int64_t n, int c0, int width) {
+  int64_t j = 0;
+  auto go = [&](auto mr) {
+    constexpr int R = decltype(mr)::value;
+    if constexpr (R <= MR)
+      for (; n - j >= R; j += R) dense_tile<R, NV, CIN, S>(a, stage, lines, nlines, ks, d, j, o + j, c0, width);
+  };
+  go(std::integral_constant<int, MR>{});
+  if constexpr (MR > 16) go(std::integral_constant<int, 16>{});
+  if constexpr (MR > 12) go(std::integral_constant<int, 12>{});
+  if constexpr (MR > 8) go(std::integral_constant<int, 8>{});
+  if constexpr (MR > 6) go(std::integral_constant<int, 6>{});
+  go(std::integral_constant<int, 4>{});
+  go(std::integral_constant<int, 2>{});
+  go(std::integral_constant<int, 1>{});
+}
+
+template <int MR, int NV, int CIN, int S>
+void dense_packed(const ConvKernelArgs& a, float* stage) {
+  const DenseConvGeometry& g = *a.dense;
+  const int ks = g.kernel, d = g.dilation, pad = g.padding;
+  constexpr int block = 16 * NV;
+  DenseLine lines[kMaxDenseKernel * kMaxDenseKernel];
+  for (int64_t o = 0; o < a.n_out;) {
+    const int64_t lin = g.row0 + o;
+    const int64_t ox0 = lin % g.out_x, q = lin / g.out_x, oy = q % g.out_y, oz = q / g.out_y;
+    int nlines = 0;
+    for (int kz = 0; kz < ks; ++kz) {
+      const int64_t iz = oz * S - pad + int64_t(kz) * d;
+      if (iz < 0 || iz >= g.in_z) continue;
+      for (int ky = 0; ky < ks; ++ky) {
+        const int64_t iy = oy * S - pad + int64_t(ky) * d;
+        if (iy < 0 || iy >= g.in_y) continue;
+        lines[nlines++] = DenseLine{(iz * g.in_y + iy) * g.in_x * a.in_stride, (kz * ks + ky) * ks};
+      }
+    }
+    // As many rows of this line as the stage holds (whole MR tiles when cut).
+    int64_t run = min64(a.n_out - o, g.out_x - ox0);
+    const int64_t reach = int64_t(ks - 1) * d + 1;
+    const int64_t max_l = nlines ? kDenseStageFloats / (int64_t(nlines) * CIN) : reach + int64_t(S) * run;
+    if ((run - 1) * S + reach > max_l) {
+      run = (max_l - reach) / S + 1;
+      if (run > MR) run -= run % MR;
+    }
+    const int64_t L = (run - 1) * S + reach;
+    const int64_t xs = ox0 * S - pad;
+    const int64_t v0 = xs < 0 ? 0 : xs, v1 = xs + L < g.in_x ? xs + L : g.in_x;
+    for (int l = 0; l < nlines; ++l) {
+      float* dst = stage + int64_t(l) * L * CIN;
+      const float* line = a.in + lines[l].off;
+      if (v1 <= v0) {
+        std::memset(dst, 0, sizeof(float) * size_t(L * CIN));
+      } else {
+        std::memset(dst, 0, sizeof(float) * size_t((v0 - xs) * CIN));
+        if (a.in_stride == CIN) {
+          std::memcpy(dst + (v0 - xs) * CIN, line + v0 * CIN, sizeof(float) * size_t((v1 - v0) * CIN));
+        } else {  // a channel slice of a wider matrix
+          for (int64_t x = v0; x < v1; ++x)
+            std::memcpy(dst + (x - xs) * CIN, line + x * a.in_stride, sizeof(float) * CIN);
+        }
+        std::memset(dst + (v1 - xs) * CIN, 0, sizeof(float) * size_t((xs + L - v1) * CIN));
+      }
+      lines[l].off = int64_t(l) * L * CIN;
+    }
+    for (int c0 = 0; c0 < a.cout; c0 += block) {
+      const int width = int(min64(block, a.cout - c0));
+      switch ((width + 15) / 16) {
+        case 1: dense_segment<NV == 1 ? MR : 24, 1, CIN, S>(a, stage, lines, nlines, ks, d, o, run, c0, width); break;
+        case 2:
+          if constexpr (NV >= 2) dense_segment<NV == 2 ? MR : 12, 2, CIN, S>(a, stage, lines, nlines, ks, d, o, run, c0, width);
+          break;
+        case 3:
+          if constexpr (NV >= 3) dense_segment<NV == 3 ? MR : 8, 3, CIN, S>(a, stage, lines, nlines, ks, d, o, run, c0, width);
+          break;
+        default:
+          if constexpr (NV >= 4) dense_segment<MR, 4, CIN, S>(a, stage, lines, nlines, ks, d, o, run, c0, width);
+          break;
+      }
+    }
+    o += run;
+  }
+}
+
+template <int CIN, int S>
+void dense_packed_for_cout(const ConvKernelArgs& a) {
+  float* const stage = a.scratch;
+  if (a.cout <= 16) dense_packed<24, 1, CIN, S>(a, stage);
+  else if (a.cout <= 32) dense_packed<12, 2, CIN, S>(a, stage);
+  else if (a.cout <= 48) dense_packed<8, 3, CIN, S>(a, stage);
+  else dense_packed<6, 4, CIN, S>(a, stage);
+}
+
+template <int CIN>
+bool try_dense_packed(const ConvKernelArgs& a) {
+  if (!a.scratch) return false;
+  const int64_t reach = int64_t(a.dense->kernel - 1) * a.dense->dilation + 1;
+  if (int64_t(a.dense->kernel) * a.dense->kernel * (reach + 2) * CIN > kDenseStageFloats) return false;
+  if (a.dense->stride == 1) return dense_packed_for_cout<CIN, 1>(a), true;
+  if (a.dense->stride == 2) return dense_packed_for_cout<CIN, 2>(a), true;
+  return false;
+}
+
 }  // namespace
 
 void conv_kernel_avx512(const ConvKernelArgs& a) {
@@ -550,6 +689,11 @@ void conv_kernel_avx512(const ConvKernelArgs& a) {
     if (a.cin == 1 && a.dense->kernel <= kMaxDenseKernel) {
       if (a.cout <= 16 && try_dense_cin1<24, 1>(a)) return;
       if (a.cout > 16 && try_dense_cin1<12, 2>(a)) return;
+    }
+    if (a.in_stride >= a.cin && a.dense->kernel <= kMaxDenseKernel) {
+      if (a.cin == 16 && try_dense_packed<16>(a)) return;
+      if (a.cin == 32 && try_dense_packed<32>(a)) return;
+      if (a.cin == 64 && try_dense_packed<64>(a)) return;
     }
     return conv_dense_via_table(a, &conv_kernel_avx512);
   }

@@ -76,9 +76,11 @@ void block(const ConvKernelArgs& a, int64_t o0, int rows, int c0, int width) {
 }  // namespace
 
 size_t conv_kernel_scratch_floats(int cin, int K, int cout) {
-  // No kernel needs scratch any more (the fast ones use a stack panel, this
-  // one local arrays); a small positive size keeps callers' buffers valid.
-  (void)cin, (void)K, (void)cout;
+  // The AVX-512 kernel stages a dense call's input lines for packed 16/32/64
+  // channels (conv_avx512.cpp); nothing else needs scratch (the panels are on
+  // the stack); a small positive size keeps callers' buffers valid.
+  (void)K, (void)cout;
+  if (cin == 16 || cin == 32 || cin == 64) return size_t(kConvDenseStageFloats);
   return 64;
 }
 

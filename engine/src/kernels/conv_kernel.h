@@ -31,8 +31,10 @@
 //     a row must not depend on which other rows share the call (so that results
 //     are identical whatever the thread count); summation order may differ from
 //     the reference (float rounding only).
-//   * scratch holds at least conv_kernel_scratch_floats(cin, K, cout) floats,
-//     64-byte aligned (the current kernels need none); no allocation inside.
+//   * scratch holds at least conv_kernel_scratch_floats(cin, K, cout) floats
+//     (or is nullptr: a kernel then takes a path that needs none); no
+//     allocation inside. The AVX-512 kernel stages the input lines of dense
+//     calls with 16/32/64 packed channels there.
 #pragma once
 #include <cstddef>
 #include <cstdint>
@@ -73,6 +75,14 @@ struct ConvKernelArgs {
 
 // Rows the kernel processes at once; tiles handed to it should be multiples.
 inline constexpr int64_t kConvTileRows = 64;
+// Scratch floats of a call whose input has 16, 32 or 64 packed channels.
+inline constexpr int64_t kConvDenseStageFloats = 36864;
+// Rows per call for a dense geometry: whole output lines, about `target` rows
+// (the kernels cut calls at line ends, so line-aligned calls keep whole tiles).
+inline int64_t dense_call_rows(const DenseConvGeometry& g, int64_t target) {
+  const int64_t lines = target / g.out_x;
+  return lines >= 1 ? lines * g.out_x : target;
+}
 
 size_t conv_kernel_scratch_floats(int cin, int K, int cout);
 void conv_kernel(const ConvKernelArgs& a);            // dispatches to the fastest kernel (conv_dispatch.h)

@@ -17,12 +17,12 @@ static double since(std::chrono::steady_clock::time_point t0, std::chrono::stead
 }
 
 template <class F>
-static void for_tiles(int64_t rows, int threads, F&& body) {
-  const int64_t tiles = (rows + kOpTileRows - 1) / kOpTileRows;
+static void for_tiles(int64_t rows, int threads, F&& body, int64_t tile_rows = kOpTileRows) {
+  const int64_t tiles = (rows + tile_rows - 1) / tile_rows;
 #pragma omp parallel for schedule(static) num_threads(threads) if (threads > 1 && tiles > 1)
   for (int64_t t = 0; t < tiles; ++t) {
-    const int64_t begin = t * kOpTileRows;
-    body(omp_get_thread_num(), begin, std::min(rows, begin + kOpTileRows));
+    const int64_t begin = t * tile_rows;
+    body(omp_get_thread_num(), begin, std::min(rows, begin + tile_rows));
   }
 }
 
@@ -77,7 +77,7 @@ void run_conv(const KernelMap& map, ConstFeatureView in, const float* packed_wei
       sc.times[thread].build += since(t0, t1);
       sc.times[thread].arith += since(t1, t2);
     }
-  });
+  }, implied ? dense_call_rows(geom, kOpTileRows) : kOpTileRows);
 }
 
 void run_maxpool(const KernelMap& map, ConstFeatureView in, FeatureView out, const OpScratch& sc) {
