@@ -9,6 +9,9 @@
 // counted as work, as PyTorch would):
 //   k3_cN:   3x3x3 submanifold conv, 60x36x60 grid, N -> N channels (N = 16, 32, 64)
 //   k3_cN_dense: the same conv described by its geometry (ConvKernelArgs::dense)
+//   k3_cN_bf16:  the same in bf16 mode (on CPUs with AVX512_BF16); its fraction
+//            of peak is of twice the FMA peak (VDPBF16PS does two FMAs per
+//            lane; measured 1.98x the float32 FMA loop on this Zen 5)
 //   k1_cN:   1x1x1 conv (identity table), 60x36x60 rows, N -> N channels
 //   k1_A_B:  the same, A -> B channels (SSCNet's head: 256->128, 128->128, 128->12)
 //   conv1_1: 7x7x7 stride-2 conv, 1 -> 16 channels, 240x144x240 input; timed on
@@ -82,6 +85,7 @@ struct Layer {
   std::string name;
   int cin = 0, cout = 0, K = 1;
   bool use_dense = false, fill_per_tile = false;  // give the geometry / build the table per tile
+  bool bf16 = false;                               // pass bf16 weights (bf16 mode)
   DenseConvGeometry dense;
   int64_t n_out = 0, n_in = 0;
   std::vector<int32_t> nbr;  // empty = identity
@@ -167,6 +171,7 @@ Layer dense_layer(const std::string& name, int X, int Y, int Z, int kernel, int 
 
 struct Buffers {
   std::vector<float> in, w, bias, out;
+  std::vector<uint32_t> w_bf16;
   std::vector<std::vector<int32_t>> tables;  // per thread, for fill_per_tile
   std::vector<float*> scratch;
   ~Buffers() {
@@ -194,6 +199,7 @@ void run_layer(const Layer& L, Buffers& b, ConvKernelFn fn, int threads) {
     if (L.nbr.empty()) a.in = b.in.data() + begin * L.cin;
     a.n_out = end - begin;
     a.weights = b.w.data();
+    if (L.bf16) a.weights_bf16 = b.w_bf16.data();
     a.bias = b.bias.data();
     a.out = b.out.data() + begin * L.cout;
     a.out_stride = L.cout;
@@ -313,6 +319,13 @@ int run_main(int argc, char** argv) {
   for (int ch : {16, 32, 64})
     if (want("k3_c" + std::to_string(ch) + "_dense"))
       layers.push_back(dense_layer("k3_c" + std::to_string(ch) + "_dense", 60, 36, 60, 3, 1, 1, ch, ch, 0, 60));
+  if (cpu_features().avx512_bf16)
+    for (int ch : {16, 32, 64})
+      if (want("k3_c" + std::to_string(ch) + "_bf16")) {
+        Layer L = dense_layer("k3_c" + std::to_string(ch) + "_bf16", 60, 36, 60, 3, 1, 1, ch, ch, 0, 60);
+        L.bf16 = true;
+        layers.push_back(L);
+      }
   for (int ch : {16, 32, 64})
     if (want("k1_c" + std::to_string(ch))) layers.push_back(dense_k1(60, 36, 60, ch));
   // SSCNet's head: conv4_1 (256 -> 128), conv4_2 (128 -> 128), fc12 (128 -> 12)
@@ -351,6 +364,7 @@ int run_main(int argc, char** argv) {
     for (float& x : b.in) x = uni(rng);
     b.w.resize(size_t(L.K) * L.cin * L.cout);
     for (float& x : b.w) x = 0.1f * uni(rng);
+    if (L.bf16) b.w_bf16 = pack_conv_weights_bf16(b.w.data(), L.K, L.cin, L.cout);
     b.bias.resize(size_t(L.cout));
     for (float& x : b.bias) x = uni(rng);
     b.out.assign(size_t(L.n_out) * L.cout, 0.f);
@@ -367,7 +381,8 @@ int run_main(int argc, char** argv) {
       const ConvKernelFn fn = conv_kernel_for(isa);
       for (int th : thread_counts) {
         const Result r = time_layer(L, b, fn, th, runs);
-        const Peak& pk = peak[size_t(th)];
+        Peak pk = peak[size_t(th)];
+        if (L.bf16 && isa == Isa::avx512) pk.wall *= 2, pk.cpu *= 2;  // VDPBF16PS: two FMAs per lane
         const double gf = gflop / r.median_s, gfc = gflop / r.cpu_median_s;
         const double frac = pk.wall > 0 ? gf / pk.wall : 0.0, fracc = pk.cpu > 0 ? gfc / pk.cpu : 0.0;
         std::printf("| %s | %s | %d | %lld | %.2f | %.2f | %.2f..%.2f | %.1f (%.1f) | %.0f%% (%.0f%%) |\n",

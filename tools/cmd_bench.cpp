@@ -63,7 +63,7 @@ namespace {
 using Clock = std::chrono::steady_clock;
 
 struct Options {
-  std::string model, arch, policy = "dense", input, region, depth, bin, json, csv, models_dir;
+  std::string model, arch, policy = "dense", precision = "fp32", input, region, depth, bin, json, csv, models_dir;
   bool synthetic = false, table = false;
   int threads = 2, runs = 20, warmup = 2, profile_runs = 5, scenes = 2;
   uint64_t seed = 1;
@@ -253,7 +253,7 @@ struct LayerRow {
 };
 
 struct Result {
-  std::string name, policy, input_source;
+  std::string name, policy, precision = "fp32", input_source;
   int threads = 0, runs = 0, profile_runs = 0, frames = 0, plans_built_timed = 0;
   int64_t params = 0, flops_dense = 0, peak_rss = 0, workspace = 0;
   double flops_executed = -1;  // median over profiled runs; -1 = not measured
@@ -294,7 +294,8 @@ std::string to_json(const Result& r) {
   const double gf = r.median_s > 0 ? double(r.flops_dense) * 1e-9 / r.median_s : 0;
   const double gx = r.flops_executed >= 0 && r.median_s > 0 ? r.flops_executed * 1e-9 / r.median_s : 0;
   // Top-level keys first: run_table's reader takes the first match of a key.
-  s << "{\"model\": " << json_str(r.name) << ", \"policy\": \"" << r.policy << "\", \"threads\": " << r.threads
+  s << "{\"model\": " << json_str(r.name) << ", \"policy\": \"" << r.policy << "\", \"precision\": \"" << r.precision
+    << "\", \"threads\": " << r.threads
     << ", \"runs\": " << r.runs << ", \"params\": " << r.params << ", \"gflop_dense\": " << fmt(r.flops_dense * 1e-9, 3)
     << ", \"gflop_executed\": " << (r.flops_executed >= 0 ? fmt(r.flops_executed * 1e-9, 3) : "null")
     << ", \"median_s\": " << fmt(r.median_s, 6) << ", \"min_s\": " << fmt(r.min_s, 6)
@@ -413,6 +414,7 @@ Result bench_one(const Options& o) {
   Result r;
   r.threads = o.threads;
   r.policy = o.policy;
+  r.precision = ssc::precision_name(ssc::parse_precision(o.precision));
   r.peak = ssc::measure_fma_peak(o.threads);
   Loaded L = load(o);
   r.name = L.name;
@@ -432,6 +434,7 @@ Result bench_one(const Options& o) {
   ssc::RunOptions ro;
   ro.policy = ssc::parse_policy(o.policy);
   ro.threads = o.threads;
+  ro.precision = ssc::parse_precision(o.precision);
   ssc::Workspace ws;
   auto run_frame = [&](int i, ssc::RunProfile* prof) {
     const Frame& f = frames[size_t(i) % frames.size()];
@@ -467,8 +470,8 @@ Result bench_one(const Options& o) {
 
 void print_result(const Result& r) {
   const bool prof = r.profile_runs > 0;
-  std::printf("## ssc bench: %s, %s policy, %d thread%s\n\n", r.name.c_str(), r.policy.c_str(), r.threads,
-              r.threads > 1 ? "s" : "");
+  std::printf("## ssc bench: %s, %s policy, %s, %d thread%s\n\n", r.name.c_str(), r.policy.c_str(),
+              r.precision.c_str(), r.threads, r.threads > 1 ? "s" : "");
   std::printf("input: %s", r.input_source.c_str());
   if (r.policy == "frustum")
     std::printf("; evaluated region %.2f%% of the output grid%s", 100 * r.region_fraction,
@@ -547,6 +550,7 @@ void run_table(const Options& o) {
     const std::string out = dir + "/" + arch + ".json";
     std::vector<std::string> args = {exe, "bench", "--threads", std::to_string(o.threads), "--runs",
                                      std::to_string(o.runs), "--warmup", std::to_string(o.warmup), "--policy", o.policy,
+                                     "--precision", o.precision,
                                      "--profile-runs", std::to_string(o.profile_runs), "--scenes",
                                      std::to_string(o.scenes), "--seed", std::to_string(o.seed), "--json", out};
     if (!o.models_dir.empty()) {
@@ -574,19 +578,19 @@ void run_table(const Options& o) {
     std::remove(out.c_str());
   }
   rmdir(dir.c_str());
-  std::string md = "| model | policy | params | GFLOP dense | GFLOP executed | FPS median | FPS min..max | GFLOP/s "
-                   "executed | of peak | peak memory MiB |\n|---|---|---|---|---|---|---|---|---|---|\n";
-  std::string csv = "model,policy,threads,runs,params,gflop_dense,gflop_executed,fps_median,fps_min,fps_max,gflops,"
+  std::string md = "| model | policy | precision | params | GFLOP dense | GFLOP executed | FPS median | FPS min..max | GFLOP/s "
+                   "executed | of peak | peak memory MiB |\n|---|---|---|---|---|---|---|---|---|---|---|\n";
+  std::string csv = "model,policy,precision,threads,runs,params,gflop_dense,gflop_executed,fps_median,fps_min,fps_max,gflops,"
                     "gflops_executed,fraction_of_peak,fraction_of_peak_executed,region_fraction,peak_rss_bytes\n";
   std::string json = "[\n";
   for (size_t i = 0; i < jsons.size(); ++i) {
     const std::string& j = jsons[i];
     auto f = [&](const char* k) { return json_field(j, k); };
-    md += "| " + f("model") + " | " + f("policy") + " | " + f("params") + " | " + f("gflop_dense") + " | " +
+    md += "| " + f("model") + " | " + f("policy") + " | " + f("precision") + " | " + f("params") + " | " + f("gflop_dense") + " | " +
           f("gflop_executed") + " | " + f("fps_median") + " | " + f("fps_min") + ".." + f("fps_max") + " | " +
           f("gflops_executed") + " | " + fmt(100 * std::atof(f("fraction_of_peak_executed").c_str()), 0) + "% | " +
           fmt(std::atof(f("peak_rss_bytes").c_str()) / 1048576.0, 0) + " |\n";
-    csv += f("model") + "," + f("policy") + "," + f("threads") + "," + f("runs") + "," + f("params") + "," +
+    csv += f("model") + "," + f("policy") + "," + f("precision") + "," + f("threads") + "," + f("runs") + "," + f("params") + "," +
            f("gflop_dense") + "," + f("gflop_executed") + "," + f("fps_median") + "," + f("fps_min") + "," +
            f("fps_max") + "," + f("gflops_dense_equivalent") + "," + f("gflops_executed") + "," +
            f("fraction_of_peak") + "," + f("fraction_of_peak_executed") + "," + f("region_fraction") + "," +
@@ -631,6 +635,7 @@ ssc::tools::Command reg("bench", "Measure a model's speed and memory on this mac
                           app.add_option("--arch", o->arch, "an architecture from ssc's builders, random weights");
                           app.add_option("--seed", o->seed, "seed of --arch weights and --synthetic input");
                           app.add_option("--policy", o->policy, "dense | frustum");
+                          app.add_option("--precision", o->precision, "fp32 (default) | bf16 (AVX512_BF16 convs, see docs/performance.md)");
                           app.add_option("--region", o->region, "frustum with --input: evaluated-region mask (uint8 .npy, output grid)");
                           app.add_option("--depth", o->depth, "a depth frame (e.g. the NYU sample's .png): F-TSDF and region as ssc infer");
                           app.add_option("--bin", o->bin, "the frame's .bin (pose, origin; the room for frustum)");

@@ -32,7 +32,7 @@ using ssc::tools::float_array;
 using ssc::tools::parse_ranks;
 
 struct Options {
-  std::string model, depth, bin, pose, origin, intrinsics, depth_format, policy = "dense", ranks, out, logits, render;
+  std::string model, depth, bin, pose, origin, intrinsics, depth_format, policy = "dense", precision = "fp32", ranks, out, logits, render;
   int threads = 0;
   bool include_free = false, no_match_check = false, quiet = false;
 };
@@ -83,6 +83,7 @@ class Inferer {
     topt_.truncation_voxels = info.truncation_voxels;
     topt_.variant = info.tsdf_variant;
     ro_.policy = ssc::parse_policy(o.policy);
+    ro_.precision = ssc::parse_precision(o.precision);
     ro_.ranks = parse_ranks(o.ranks);
     ro_.threads = o.threads;
     ro_.labels = true;
@@ -228,6 +229,8 @@ void run(const Options& o) {
   if (o.threads < 0 || o.threads > 1024) throw ssc::Error("--threads must be 0 (default) to 1024");
   if (!o.depth_format.empty()) ssc::parse_depth_encoding(o.depth_format);  // fail early on a bad name
   ssc::parse_policy(o.policy);
+  if (ssc::parse_precision(o.precision) == ssc::Precision::bf16 && !ssc::bf16_supported())
+    throw ssc::Error("--precision bf16: this CPU (or SSC_ISA) has no AVX512_BF16; use fp32");
   parse_ranks(o.ranks);
   if (o.threads > 0) omp_set_num_threads(o.threads);  // F-TSDF and codes too (their results do not depend on it)
   std::error_code ec;
@@ -276,8 +279,8 @@ void run(const Options& o) {
   if (o.quiet) return;
   const double n = double(frames.size());
   const int threads = o.threads > 0 ? o.threads : omp_get_max_threads();
-  std::printf("%s: %zu frame(s), %s, %s policy, %d thread(s)", o.out.c_str(), frames.size(), inf.model().info().arch.c_str(),
-              ssc::policy_name(inf.policy()), threads);
+  std::printf("%s: %zu frame(s), %s, %s policy, %s, %d thread(s)", o.out.c_str(), frames.size(),
+              inf.model().info().arch.c_str(), ssc::policy_name(inf.policy()), o.precision.c_str(), threads);
   if (inf.policy() == ssc::Policy::frustum) std::printf(", region %.2f%% of the output grid (mean)", 100.0 * sum_fraction / n);
   std::printf("; per frame: F-TSDF %.3f s", sum_tsdf / n);
   if (inf.policy() == ssc::Policy::frustum) std::printf(", region %.3f s", sum_region / n);
@@ -295,6 +298,7 @@ ssc::tools::Command reg(
       app.add_option("--intrinsics", o->intrinsics, "fx,fy,cx,cy[,w,h] (default: NYU's, 640x480)");
       app.add_option("--depth-format", o->depth_format, "sscnet, mm or npy (default: npy for .npy files, else sscnet)");
       app.add_option("--policy", o->policy, "dense or frustum (only the voxels the evaluated region needs)")->default_val("dense");
+      app.add_option("--precision", o->precision, "fp32 (default) or bf16: 16/32/64-channel convs in bfloat16 (AVX512_BF16)");
       app.add_flag("--include-free", o->include_free, "frustum with a .bin: also the all-free blocks eval does not score");
       app.add_option("--ranks", o->ranks, "coarse ranks used by the refinement, e.g. 1,2,3 or none (default: all the model has)");
       app.add_option("--threads", o->threads, "OpenMP threads (default: all); labels are the same for any value");

@@ -404,3 +404,154 @@ TEST_CASE("portable_kernel_matches_reference_on_grid_tables_when_forced_by_SSC_I
   if (conv_kernel_fast() == nullptr) return;  // this process already tests it
   run_self_with_portable_isa("fast_kernels_match_reference_on_*");
 }
+
+// bf16 mode (ConvKernelArgs::weights_bf16) on the AVX-512 kernel's dense path:
+// against conv_kernel_reference_bf16 (inputs and weights rounded to bfloat16,
+// sums in double) to float32 accumulation error; against the float32
+// reference to bfloat16 error only; bitwise the same whole and in odd pieces;
+// and the calls the path does not take give the float32 bits.
+TEST_CASE("bf16_dense_path_matches_the_bf16_reference_and_does_not_depend_on_how_rows_are_grouped") {
+  if (!cpu_features().avx512_bf16) {
+    MESSAGE("this CPU has no AVX512_BF16: the bf16 path is not tested here");
+    return;
+  }
+  struct Case {
+    Grid in;
+    Geometry g;
+    int cin, cout, in_pad;
+  };
+  const Case cases[] = {
+      {{13, 5, 4}, {3, 1, 1, 1}, 16, 16, 0}, {{13, 5, 4}, {3, 1, 1, 1}, 16, 13, 0},
+      {{27, 6, 5}, {3, 1, 2, 2}, 32, 33, 0}, {{27, 6, 5}, {3, 2, 1, 1}, 64, 64, 0},
+      {{29, 4, 5}, {3, 1, 1, 1}, 16, 80, 11}, {{64, 7, 3}, {3, 1, 1, 1}, 32, 32, 0},
+      {{64, 5, 3}, {3, 1, 1, 1}, 64, 12, 16}, {{20, 6, 5}, {5, 1, 1, 2}, 16, 8, 0},
+  };
+  uint64_t seed = 900;
+  for (const Case& c : cases) {
+    const Grid out = output_grid(c.in, c.g);
+    const int K = c.g.kernel * c.g.kernel * c.g.kernel;
+    const int64_t n_in = c.in.count(), n_out = out.count(), in_stride = c.cin + c.in_pad;
+    INFO("grid " << c.in.x << "x" << c.in.y << "x" << c.in.z << " k" << c.g.kernel << " s" << c.g.stride << " d"
+                 << c.g.dilation << " cin " << c.cin << " cout " << c.cout << " in_pad " << c.in_pad);
+    std::mt19937_64 rng(++seed);
+    std::uniform_real_distribution<float> uni(-1.f, 1.f);
+    std::vector<float> in(size_t(n_in * in_stride)), w(size_t(K) * c.cin * c.cout), bias(size_t(c.cout)),
+        res(size_t(n_out) * c.cout);
+    for (float& x : in) x = uni(rng);
+    for (float& x : w) x = uni(rng);
+    for (float& x : bias) x = uni(rng);
+    for (float& x : res) x = uni(rng);
+    const std::vector<uint32_t> wb = pack_conv_weights_bf16(w.data(), K, c.cin, c.cout);
+    DenseConvGeometry dg;
+    dg.in_x = c.in.x, dg.in_y = c.in.y, dg.in_z = c.in.z;
+    dg.out_x = out.x, dg.out_y = out.y, dg.out_z = out.z;
+    dg.kernel = c.g.kernel, dg.stride = c.g.stride, dg.dilation = c.g.dilation, dg.padding = c.g.padding;
+    AlignedFloats scratch(conv_kernel_scratch_floats(c.cin, K, c.cout));
+    ConvKernelArgs a;
+    a.in = in.data();
+    a.in_stride = in_stride;
+    a.cin = c.cin;
+    a.K = K;
+    a.n_out = n_out;
+    a.weights = w.data();
+    a.weights_bf16 = wb.data();
+    a.bias = bias.data();
+    a.residual = (seed % 2) ? res.data() : nullptr;
+    a.residual_stride = c.cout;
+    a.cout = c.cout;
+    a.out_stride = c.cout;
+    a.relu = seed % 3 != 0;
+    a.scratch = scratch.get();
+    a.dense = &dg;
+    REQUIRE(conv_kernel_uses_bf16(a) == (selected_isa() == Isa::avx512));
+    if (selected_isa() != Isa::avx512) return;  // SSC_ISA caps the choice below avx512
+    std::vector<float> ref16(size_t(n_out) * c.cout), ref32(ref16.size()), whole(ref16.size()), split(ref16.size());
+    a.out = ref16.data();
+    conv_kernel_reference_bf16(a);
+    a.out = ref32.data();
+    conv_kernel_reference(a);
+    a.out = whole.data();
+    conv_kernel_avx512(a);
+    float scale = 1.f, worst16 = 0.f, worst32 = 0.f;
+    for (float v : ref32) scale = std::max(scale, std::fabs(v));
+    for (size_t i = 0; i < whole.size(); ++i) {
+      worst16 = std::max(worst16, std::fabs(whole[i] - ref16[i]));
+      worst32 = std::max(worst32, std::fabs(whole[i] - ref32[i]));
+    }
+    INFO("worst |diff| vs bf16 reference " << worst16 << ", vs fp32 reference " << worst32 << ", scale " << scale);
+    CHECK(worst16 <= 2e-5f * scale);
+    CHECK(worst32 <= 2e-2f * scale);  // bfloat16 keeps 8 significant bits
+    CHECK(worst32 > worst16);         // the path really rounded to bf16
+    const int64_t pieces[] = {1, 5, 23, 2, 64, 13, 7};
+    int64_t begin = 0;
+    for (int p = 0; begin < n_out; ++p) {
+      const int64_t len = std::min(pieces[p % 7], n_out - begin);
+      ConvKernelArgs b = a;
+      DenseConvGeometry tg = dg;
+      tg.row0 = begin;
+      b.dense = &tg;
+      b.n_out = len;
+      b.out = split.data() + begin * c.cout;
+      b.residual = a.residual ? res.data() + begin * c.cout : nullptr;
+      conv_kernel_avx512(b);
+      begin += len;
+    }
+    CHECK(std::memcmp(whole.data(), split.data(), whole.size() * sizeof(float)) == 0);
+  }
+}
+
+TEST_CASE("bf16_weights_are_ignored_where_the_kernel_has_no_bf16_path") {
+  // A table call (no geometry) and a one-channel geometry: float32 bits.
+  const Grid in{13, 5, 4};
+  const Geometry g{3, 1, 1, 1};
+  const Grid out = output_grid(in, g);
+  const int K = 27;
+  for (int cin : {1, 16}) {
+    INFO("cin " << cin);
+    std::mt19937_64 rng(77 + cin);
+    std::uniform_real_distribution<float> uni(-1.f, 1.f);
+    std::vector<float> x(size_t(in.count()) * cin), w(size_t(K) * cin * 16);
+    for (float& v : x) v = uni(rng);
+    for (float& v : w) v = uni(rng);
+    const std::vector<bool> active(size_t(in.count()), true);
+    const std::vector<int32_t> nbr = grid_table(in, out, g, active);
+    const std::vector<uint32_t> wb = cin % 2 ? std::vector<uint32_t>(size_t(K) * 16 * 8, 0u)
+                                             : pack_conv_weights_bf16(w.data(), K, cin, 16);
+    DenseConvGeometry dg;
+    dg.in_x = in.x, dg.in_y = in.y, dg.in_z = in.z, dg.out_x = out.x, dg.out_y = out.y, dg.out_z = out.z;
+    AlignedFloats scratch(conv_kernel_scratch_floats(cin, K, 16));
+    ConvKernelArgs a;
+    a.in = x.data();
+    a.in_stride = cin;
+    a.cin = cin;
+    a.K = K;
+    a.n_out = out.count();
+    a.weights = w.data();
+    a.cout = 16;
+    a.out_stride = 16;
+    a.scratch = scratch.get();
+    std::vector<float> plain(size_t(out.count()) * 16), with(plain.size());
+    if (cin == 16) a.nbr = nbr.data();
+    else a.dense = &dg;
+    a.out = plain.data();
+    conv_kernel(a);
+    a.weights_bf16 = wb.data();
+    CHECK_FALSE(conv_kernel_uses_bf16(a));
+    a.out = with.data();
+    conv_kernel(a);
+    CHECK(std::memcmp(plain.data(), with.data(), plain.size() * sizeof(float)) == 0);
+  }
+}
+
+TEST_CASE("bf16_rounding_is_to_nearest_even_and_keeps_nan_and_infinity") {
+  CHECK(to_bf16(1.0f) == 0x3f80);
+  CHECK(from_bf16(to_bf16(1.0f)) == 1.0f);
+  // 1 + 2^-8 is halfway between 1 and 1 + 2^-7: ties to even (1.0).
+  CHECK(to_bf16(1.0f + 1.0f / 256) == 0x3f80);
+  // 1 + 3 * 2^-8 is halfway between 1 + 2^-7 and 1 + 2^-6: to even (1 + 2^-6).
+  CHECK(to_bf16(1.0f + 3.0f / 256) == 0x3f82);
+  CHECK(to_bf16(-2.0f) == 0xc000);
+  CHECK(std::isinf(from_bf16(to_bf16(INFINITY))));
+  CHECK(std::isnan(from_bf16(to_bf16(NAN))));
+  CHECK(std::isinf(from_bf16(to_bf16(3.4e38f))));  // rounds past the largest bf16
+}

@@ -82,6 +82,8 @@ RunResult run_ssc(const std::vector<std::string>& args) {
   return run_shell(cmd);
 }
 
+std::string ssc_binary() { return SSC_BIN; }
+
 bool have_torch() { return SSC_TEST_HAVE_TORCH != 0; }
 
 }  // namespace ssc::test

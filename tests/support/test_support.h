@@ -24,6 +24,8 @@ struct RunResult {
 // Runs build/bin/ssc with the given arguments (no shell interpolation issues:
 // each argument is single-quoted).
 RunResult run_ssc(const std::vector<std::string>& args);
+// The path of build/bin/ssc (for command lines that set the environment).
+std::string ssc_binary();
 // Runs any command line through /bin/sh.
 RunResult run_shell(const std::string& command);
 

@@ -35,6 +35,20 @@ enum class Policy { dense, frustum };
 Policy parse_policy(const std::string& name);  // "dense" | "frustum", else ssc::Error
 const char* policy_name(Policy p);
 
+// fp32: every multiply in float32 (the default; outputs equal across thread
+//   counts and instruction sets up to float rounding, bitwise across threads).
+// bf16: convolutions between full grids whose input has 16, 32 or 64 channels
+//   (the 3x3x3 bulk of every model) round their inputs and weights to
+//   bfloat16 and accumulate the products in float32 (AVX512_BF16's
+//   VDPBF16PS); every other op stays float32. Outputs are still bitwise the
+//   same whatever the thread count, but differ from fp32 (docs/performance.md
+//   measures by how much). Needs a CPU with AVX512_BF16: run() throws
+//   ssc::Error elsewhere (or under SSC_ISA=avx2|portable).
+enum class Precision { fp32, bf16 };
+Precision parse_precision(const std::string& name);  // "fp32" | "bf16", else ssc::Error
+const char* precision_name(Precision p);
+bool bf16_supported();  // this CPU (and SSC_ISA) allow Precision::bf16
+
 struct ModelInfo {
   std::string arch;                  // e.g. "sscnet"; informational
   GridDims input_grid{};             // when set, run() insists on it
@@ -95,6 +109,7 @@ struct RunOptions {
   std::optional<std::vector<int>> ranks;
   bool labels = true;  // compute Workspace::labels()
   int threads = 0;     // OpenMP threads for this call; 0 = the OpenMP default
+  Precision precision = Precision::fp32;
   RunProfile* profile = nullptr;  // non-null: per-layer timings and FLOPs of this run
 };
 

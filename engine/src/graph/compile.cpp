@@ -156,6 +156,8 @@ std::shared_ptr<CompiledModel> compile_graph(const GraphDef& graph, const Weight
       const HostTensor& w = de ? c.param(weights, "weight", {cin, cout, k, k, k})
                                : c.param(weights, "weight", {cout, cin, k, k, k});
       n.weights = de ? pack_deconv_weights(w.values.data(), cin, cout, k) : pack_conv_weights(w.values.data(), cout, cin, k);
+      if (!de && k > 1 && (cin == 16 || cin == 32 || cin == 64))
+        n.weights_bf16 = pack_conv_weights_bf16(n.weights.data(), k * k * k, cin, cout);
       if (has_bias) n.bias = c.param(weights, "bias", {cout}).values;
     } else if (op == "maxpool3d") {
       one_input();
@@ -415,7 +417,7 @@ bool input_read_through_maps_only(const CompiledModel& m, int x) {
 }
 
 void required_masks(const CompiledModel& m, const std::vector<GridDims>& dims, const LabelVolume& region,
-                    std::vector<std::vector<uint8_t>>& req, std::vector<char>& full) {
+                    std::vector<std::vector<uint8_t>>& req, std::vector<char>& full, double full_fraction) {
   // assign() keeps the storage of a previous call: no fresh pages to fault in
   // when a workspace plans region after region.
   req.resize(m.values.size());
@@ -439,8 +441,13 @@ void required_masks(const CompiledModel& m, const std::vector<GridDims>& dims, c
   for (size_t i = m.values.size(); i-- > 0;) {
     const CNode& n = m.values[i];
     if (n.op == OpKind::input) continue;
-    // req[i] is final here (every consumer comes later in the list).
-    if (!full[i]) full[i] = std::find(req[i].begin(), req[i].end(), uint8_t(0)) == req[i].end();
+    // req[i] is final here (every consumer comes later in the list). A mask
+    // at full_fraction or more is made whole: extra voxels are harmless (no
+    // needed voxel reads them), and the whole grid runs on the dense kernels.
+    if (!full[i]) {
+      const auto needed = std::count_if(req[i].begin(), req[i].end(), [](uint8_t v) { return v != 0; });
+      if (double(needed) >= full_fraction * double(req[i].size())) set_full(int(i));
+    }
     auto same = [&](int x) {
       if (full[size_t(x)]) return;
       if (full[i]) return set_full(x);

@@ -28,6 +28,7 @@ struct CNode {
   bool relu = false;        // fused output ReLU
   int residual = -1;        // conv: value added before the ReLU (fused add)
   std::vector<float> weights;  // conv/deconv: packed [K][cin][cout]
+  std::vector<uint32_t> weights_bf16;  // conv with 16/32/64 input channels: bf16 pairs (Precision::bf16)
   std::vector<float> bias;     // conv/deconv (empty = none)
   std::vector<float> scale, shift;  // affine
 };
@@ -53,8 +54,10 @@ bool input_read_through_maps_only(const CompiledModel& m, int x);
 // Frustum: the voxels each value must have so that the outputs are exact on
 // `region` (at the outputs' grid). One mask per value (dims.count() bytes) in
 // `req`, whose storage is reused from call to call; full[i] = every voxel.
+// A value needed at full_fraction of its grid or more is made whole (1.0:
+// only when every voxel is needed).
 void required_masks(const CompiledModel& m, const std::vector<GridDims>& dims, const LabelVolume& region,
-                    std::vector<std::vector<uint8_t>>& req, std::vector<char>& full);
+                    std::vector<std::vector<uint8_t>>& req, std::vector<char>& full, double full_fraction = 1.0);
 
 // Marks, in `in_mask` (input grid), every input voxel that some voxel of
 // `out_mask` reads through geometry g (forward or transposed); separable per axis.

@@ -19,6 +19,7 @@
 #include <set>
 
 #include "graph/compiled.h"
+#include "kernels/cpu_features.h"
 #include "ssc/formats/error.h"
 #include "tensor/ops.h"
 
@@ -208,7 +209,7 @@ static std::unique_ptr<Plan> build_plan(const CompiledModel& m, GridDims input, 
     if (!region) throw Error("frustum policy: no evaluated region given");
     plan->region = region->data;
     auto& req = scratch.req;
-    required_masks(m, dims, *region, req, scratch.full);
+    required_masks(m, dims, *region, req, scratch.full, kFullSetFraction);
     if (times) lap(times->masks);
     // Per grid, the union of its layers' masks, accumulated in place into the
     // first layer's mask; a grid where some layer needs every voxel is simply
@@ -476,6 +477,10 @@ void execute(const CompiledModel& m, std::span<const float> input, const std::ve
     if (!ranks.empty() && !m.info.taxonomy) throw Error("ranks: the model carries no taxonomy, so coarse ranks cannot refine");
   }
   if (opt.policy == Policy::frustum && !opt.region) throw Error("frustum policy: no evaluated region given");
+  if (opt.precision == Precision::bf16 && !bf16_supported())
+    throw Error(std::string("precision bf16: needs AVX-512 with AVX512_BF16 (") +
+                (cpu_features().avx512_bf16 ? "disabled by SSC_ISA=" + std::string(isa_name(selected_isa()))
+                                            : std::string("this CPU lacks it")) + "); use fp32");
 
   const int threads = opt.threads > 0 ? opt.threads : omp_get_max_threads();
   RunProfile* prof = opt.profile;
@@ -535,8 +540,9 @@ void execute(const CompiledModel& m, std::span<const float> input, const std::ve
       case OpKind::deconv: {
         ConstFeatureView res;
         if (n.residual >= 0) res = view(n.residual);
+        const bool bf16 = opt.precision == Precision::bf16 && !n.weights_bf16.empty();
         run_conv(*p.maps[i], in(0), n.weights.data(), n.bias.empty() ? nullptr : n.bias.data(),
-                 n.residual >= 0 ? &res : nullptr, out, n.relu, sc);
+                 n.residual >= 0 ? &res : nullptr, out, n.relu, sc, bf16 ? n.weights_bf16.data() : nullptr);
         break;
       }
       case OpKind::maxpool: run_maxpool(*p.maps[i], in(0), out, sc); break;
@@ -595,6 +601,16 @@ Policy parse_policy(const std::string& name) {
   throw Error("policy: unknown policy '" + name + "' (dense or frustum)");
 }
 const char* policy_name(Policy p) { return p == Policy::dense ? "dense" : "frustum"; }
+
+Precision parse_precision(const std::string& name) {
+  if (name == "fp32") return Precision::fp32;
+  if (name == "bf16") return Precision::bf16;
+  throw Error("precision: unknown precision '" + name + "' (fp32 or bf16)");
+}
+const char* precision_name(Precision p) { return p == Precision::fp32 ? "fp32" : "bf16"; }
+bool bf16_supported() {
+  return engine::selected_isa() == engine::Isa::avx512 && engine::cpu_features().avx512_bf16;
+}
 
 Model Model::compile(const GraphDef& graph, const WeightMap& weights, ModelInfo info) {
   Model m;

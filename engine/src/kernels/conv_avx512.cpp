@@ -39,7 +39,10 @@
 #include "kernels/conv_dispatch.h"
 
 #pragma GCC push_options
-#pragma GCC target("avx512f,avx512bw,avx512vl,avx512dq,fma")
+// avx512bf16: only the bf16 intrinsics of the dense path emit its instructions
+// (g++ 12 generates none from float code), and that path runs only on CPUs
+// that have them (conv_kernel_uses_bf16).
+#pragma GCC target("avx512f,avx512bw,avx512vl,avx512dq,fma,avx512bf16")
 
 namespace ssc::engine {
 namespace {
@@ -560,31 +563,64 @@ bool try_dense_cin1(const ConvKernelArgs& a) {
 // The stage is the call's scratch (conv_kernel_scratch_floats reserves it).
 constexpr int64_t kDenseStageFloats = kConvDenseStageFloats;
 
-template <int MR, int NV, int CIN, int S>
-void dense_tile(const ConvKernelArgs& a, const float* stage, const DenseLine* lines, int nlines, int ks, int d,
-                int64_t j, int64_t o, int c0, int width) {
+// bf16 mode (ConvKernelArgs::weights_bf16): the stage holds the inputs
+// rounded to bfloat16, a row = CIN/2 32-bit words of channel pairs, and one
+// VDPBF16PS adds a pair of products per lane: acc[t][v] += w[2p]*x[2p] +
+// w[2p+1]*x[2p+1], broadcasting row t's word p. Half the instructions of the
+// float32 path for the same terms; the order over (k, p) is the same for
+// every row, so rows stay independent of their grouping.
+template <bool B, int CIN>
+struct StageRow {
+  using T = std::conditional_t<B, uint32_t, float>;
+  static constexpr int kWidth = B ? CIN / 2 : CIN;  // elements per staged row
+};
+
+template <int MR, int NV, int CIN, int S, bool B>
+void dense_tile(const ConvKernelArgs& a, const typename StageRow<B, CIN>::T* stage, const DenseLine* lines,
+                int nlines, int ks, int d, int64_t j, int64_t o, int c0, int width) {
+  constexpr int RW = StageRow<B, CIN>::kWidth;
   const __mmask16 m = low_mask(width - 16 * (NV - 1));
   __m512 acc[MR][NV];
   init_acc<MR, NV>(a, c0, m, acc);
   const int64_t cout = a.cout;
   for (int l = 0; l < nlines; ++l) {
-    const float* p = stage + lines[l].off + j * S * CIN;
-    const float* w = a.weights + int64_t(lines[l].k0) * CIN * cout + c0;
-    for (int kx = 0; kx < ks; ++kx, p += int64_t(d) * CIN, w += CIN * cout)
-      fma_terms<MR, NV, S * CIN>(p, w, CIN, cout, m, acc);
+    const auto* p = stage + lines[l].off + j * S * RW;
+    if constexpr (B) {
+      const uint32_t* w = a.weights_bf16 + int64_t(lines[l].k0) * RW * cout + c0;
+      for (int kx = 0; kx < ks; ++kx, p += int64_t(d) * RW, w += RW * cout) {
+        const uint32_t* wp = w;
+#pragma GCC unroll 2
+        for (int i = 0; i < RW; ++i, wp += cout) {
+          __m512i wv[NV];
+#pragma GCC unroll 8
+          for (int v = 0; v < NV - 1; ++v) wv[v] = _mm512_loadu_si512(wp + 16 * v);
+          wv[NV - 1] = _mm512_maskz_loadu_epi32(m, wp + 16 * (NV - 1));
+#pragma GCC unroll 32
+          for (int t = 0; t < MR; ++t) {
+            const __m512i x = _mm512_set1_epi32(int(p[t * S * RW + i]));
+#pragma GCC unroll 8
+            for (int v = 0; v < NV; ++v) acc[t][v] = _mm512_dpbf16_ps(acc[t][v], __m512bh(wv[v]), __m512bh(x));
+          }
+        }
+      }
+    } else {
+      const float* w = a.weights + int64_t(lines[l].k0) * CIN * cout + c0;
+      for (int kx = 0; kx < ks; ++kx, p += int64_t(d) * CIN, w += CIN * cout)
+        fma_terms<MR, NV, S * CIN>(p, w, CIN, cout, m, acc);
+    }
   }
   store_acc<MR, NV>(a, o, MR, c0, m, acc);
 }
 
 // Rows j.. of a staged segment (n of them) as tiles of MR rows, then smaller.
-template <int MR, int NV, int CIN, int S>
-void dense_segment(const ConvKernelArgs& a, const float* stage, const DenseLine* lines, int nlines, int ks, int d,
-                   int64_t o, int64_t n, int c0, int width) {
+template <int MR, int NV, int CIN, int S, bool B>
+void dense_segment(const ConvKernelArgs& a, const typename StageRow<B, CIN>::T* stage, const DenseLine* lines,
+                   int nlines, int ks, int d, int64_t o, int64_t n, int c0, int width) {
   int64_t j = 0;
   auto go = [&](auto mr) {
     constexpr int R = decltype(mr)::value;
     if constexpr (R <= MR)
-      for (; n - j >= R; j += R) dense_tile<R, NV, CIN, S>(a, stage, lines, nlines, ks, d, j, o + j, c0, width);
+      for (; n - j >= R; j += R) dense_tile<R, NV, CIN, S, B>(a, stage, lines, nlines, ks, d, j, o + j, c0, width);
   };
   go(std::integral_constant<int, MR>{});
   if constexpr (MR > 16) go(std::integral_constant<int, 16>{});
@@ -596,8 +632,23 @@ void dense_segment(const ConvKernelArgs& a, const float* stage, const DenseLine*
   go(std::integral_constant<int, 1>{});
 }
 
-template <int MR, int NV, int CIN, int S>
-void dense_packed(const ConvKernelArgs& a, float* stage) {
+// Copies input row x (CIN values at src) into a staged row.
+template <int CIN, bool B>
+inline __attribute__((always_inline)) void stage_row(const float* src, typename StageRow<B, CIN>::T* dst) {
+  if constexpr (B) {
+#pragma GCC unroll 4
+    for (int c = 0; c < CIN; c += 16)
+      _mm256_storeu_si256(reinterpret_cast<__m256i*>(dst + c / 2),
+                          __m256i(_mm512_cvtneps_pbh(_mm512_loadu_ps(src + c))));
+  } else {
+    std::memcpy(dst, src, sizeof(float) * CIN);
+  }
+}
+
+template <int MR, int NV, int CIN, int S, bool B>
+void dense_packed(const ConvKernelArgs& a, typename StageRow<B, CIN>::T* stage) {
+  using T = typename StageRow<B, CIN>::T;
+  constexpr int RW = StageRow<B, CIN>::kWidth;
   const DenseConvGeometry& g = *a.dense;
   const int ks = g.kernel, d = g.dilation, pad = g.padding;
   constexpr int block = 16 * NV;
@@ -618,7 +669,7 @@ void dense_packed(const ConvKernelArgs& a, float* stage) {
     // As many rows of this line as the stage holds (whole MR tiles when cut).
     int64_t run = min64(a.n_out - o, g.out_x - ox0);
     const int64_t reach = int64_t(ks - 1) * d + 1;
-    const int64_t max_l = nlines ? kDenseStageFloats / (int64_t(nlines) * CIN) : reach + int64_t(S) * run;
+    const int64_t max_l = nlines ? kDenseStageFloats / (int64_t(nlines) * RW) : reach + int64_t(S) * run;
     if ((run - 1) * S + reach > max_l) {
       run = (max_l - reach) / S + 1;
       if (run > MR) run -= run % MR;
@@ -627,34 +678,35 @@ void dense_packed(const ConvKernelArgs& a, float* stage) {
     const int64_t xs = ox0 * S - pad;
     const int64_t v0 = xs < 0 ? 0 : xs, v1 = xs + L < g.in_x ? xs + L : g.in_x;
     for (int l = 0; l < nlines; ++l) {
-      float* dst = stage + int64_t(l) * L * CIN;
+      T* dst = stage + int64_t(l) * L * RW;
       const float* line = a.in + lines[l].off;
       if (v1 <= v0) {
-        std::memset(dst, 0, sizeof(float) * size_t(L * CIN));
+        std::memset(dst, 0, sizeof(T) * size_t(L * RW));
       } else {
-        std::memset(dst, 0, sizeof(float) * size_t((v0 - xs) * CIN));
-        if (a.in_stride == CIN) {
-          std::memcpy(dst + (v0 - xs) * CIN, line + v0 * CIN, sizeof(float) * size_t((v1 - v0) * CIN));
-        } else {  // a channel slice of a wider matrix
-          for (int64_t x = v0; x < v1; ++x)
-            std::memcpy(dst + (x - xs) * CIN, line + x * a.in_stride, sizeof(float) * CIN);
+        std::memset(dst, 0, sizeof(T) * size_t((v0 - xs) * RW));
+        if (!B && a.in_stride == CIN) {
+          std::memcpy(dst + (v0 - xs) * RW, line + v0 * CIN, sizeof(float) * size_t((v1 - v0) * CIN));
+        } else {  // bf16 rounding, or a channel slice of a wider matrix
+          for (int64_t x = v0; x < v1; ++x) stage_row<CIN, B>(line + x * a.in_stride, dst + (x - xs) * RW);
         }
-        std::memset(dst + (v1 - xs) * CIN, 0, sizeof(float) * size_t((xs + L - v1) * CIN));
+        std::memset(dst + (v1 - xs) * RW, 0, sizeof(T) * size_t((xs + L - v1) * RW));
       }
-      lines[l].off = int64_t(l) * L * CIN;
+      lines[l].off = int64_t(l) * L * RW;
     }
     for (int c0 = 0; c0 < a.cout; c0 += block) {
       const int width = int(min64(block, a.cout - c0));
       switch ((width + 15) / 16) {
-        case 1: dense_segment<NV == 1 ? MR : 24, 1, CIN, S>(a, stage, lines, nlines, ks, d, o, run, c0, width); break;
+        case 1: dense_segment<NV == 1 ? MR : 24, 1, CIN, S, B>(a, stage, lines, nlines, ks, d, o, run, c0, width); break;
         case 2:
-          if constexpr (NV >= 2) dense_segment<NV == 2 ? MR : 12, 2, CIN, S>(a, stage, lines, nlines, ks, d, o, run, c0, width);
+          if constexpr (NV >= 2)
+            dense_segment<NV == 2 ? MR : 12, 2, CIN, S, B>(a, stage, lines, nlines, ks, d, o, run, c0, width);
           break;
         case 3:
-          if constexpr (NV >= 3) dense_segment<NV == 3 ? MR : 8, 3, CIN, S>(a, stage, lines, nlines, ks, d, o, run, c0, width);
+          if constexpr (NV >= 3)
+            dense_segment<NV == 3 ? MR : 8, 3, CIN, S, B>(a, stage, lines, nlines, ks, d, o, run, c0, width);
           break;
         default:
-          if constexpr (NV >= 4) dense_segment<MR, 4, CIN, S>(a, stage, lines, nlines, ks, d, o, run, c0, width);
+          if constexpr (NV >= 4) dense_segment<MR, 4, CIN, S, B>(a, stage, lines, nlines, ks, d, o, run, c0, width);
           break;
       }
     }
@@ -662,23 +714,25 @@ void dense_packed(const ConvKernelArgs& a, float* stage) {
   }
 }
 
-template <int CIN, int S>
+template <int CIN, int S, bool B>
 void dense_packed_for_cout(const ConvKernelArgs& a) {
-  float* const stage = a.scratch;
-  if (a.cout <= 16) dense_packed<24, 1, CIN, S>(a, stage);
-  else if (a.cout <= 32) dense_packed<12, 2, CIN, S>(a, stage);
-  else if (a.cout <= 48) dense_packed<8, 3, CIN, S>(a, stage);
-  else dense_packed<6, 4, CIN, S>(a, stage);
+  auto* const stage = reinterpret_cast<typename StageRow<B, CIN>::T*>(a.scratch);
+  if (a.cout <= 16) dense_packed<24, 1, CIN, S, B>(a, stage);
+  else if (a.cout <= 32) dense_packed<12, 2, CIN, S, B>(a, stage);
+  else if (a.cout <= 48) dense_packed<8, 3, CIN, S, B>(a, stage);
+  else dense_packed<6, 4, CIN, S, B>(a, stage);
+}
+
+template <int CIN, bool B>
+void dense_packed_for_stride(const ConvKernelArgs& a) {
+  if (a.dense->stride == 1) return dense_packed_for_cout<CIN, 1, B>(a);
+  return dense_packed_for_cout<CIN, 2, B>(a);
 }
 
 template <int CIN>
-bool try_dense_packed(const ConvKernelArgs& a) {
-  if (!a.scratch) return false;
-  const int64_t reach = int64_t(a.dense->kernel - 1) * a.dense->dilation + 1;
-  if (int64_t(a.dense->kernel) * a.dense->kernel * (reach + 2) * CIN > kDenseStageFloats) return false;
-  if (a.dense->stride == 1) return dense_packed_for_cout<CIN, 1>(a), true;
-  if (a.dense->stride == 2) return dense_packed_for_cout<CIN, 2>(a), true;
-  return false;
+void dense_packed_any(const ConvKernelArgs& a, bool bf16) {
+  if (bf16) return dense_packed_for_stride<CIN, true>(a);
+  return dense_packed_for_stride<CIN, false>(a);
 }
 
 }  // namespace
@@ -690,10 +744,11 @@ void conv_kernel_avx512(const ConvKernelArgs& a) {
       if (a.cout <= 16 && try_dense_cin1<24, 1>(a)) return;
       if (a.cout > 16 && try_dense_cin1<12, 2>(a)) return;
     }
-    if (a.in_stride >= a.cin && a.dense->kernel <= kMaxDenseKernel) {
-      if (a.cin == 16 && try_dense_packed<16>(a)) return;
-      if (a.cin == 32 && try_dense_packed<32>(a)) return;
-      if (a.cin == 64 && try_dense_packed<64>(a)) return;
+    if (conv_avx512_has_dense_path(a)) {
+      const bool bf16 = a.weights_bf16 && cpu_features().avx512_bf16;
+      if (a.cin == 16) return dense_packed_any<16>(a, bf16);
+      if (a.cin == 32) return dense_packed_any<32>(a, bf16);
+      return dense_packed_any<64>(a, bf16);
     }
     return conv_dense_via_table(a, &conv_kernel_avx512);
   }
@@ -720,3 +775,17 @@ void conv_kernel_avx512(const ConvKernelArgs& a) {
 }  // namespace ssc::engine
 
 #pragma GCC pop_options
+
+namespace ssc::engine {
+
+// Outside the target region: plain checks, callable on any CPU.
+bool conv_avx512_has_dense_path(const ConvKernelArgs& a) {
+  if (!a.dense || !a.scratch || a.in_stride < a.cin) return false;
+  if (a.cin != 16 && a.cin != 32 && a.cin != 64) return false;
+  const DenseConvGeometry& g = *a.dense;
+  if (g.kernel > 11 || (g.stride != 1 && g.stride != 2)) return false;
+  const int64_t reach = int64_t(g.kernel - 1) * g.dilation + 1;
+  return int64_t(g.kernel) * g.kernel * (reach + 2) * a.cin <= kConvDenseStageFloats;
+}
+
+}  // namespace ssc::engine

@@ -16,6 +16,10 @@ using ConvKernelFn = void (*)(const ConvKernelArgs&);
 
 void conv_kernel_avx512(const ConvKernelArgs& a);  // requires isa_supported(Isa::avx512)
 void conv_kernel_avx2(const ConvKernelArgs& a);    // requires isa_supported(Isa::avx2)
+// Whether conv_kernel_avx512 runs this call through its staged dense path
+// (geometry, 16/32/64 input channels, stride 1 or 2, scratch given): the path
+// that also has the bf16 variant.
+bool conv_avx512_has_dense_path(const ConvKernelArgs& a);
 
 // The kernel for one ISA: conv_kernel_avx512, conv_kernel_avx2, or
 // conv_kernel for Isa::portable. Throws ssc::Error when the CPU lacks that ISA.

@@ -17,6 +17,9 @@
 
 #include <algorithm>
 #include <cstring>
+#include <string>
+
+#include "ssc/formats/error.h"
 
 namespace ssc::engine {
 
@@ -185,6 +188,58 @@ std::vector<float> pack_conv_weights(const float* w, int cout, int cin, int kern
       for (int k = 0; k < K; ++k)
         p[(size_t(k) * cin + ci) * cout + co] = w[(size_t(co) * cin + ci) * K + k];
   return p;
+}
+
+uint16_t to_bf16(float x) {
+  uint32_t b;
+  std::memcpy(&b, &x, 4);
+  if ((b & 0x7fffffffu) > 0x7f800000u) return uint16_t((b >> 16) | 0x40u);  // quiet NaN
+  b += 0x7fffu + ((b >> 16) & 1u);
+  return uint16_t(b >> 16);
+}
+
+float from_bf16(uint16_t h) {
+  const uint32_t b = uint32_t(h) << 16;
+  float x;
+  std::memcpy(&x, &b, 4);
+  return x;
+}
+
+std::vector<uint32_t> pack_conv_weights_bf16(const float* packed, int K, int cin, int cout) {
+  if (cin % 2) throw Error("pack_conv_weights_bf16: odd input channel count " + std::to_string(cin));
+  std::vector<uint32_t> p(size_t(K) * size_t(cin / 2) * size_t(cout));
+  for (int k = 0; k < K; ++k)
+    for (int i = 0; i < cin; i += 2)
+      for (int c = 0; c < cout; ++c) {
+        const uint32_t lo = to_bf16(packed[(size_t(k) * cin + i) * cout + c]);
+        const uint32_t hi = to_bf16(packed[(size_t(k) * cin + i + 1) * cout + c]);
+        p[(size_t(k) * (cin / 2) + i / 2) * cout + c] = lo | (hi << 16);
+      }
+  return p;
+}
+
+void conv_kernel_reference_bf16(const ConvKernelArgs& a) {
+  for (int64_t o = 0; o < a.n_out; ++o) {
+    for (int c = 0; c < a.cout; ++c) {
+      double acc = a.bias ? a.bias[c] : 0.0;
+      for (int k = 0; k < a.K; ++k) {
+        const int64_t r = entry(a, o, k);
+        if (r < 0) continue;
+        for (int i = 0; i < a.cin; ++i)
+          acc += double(from_bf16(to_bf16(a.in[r * a.in_stride + i]))) *
+                 double(from_bf16(to_bf16(a.weights[(int64_t(k) * a.cin + i) * a.cout + c])));
+      }
+      float v = float(acc);
+      if (a.residual) v += a.residual[o * a.residual_stride + c];
+      if (a.relu) v = v > 0.f ? v : 0.f;
+      a.out[o * a.out_stride + c] = v;
+    }
+  }
+}
+
+bool conv_kernel_uses_bf16(const ConvKernelArgs& a) {
+  return a.weights_bf16 && a.dense && a.scratch && selected_isa() == Isa::avx512 && cpu_features().avx512_bf16 &&
+         (a.cin == 16 || a.cin == 32 || a.cin == 64) && a.in_stride >= a.cin && conv_avx512_has_dense_path(a);
 }
 
 std::vector<float> pack_deconv_weights(const float* w, int cin, int cout, int kernel) {

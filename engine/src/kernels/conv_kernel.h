@@ -71,7 +71,20 @@ struct ConvKernelArgs {
   bool relu = false;
   float* scratch = nullptr;
   const DenseConvGeometry* dense = nullptr;  // implied table (see the contract)
+  // bf16 mode (optional): the weights rounded to bfloat16, packed
+  // [K][cin/2][cout] as pairs (low half = even input channel;
+  // pack_conv_weights_bf16). When set, a kernel that has a bf16 path for the
+  // call (conv_avx512.cpp: dense geometry, 16/32/64 input channels, a CPU
+  // with AVX512_BF16) rounds the inputs to bfloat16 too and accumulates the
+  // products in float32 (conv_kernel_reference_bf16 is its contract); any
+  // other call ignores it and uses `weights`.
+  const uint32_t* weights_bf16 = nullptr;
 };
+
+// Whether conv_kernel() takes the bf16 path for a call with these arguments
+// (weights_bf16 set): the CPU has AVX512_BF16, the selected ISA is avx512,
+// and the call is a dense geometry with 16/32/64 input channels.
+bool conv_kernel_uses_bf16(const ConvKernelArgs& a);
 
 // Rows the kernel processes at once; tiles handed to it should be multiples.
 inline constexpr int64_t kConvTileRows = 64;
@@ -92,5 +105,14 @@ void conv_kernel_reference(const ConvKernelArgs& a);  // the contract as plain l
 std::vector<float> pack_conv_weights(const float* w, int cout, int cin, int kernel);
 // PyTorch ConvTranspose3d [cin, cout, k, k, k] -> [K][cin][cout].
 std::vector<float> pack_deconv_weights(const float* w, int cin, int cout, int kernel);
+// float32 -> bfloat16 bits, round to nearest even (NaN stays NaN).
+uint16_t to_bf16(float x);
+float from_bf16(uint16_t h);
+// Packed [K][cin][cout] float32 -> [K][cin/2][cout] bf16 pairs (cin even).
+std::vector<uint32_t> pack_conv_weights_bf16(const float* packed, int K, int cin, int cout);
+// The bf16 contract: as conv_kernel_reference with every input value and
+// weight first rounded to bfloat16 (a.weights_bf16 is not read; the fp32
+// weights are rounded), sums in double.
+void conv_kernel_reference_bf16(const ConvKernelArgs& a);
 
 }  // namespace ssc::engine

@@ -27,7 +27,8 @@ static void for_tiles(int64_t rows, int threads, F&& body, int64_t tile_rows = k
 }
 
 void run_conv(const KernelMap& map, ConstFeatureView in, const float* packed_weights, const float* bias,
-              const ConstFeatureView* residual, FeatureView out, bool relu, const OpScratch& sc) {
+              const ConstFeatureView* residual, FeatureView out, bool relu, const OpScratch& sc,
+              const uint32_t* weights_bf16) {
   const int K = map.volume();
   // A forward conv between full grids: the kernel derives its taps from the
   // geometry (ConvKernelArgs::dense), so no table is built or read.
@@ -61,6 +62,7 @@ void run_conv(const KernelMap& map, ConstFeatureView in, const float* packed_wei
     a.n_out = end - begin;
     if (map.identity()) a.in = in.data + begin * in.stride;
     a.weights = packed_weights;
+    a.weights_bf16 = weights_bf16;
     a.bias = bias;
     if (residual) {
       a.residual = residual->data + begin * residual->stride;
