@@ -210,8 +210,9 @@ void check_layer(const Layer& L) {
 
 TEST_CASE("fast_kernels_match_reference_on_dense_3x3x3_grids_whose_lines_are_not_tile_multiples") {
   uint64_t seed = 1;
-  for (int ch : {16, 32, 64})
+  for (int ch : {16, 32, 64, 128, 256})
     for (int cout : {16, 13, 32, 33, 64, 80}) {
+      if (ch > 64 && cout != 16 && cout != 33) continue;  // wide inputs: two widths (the double reference is slow)
       Layer L;
       L.in = Grid{13, 5, 4};  // 13-voxel lines: tiles of 24/12/8/6 rows wrap
       L.cin = ch;
@@ -425,6 +426,7 @@ TEST_CASE("bf16_dense_path_matches_the_bf16_reference_and_does_not_depend_on_how
       {{27, 6, 5}, {3, 1, 2, 2}, 32, 33, 0}, {{27, 6, 5}, {3, 2, 1, 1}, 64, 64, 0},
       {{29, 4, 5}, {3, 1, 1, 1}, 16, 80, 11}, {{64, 7, 3}, {3, 1, 1, 1}, 32, 32, 0},
       {{64, 5, 3}, {3, 1, 1, 1}, 64, 12, 16}, {{20, 6, 5}, {5, 1, 1, 2}, 16, 8, 0},
+      {{13, 5, 4}, {3, 1, 1, 1}, 256, 16, 11}, {{27, 4, 3}, {3, 1, 2, 2}, 128, 33, 0},
   };
   uint64_t seed = 900;
   for (const Case& c : cases) {

@@ -156,7 +156,7 @@ std::shared_ptr<CompiledModel> compile_graph(const GraphDef& graph, const Weight
       const HostTensor& w = de ? c.param(weights, "weight", {cin, cout, k, k, k})
                                : c.param(weights, "weight", {cout, cin, k, k, k});
       n.weights = de ? pack_deconv_weights(w.values.data(), cin, cout, k) : pack_conv_weights(w.values.data(), cout, cin, k);
-      if (!de && k > 1 && (cin == 16 || cin == 32 || cin == 64))
+      if (!de && k > 1 && conv_dense_staged_cin(cin))
         n.weights_bf16 = pack_conv_weights_bf16(n.weights.data(), k * k * k, cin, cout);
       if (has_bias) n.bias = c.param(weights, "bias", {cout}).values;
     } else if (op == "maxpool3d") {

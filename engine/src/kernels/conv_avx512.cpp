@@ -560,8 +560,8 @@ bool try_dense_cin1(const ConvKernelArgs& a) {
 // valid offsets in increasing k, CIN terms each, with one FMA chain, and adds
 // exact zeros where the table kernels add the zeros of -1 entries: the same
 // bits as through the table (tested), whatever the grouping of rows.
-// The stage is the call's scratch (conv_kernel_scratch_floats reserves it).
-constexpr int64_t kDenseStageFloats = kConvDenseStageFloats;
+// The stage is the call's scratch (conv_kernel_scratch_floats reserves
+// conv_dense_stage_floats(cin) for it).
 
 // bf16 mode (ConvKernelArgs::weights_bf16): the stage holds the inputs
 // rounded to bfloat16, a row = CIN/2 32-bit words of channel pairs, and one
@@ -669,7 +669,8 @@ void dense_packed(const ConvKernelArgs& a, typename StageRow<B, CIN>::T* stage) 
     // As many rows of this line as the stage holds (whole MR tiles when cut).
     int64_t run = min64(a.n_out - o, g.out_x - ox0);
     const int64_t reach = int64_t(ks - 1) * d + 1;
-    const int64_t max_l = nlines ? kDenseStageFloats / (int64_t(nlines) * RW) : reach + int64_t(S) * run;
+    constexpr int64_t kStage = conv_dense_stage_floats(CIN);  // floats, or bf16 words (half the bytes)
+    const int64_t max_l = nlines ? kStage / (int64_t(nlines) * RW) : reach + int64_t(S) * run;
     if ((run - 1) * S + reach > max_l) {
       run = (max_l - reach) / S + 1;
       if (run > MR) run -= run % MR;
@@ -746,9 +747,13 @@ void conv_kernel_avx512(const ConvKernelArgs& a) {
     }
     if (conv_avx512_has_dense_path(a)) {
       const bool bf16 = a.weights_bf16 && cpu_features().avx512_bf16;
-      if (a.cin == 16) return dense_packed_any<16>(a, bf16);
-      if (a.cin == 32) return dense_packed_any<32>(a, bf16);
-      return dense_packed_any<64>(a, bf16);
+      switch (a.cin) {
+        case 16: return dense_packed_any<16>(a, bf16);
+        case 32: return dense_packed_any<32>(a, bf16);
+        case 64: return dense_packed_any<64>(a, bf16);
+        case 128: return dense_packed_any<128>(a, bf16);
+        default: return dense_packed_any<256>(a, bf16);
+      }
     }
     return conv_dense_via_table(a, &conv_kernel_avx512);
   }
@@ -781,11 +786,11 @@ namespace ssc::engine {
 // Outside the target region: plain checks, callable on any CPU.
 bool conv_avx512_has_dense_path(const ConvKernelArgs& a) {
   if (!a.dense || !a.scratch || a.in_stride < a.cin) return false;
-  if (a.cin != 16 && a.cin != 32 && a.cin != 64) return false;
+  if (!conv_dense_staged_cin(a.cin)) return false;
   const DenseConvGeometry& g = *a.dense;
   if (g.kernel > 11 || (g.stride != 1 && g.stride != 2)) return false;
   const int64_t reach = int64_t(g.kernel - 1) * g.dilation + 1;
-  return int64_t(g.kernel) * g.kernel * (reach + 2) * a.cin <= kConvDenseStageFloats;
+  return int64_t(g.kernel) * g.kernel * (reach + 2) * a.cin <= conv_dense_stage_floats(a.cin);
 }
 
 }  // namespace ssc::engine

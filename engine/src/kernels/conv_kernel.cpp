@@ -83,7 +83,7 @@ size_t conv_kernel_scratch_floats(int cin, int K, int cout) {
   // channels (conv_avx512.cpp); nothing else needs scratch (the panels are on
   // the stack); a small positive size keeps callers' buffers valid.
   (void)K, (void)cout;
-  if (cin == 16 || cin == 32 || cin == 64) return size_t(kConvDenseStageFloats);
+  if (conv_dense_staged_cin(cin)) return size_t(conv_dense_stage_floats(cin));
   return 64;
 }
 
@@ -239,7 +239,7 @@ void conv_kernel_reference_bf16(const ConvKernelArgs& a) {
 
 bool conv_kernel_uses_bf16(const ConvKernelArgs& a) {
   return a.weights_bf16 && a.dense && a.scratch && selected_isa() == Isa::avx512 && cpu_features().avx512_bf16 &&
-         (a.cin == 16 || a.cin == 32 || a.cin == 64) && a.in_stride >= a.cin && conv_avx512_has_dense_path(a);
+         conv_avx512_has_dense_path(a);
 }
 
 std::vector<float> pack_deconv_weights(const float* w, int cin, int cout, int kernel) {

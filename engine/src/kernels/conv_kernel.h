@@ -88,8 +88,13 @@ bool conv_kernel_uses_bf16(const ConvKernelArgs& a);
 
 // Rows the kernel processes at once; tiles handed to it should be multiples.
 inline constexpr int64_t kConvTileRows = 64;
-// Scratch floats of a call whose input has 16, 32 or 64 packed channels.
-inline constexpr int64_t kConvDenseStageFloats = 36864;
+// The input channel counts the AVX-512 kernel's staged dense path (and bf16
+// mode) serves, and the scratch floats such a call needs: 9 input lines of 64
+// voxels (a 60-voxel line with a 3x3x3 kernel, dilation up to 2) of cin floats.
+inline constexpr bool conv_dense_staged_cin(int cin) {
+  return cin == 16 || cin == 32 || cin == 64 || cin == 128 || cin == 256;
+}
+inline constexpr int64_t conv_dense_stage_floats(int cin) { return int64_t(9 * 64) * (cin < 64 ? 64 : cin); }
 // Rows per call for a dense geometry: whole output lines, about `target` rows
 // (the kernels cut calls at line ends, so line-aligned calls keep whole tiles).
 inline int64_t dense_call_rows(const DenseConvGeometry& g, int64_t target) {
