@@ -69,6 +69,9 @@ int64_t align_up(int64_t x) { return (x + kAlignFloats - 1) / kAlignFloats * kAl
 struct ValuePlan {
   GridDims dims;
   CoordSetPtr set;
+  // Frustum: the rows to compute (runs of the needed voxels) when the value is
+  // stored over its whole grid but needed only in part; nullptr = every row.
+  std::shared_ptr<const RowRanges> ranges;
   int buffer = -1;       // owning buffer
   int64_t col = 0;       // channel offset inside the buffer's rows
   int64_t stride = 0;    // floats per row of the buffer
@@ -130,7 +133,7 @@ static LayerProfile layer_profile(const CompiledModel& m, Plan& p, int i, const 
   if (n.relu) L.op += "+relu";
   L.cout = n.channels;
   L.cin = n.inputs.empty() ? n.channels : m.values[size_t(n.inputs[0])].channels;
-  L.rows_active = vp.set->size();
+  L.rows_active = vp.ranges ? vp.ranges->rows : vp.set->size();
   L.rows_dense = vp.dims.count();
   OpTimes sum;
   for (int t = 0; t < threads; ++t) {
@@ -156,7 +159,14 @@ static LayerProfile layer_profile(const CompiledModel& m, Plan& p, int i, const 
     const KernelMap& map = *p.maps[size_t(i)];
     L.kernel_volume = map.volume();
     if (conv) {
-      if (p.present[size_t(i)] < 0) p.present[size_t(i)] = map.present_entries();
+      if (p.present[size_t(i)] < 0) {
+        if (vp.ranges) {
+          std::vector<int32_t> scratch(size_t(map.volume()) * size_t(std::max<int64_t>(1, vp.dims.x)));
+          p.present[size_t(i)] = vp.ranges->present_entries(map, scratch.data());
+        } else {
+          p.present[size_t(i)] = map.present_entries();
+        }
+      }
       const int64_t macs_per_tap = int64_t(L.cin) * L.cout;
       L.flops_executed = 2 * macs_per_tap * p.present[size_t(i)];
       // Dense equivalent as ssc::model_cost counts it: a conv computes K taps
@@ -241,25 +251,32 @@ static std::unique_ptr<Plan> build_plan(const CompiledModel& m, GridDims input, 
         }
       }
     }
-    // A grid needed almost everywhere is computed whole: the dense kernels
-    // (geometry, no tables, no row lookups) then beat the sparse ones over the
-    // needed voxels alone (kFullSetFraction). The extra voxels read only
-    // zeros or true values and no needed voxel reads them.
+    // Every grid is stored whole, so every conv runs on the dense kernels
+    // (geometry, no tables, no row lookups, bf16 where asked); a grid needed
+    // in part computes only the runs of its needed voxels (RowRanges), and
+    // one needed almost everywhere (kFullSetFraction) is computed whole.
+    // Voxels not computed are never read by a computed one (each value's
+    // needed set contains every voxel its consumers' needed voxels read);
+    // the outputs are zeroed outside the region.
+    std::vector<std::shared_ptr<const RowRanges>> set_ranges;
     for (auto& u : unions) {
+      const auto& mask = req[u.first];
       if (!u.full) {
-        const auto& mask = req[u.first];
         const int64_t needed = std::count_if(mask.begin(), mask.end(), [](uint8_t v) { return v != 0; });
         u.full = double(needed) >= kFullSetFraction * double(u.dims.count());
       }
-      sets.emplace_back(u.dims, u.full ? CoordSet::full(u.dims) : CoordSet::from_mask(u.dims, req[u.first].data()));
+      sets.emplace_back(u.dims, CoordSet::full(u.dims));
+      set_ranges.push_back(u.full ? nullptr : RowRanges::from_mask(u.dims, mask.data()));
     }
     for (size_t i = 0; i < nv; ++i) {
       if (whole[i]) {
         plan->values[i].set = CoordSet::full(dims[i]);
         continue;
       }
-      plan->values[i].set =
-          std::find_if(sets.begin(), sets.end(), [&](auto& s) { return s.first == dims[i]; })->second;
+      const size_t g = size_t(std::find_if(sets.begin(), sets.end(), [&](auto& s) { return s.first == dims[i]; }) -
+                              sets.begin());
+      plan->values[i].set = sets[g].second;
+      plan->values[i].ranges = set_ranges[g];
     }
   }
   for (size_t i = 0; i < nv; ++i) plan->values[i].dims = dims[i];
@@ -515,7 +532,7 @@ void execute(const CompiledModel& m, std::span<const float> input, const std::ve
   if (ws.scratch.size() < p.scratch_floats * size_t(threads)) ws.scratch.resize(p.scratch_floats * size_t(threads));
   if (ws.table.size() < p.scratch_table * size_t(threads)) ws.table.resize(p.scratch_table * size_t(threads));
   OpScratch sc{threads, ws.scratch.data(), p.scratch_floats, ws.table.data(), p.scratch_table,
-               prof ? ws.times.data() : nullptr};
+               prof ? ws.times.data() : nullptr, nullptr};
 
   auto view = [&](int v) {
     const ValuePlan& vp = p.values[size_t(v)];
@@ -534,6 +551,8 @@ void execute(const CompiledModel& m, std::span<const float> input, const std::ve
       t_layer = Clock::now();
     }
     auto in = [&](size_t k) { return ConstFeatureView(view(n.inputs[k])); };
+    const RowRanges* rr = p.values[i].ranges.get();
+    sc.ranges = rr;
     switch (n.op) {
       case OpKind::input: gather_dense(input.data(), n.channels, *p.values[i].set, out); break;
       case OpKind::conv:
@@ -546,17 +565,17 @@ void execute(const CompiledModel& m, std::span<const float> input, const std::ve
         break;
       }
       case OpKind::maxpool: run_maxpool(*p.maps[i], in(0), out, sc); break;
-      case OpKind::affine: run_affine(in(0), n.scale.data(), n.shift.data(), n.relu, out, threads); break;
-      case OpKind::relu: run_relu(in(0), out, threads); break;
-      case OpKind::add: run_add(in(0), in(1), n.relu, out, threads); break;
-      case OpKind::softmax: run_softmax(in(0), out, threads); break;
+      case OpKind::affine: run_affine(in(0), n.scale.data(), n.shift.data(), n.relu, out, threads, rr); break;
+      case OpKind::relu: run_relu(in(0), out, threads, rr); break;
+      case OpKind::add: run_add(in(0), in(1), n.relu, out, threads, rr); break;
+      case OpKind::softmax: run_softmax(in(0), out, threads, rr); break;
       case OpKind::concat: {
         int64_t col = 0;
         for (size_t k = 0; k < n.inputs.size(); ++k) {
           const ConstFeatureView src = in(k);
           if (!p.values[size_t(n.inputs[k])].in_concat) {
             FeatureView dst{out.data + col, out.rows, src.channels, out.stride};
-            run_copy(src, dst, threads);
+            run_copy(src, dst, threads, rr);
           }
           col += src.channels;
         }

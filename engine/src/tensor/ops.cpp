@@ -26,6 +26,55 @@ static void for_tiles(int64_t rows, int threads, F&& body, int64_t tile_rows = k
   }
 }
 
+// for_tiles over the runs of `rr` (whole tiles of runs per thread), or over
+// every row when rr is null.
+template <class F>
+static void for_rows(const RowRanges* rr, int64_t rows, int threads, F&& body, int64_t tile_rows = kOpTileRows) {
+  if (!rr) return for_tiles(rows, threads, body, tile_rows);
+  const int64_t tiles = int64_t(rr->tile_first.size()) - 1;
+#pragma omp parallel for schedule(static) num_threads(threads) if (threads > 1 && tiles > 1)
+  for (int64_t t = 0; t < tiles; ++t)
+    for (size_t k = rr->tile_first[size_t(t)]; k < rr->tile_first[size_t(t) + 1]; ++k)
+      body(omp_get_thread_num(), rr->runs[k].first, rr->runs[k].second);
+}
+
+std::shared_ptr<const RowRanges> RowRanges::from_mask(GridDims dims, const uint8_t* mask) {
+  auto r = std::make_shared<RowRanges>();
+  r->tile_first.push_back(0);
+  int64_t in_tile = 0;
+  const int64_t lines = int64_t(dims.y) * dims.z;
+  for (int64_t l = 0; l < lines; ++l) {
+    const int64_t base = l * dims.x;
+    for (int64_t x = 0; x < dims.x;) {
+      if (!mask[base + x]) {
+        ++x;
+        continue;
+      }
+      const int64_t b = x;
+      while (x < dims.x && mask[base + x]) ++x;
+      r->runs.emplace_back(base + b, base + x);
+      r->rows += x - b;
+      in_tile += x - b;
+      if (in_tile >= kOpTileRows) {
+        r->tile_first.push_back(r->runs.size());
+        in_tile = 0;
+      }
+    }
+  }
+  if (r->tile_first.back() != r->runs.size()) r->tile_first.push_back(r->runs.size());
+  return r;
+}
+
+int64_t RowRanges::present_entries(const KernelMap& map, int32_t* scratch) const {
+  const int K = map.volume();
+  int64_t n = 0;
+  for (const auto& [b, e] : runs) {
+    const int32_t* t = map.range(b, e, scratch);
+    for (int64_t i = 0; i < (e - b) * K; ++i) n += t[i] >= 0;
+  }
+  return n;
+}
+
 void run_conv(const KernelMap& map, ConstFeatureView in, const float* packed_weights, const float* bias,
               const ConstFeatureView* residual, FeatureView out, bool relu, const OpScratch& sc,
               const uint32_t* weights_bf16) {
@@ -41,7 +90,7 @@ void run_conv(const KernelMap& map, ConstFeatureView in, const float* packed_wei
     geom.out_x = od.x, geom.out_y = od.y, geom.out_z = od.z;
     geom.kernel = g.kernel, geom.stride = g.stride, geom.dilation = g.dilation, geom.padding = g.padding;
   }
-  for_tiles(out.rows, sc.threads, [&](int thread, int64_t begin, int64_t end) {
+  for_rows(sc.ranges, out.rows, sc.threads, [&](int thread, int64_t begin, int64_t end) {
     ConvKernelArgs a;
     DenseConvGeometry tile_geom = geom;
     tile_geom.row0 = begin;
@@ -84,7 +133,7 @@ void run_conv(const KernelMap& map, ConstFeatureView in, const float* packed_wei
 
 void run_maxpool(const KernelMap& map, ConstFeatureView in, FeatureView out, const OpScratch& sc) {
   const int K = map.volume();
-  for_tiles(out.rows, sc.threads, [&](int thread, int64_t begin, int64_t end) {
+  for_rows(sc.ranges, out.rows, sc.threads, [&](int thread, int64_t begin, int64_t end) {
     using clock = std::chrono::steady_clock;
     clock::time_point t0;
     if (sc.times) t0 = clock::now();
@@ -114,8 +163,9 @@ void run_maxpool(const KernelMap& map, ConstFeatureView in, FeatureView out, con
   });
 }
 
-void run_affine(ConstFeatureView in, const float* scale, const float* shift, bool relu, FeatureView out, int threads) {
-  for_tiles(out.rows, threads, [&](int, int64_t begin, int64_t end) {
+void run_affine(ConstFeatureView in, const float* scale, const float* shift, bool relu, FeatureView out, int threads,
+    const RowRanges* ranges) {
+  for_rows(ranges, out.rows, threads, [&](int, int64_t begin, int64_t end) {
     for (int64_t r = begin; r < end; ++r) {
       const float* s = in.row(r);
       float* d = out.row(r);
@@ -127,8 +177,9 @@ void run_affine(ConstFeatureView in, const float* scale, const float* shift, boo
   });
 }
 
-void run_relu(ConstFeatureView in, FeatureView out, int threads) {
-  for_tiles(out.rows, threads, [&](int, int64_t begin, int64_t end) {
+void run_relu(ConstFeatureView in, FeatureView out, int threads,
+    const RowRanges* ranges) {
+  for_rows(ranges, out.rows, threads, [&](int, int64_t begin, int64_t end) {
     for (int64_t r = begin; r < end; ++r) {
       const float* s = in.row(r);
       float* d = out.row(r);
@@ -137,8 +188,9 @@ void run_relu(ConstFeatureView in, FeatureView out, int threads) {
   });
 }
 
-void run_add(ConstFeatureView a, ConstFeatureView b, bool relu, FeatureView out, int threads) {
-  for_tiles(out.rows, threads, [&](int, int64_t begin, int64_t end) {
+void run_add(ConstFeatureView a, ConstFeatureView b, bool relu, FeatureView out, int threads,
+    const RowRanges* ranges) {
+  for_rows(ranges, out.rows, threads, [&](int, int64_t begin, int64_t end) {
     for (int64_t r = begin; r < end; ++r) {
       const float* x = a.row(r);
       const float* y = b.row(r);
@@ -151,14 +203,16 @@ void run_add(ConstFeatureView a, ConstFeatureView b, bool relu, FeatureView out,
   });
 }
 
-void run_copy(ConstFeatureView in, FeatureView out, int threads) {
-  for_tiles(out.rows, threads, [&](int, int64_t begin, int64_t end) {
+void run_copy(ConstFeatureView in, FeatureView out, int threads,
+    const RowRanges* ranges) {
+  for_rows(ranges, out.rows, threads, [&](int, int64_t begin, int64_t end) {
     for (int64_t r = begin; r < end; ++r) std::memcpy(out.row(r), in.row(r), sizeof(float) * size_t(out.channels));
   });
 }
 
-void run_softmax(ConstFeatureView in, FeatureView out, int threads) {
-  for_tiles(out.rows, threads, [&](int, int64_t begin, int64_t end) {
+void run_softmax(ConstFeatureView in, FeatureView out, int threads,
+    const RowRanges* ranges) {
+  for_rows(ranges, out.rows, threads, [&](int, int64_t begin, int64_t end) {
     for (int64_t r = begin; r < end; ++r) {
       const float* s = in.row(r);
       float* d = out.row(r);

@@ -4,6 +4,9 @@
 // `threads`, so results do not depend on the thread count.
 #pragma once
 #include <cstdint>
+#include <memory>
+#include <utility>
+#include <vector>
 
 #include "kernels/conv_kernel.h"
 #include "tensor/features.h"
@@ -12,6 +15,21 @@
 namespace ssc::engine {
 
 inline constexpr int64_t kOpTileRows = 4 * kConvTileRows;
+
+// The rows an op computes when not all of them (the frustum policy over
+// full-grid storage): runs [begin, end) of consecutive rows that never cross
+// an x-line of the grid, grouped into tiles of about kOpTileRows rows, which
+// are split statically over the threads. A row's result does not depend on
+// the grouping (the kernels' contract), so the tiles fix only the work split.
+struct RowRanges {
+  std::vector<std::pair<int64_t, int64_t>> runs;
+  std::vector<size_t> tile_first;  // tile t = runs [tile_first[t], tile_first[t + 1])
+  int64_t rows = 0;                // rows in all runs
+  // The runs of non-zero voxels of a mask over `dims` (x fastest).
+  static std::shared_ptr<const RowRanges> from_mask(GridDims dims, const uint8_t* mask);
+  // Entries >= 0 of `map` over the runs (profiling: the taps a conv executes).
+  int64_t present_entries(const KernelMap& map, int32_t* scratch) const;
+};
 
 // Profiling (RunOptions::profile): thread seconds per part, one slot per
 // thread (own cache line), accumulated by run_conv / run_maxpool.
@@ -29,6 +47,7 @@ struct OpScratch {
   int32_t* table = nullptr;  // threads x table_per_thread
   size_t table_per_thread = 0;
   OpTimes* times = nullptr;  // threads slots when profiling, else nullptr (no clock is read)
+  const RowRanges* ranges = nullptr;  // the output rows to compute; nullptr = all
 };
 size_t conv_scratch_floats(int cin, int K, int cout);
 size_t map_scratch_entries(int K);
@@ -40,10 +59,15 @@ void run_conv(const KernelMap& map, ConstFeatureView in, const float* packed_wei
               const uint32_t* weights_bf16 = nullptr);
 // Max over the valid entries of each row (0 when none is valid).
 void run_maxpool(const KernelMap& map, ConstFeatureView in, FeatureView out, const OpScratch& scratch);
-void run_affine(ConstFeatureView in, const float* scale, const float* shift, bool relu, FeatureView out, int threads);
-void run_relu(ConstFeatureView in, FeatureView out, int threads);
-void run_add(ConstFeatureView a, ConstFeatureView b, bool relu, FeatureView out, int threads);
-void run_copy(ConstFeatureView in, FeatureView out, int threads);
-void run_softmax(ConstFeatureView in, FeatureView out, int threads);
+void run_affine(ConstFeatureView in, const float* scale, const float* shift, bool relu, FeatureView out, int threads,
+    const RowRanges* ranges = nullptr);
+void run_relu(ConstFeatureView in, FeatureView out, int threads,
+    const RowRanges* ranges = nullptr);
+void run_add(ConstFeatureView a, ConstFeatureView b, bool relu, FeatureView out, int threads,
+    const RowRanges* ranges = nullptr);
+void run_copy(ConstFeatureView in, FeatureView out, int threads,
+    const RowRanges* ranges = nullptr);
+void run_softmax(ConstFeatureView in, FeatureView out, int threads,
+    const RowRanges* ranges = nullptr);
 
 }  // namespace ssc::engine
