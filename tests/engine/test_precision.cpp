@@ -1,4 +1,5 @@
-// RunOptions::precision: bf16 runs the full-grid convolutions with 16/32/64
+// RunOptions::precision and the frustum policy on a shipped model.
+// bf16 runs the full-grid convolutions with 16/32/64
 // input channels in bfloat16. Its outputs stay close to float32, differ from
 // it (the mode really is on), and are bitwise the same with 1 and 2 threads;
 // unknown names and unsupported CPUs are clear errors.
@@ -10,6 +11,9 @@
 #include "engine_test_util.h"
 #include "ssc/engine.h"
 #include "ssc/formats/error.h"
+#include "ssc/formats/sscnet.h"
+#include "ssc/formats/tsdf.h"
+#include "ssc/frustum.h"
 #include "test_support.h"
 
 using namespace ssc;
@@ -82,4 +86,61 @@ TEST_CASE("a_bf16_run_where_the_cpu_or_SSC_ISA_does_not_allow_it_is_a_one_line_e
   auto u = test::run_ssc({"bench", "--arch", "realtime", "--precision", "int8", "--runs", "1"});
   CHECK(u.exit_code != 0);
   CHECK(u.err.find("unknown precision 'int8'") != std::string::npos);
+}
+
+// The shipped CGS-Real-Time on the real NYU frame: the frustum policy (each
+// layer computes only the runs of voxels it must have) equals dense inside the
+// evaluated region, bitwise, in fp32 and in bf16, with the same bits for 1 and
+// 2 threads, and really computes fewer voxels.
+TEST_CASE("frustum_equals_dense_bitwise_inside_the_region_on_the_shipped_cgs_realtime_and_the_nyu_frame") {
+  const auto dir = test::nyu_sample_dir();
+  if (!dir) return;
+  const Model m = Model::load(test::source_dir() + "/models/cgs-realtime.sscm");
+  const SceneBin scene = read_scene_bin(*dir + "/NYU0001_0000.bin");
+  const DepthImage depth = read_depth(*dir + "/NYU0001_0000.png");
+  TsdfOptions to;
+  to.dims = m.info().input_grid;
+  to.voxel_size = m.info().input_voxel_size;
+  to.truncation_voxels = m.info().truncation_voxels;
+  to.variant = m.info().tsdf_variant;
+  const TsdfResult t = compute_tsdf(depth, Intrinsics{}, scene.pose, scene.origin, to);
+  FrustumOptions fo;
+  fo.output_grid = m.output_grid(to.dims);
+  const FrustumRegion region = frustum_region(depth, Intrinsics{}, scene, fo);
+  REQUIRE(region.active > 1000);
+  const GridDims d = to.dims;
+  std::vector<Precision> precisions = {Precision::fp32};
+  if (bf16_supported()) precisions.push_back(Precision::bf16);
+  for (Precision pr : precisions) {
+    CAPTURE(precision_name(pr));
+    auto run = [&](Policy policy, int threads, RunProfile* prof) {
+      RunOptions o;
+      o.policy = policy;
+      o.region = policy == Policy::frustum ? &region.mask : nullptr;
+      o.threads = threads;
+      o.precision = pr;
+      o.profile = prof;
+      Workspace ws;
+      m.run(t.tsdf.data, {d.z, d.y, d.x}, ws, o);
+      auto v = ws.output("fine");
+      return std::make_pair(std::vector<float>(v.values.begin(), v.values.end()), ws.labels().data);
+    };
+    RunProfile prof;
+    const auto dense = run(Policy::dense, 2, nullptr);
+    const auto fr2 = run(Policy::frustum, 2, &prof), fr1 = run(Policy::frustum, 1, nullptr);
+    CHECK(fr1.first == fr2.first);
+    const size_t n = region.mask.data.size();
+    int64_t differ = 0, outside = 0;
+    for (size_t e = 0; e < dense.first.size(); ++e) {
+      if (region.mask.data[e % n]) differ += std::memcmp(&dense.first[e], &fr2.first[e], sizeof(float)) != 0;
+      else outside += fr2.first[e] != 0.f;
+    }
+    CHECK(differ == 0);
+    CHECK(outside == 0);
+    for (size_t i = 0; i < n; ++i)
+      if (region.mask.data[i]) CHECK(dense.second[i] == fr2.second[i]);
+    int64_t active = 0, all = 0;
+    for (const LayerProfile& l : prof.layers) active += l.rows_active, all += l.rows_dense;
+    CHECK(active < all / 2);
+  }
 }

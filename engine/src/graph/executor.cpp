@@ -57,11 +57,9 @@ struct PlanTimes {
 };
 
 constexpr int64_t kAlignFloats = 16;
-// Frustum: a grid whose needed voxels are at least this fraction of it is
-// computed whole. The dense 3x3x3 kernels run 1.1x (64 channels) to 1.3x (16)
-// faster per row than the table ones (bench_conv k3_cN vs k3_cN_dense), and a
-// whole grid needs no kernel maps.
-constexpr double kFullSetFraction = 0.75;
+// Frustum: a value whose needed voxels are at least this fraction of its grid
+// is computed whole (whole lines make whole micro-tiles; no runs to walk).
+constexpr double kFullSetFraction = 0.9;
 int64_t align_up(int64_t x) { return (x + kAlignFloats - 1) / kAlignFloats * kAlignFloats; }
 
 }  // namespace
@@ -201,82 +199,36 @@ static std::unique_ptr<Plan> build_plan(const CompiledModel& m, GridDims input, 
   plan->map_build_s.assign(nv, 0.0);
   plan->present.assign(nv, -1);
 
-  // Active sets: one per distinct grid (every layer at a resolution shares its
-  // set, so layers share kernel maps). Frustum: the union over the layers at
-  // that grid of the voxels they must have; a layer computing a few voxels it
-  // does not need is harmless, since no needed voxel ever reads them.
+  // Storage: every value over its whole grid (one full coordinate set per
+  // distinct grid, shared so that layers share kernel maps), so every conv
+  // between grids runs on the dense kernels (geometry, no tables, no row
+  // lookups, bf16 where asked).
   std::vector<std::pair<GridDims, CoordSetPtr>> sets;
-  if (policy == Policy::dense) {
-    for (size_t i = 0; i < nv; ++i) {
-      auto it = std::find_if(sets.begin(), sets.end(), [&](auto& s) { return s.first == dims[i]; });
-      if (it == sets.end()) {
-        sets.emplace_back(dims[i], CoordSet::full(dims[i]));
-        it = sets.end() - 1;
-      }
-      plan->values[i].set = it->second;
+  for (size_t i = 0; i < nv; ++i) {
+    auto it = std::find_if(sets.begin(), sets.end(), [&](auto& s) { return s.first == dims[i]; });
+    if (it == sets.end()) {
+      sets.emplace_back(dims[i], CoordSet::full(dims[i]));
+      it = sets.end() - 1;
     }
-  } else {
+    plan->values[i].set = it->second;
+  }
+  if (policy == Policy::frustum) {
+    // Computation: each value only at the voxels it must have for the outputs
+    // to be exact on the region (its own mask from required_masks), as runs
+    // (RowRanges); a value needed almost everywhere (kFullSetFraction) is
+    // computed whole. A computed voxel reads only needed voxels of its inputs
+    // (each value's mask contains what its consumers' needed voxels read), so
+    // voxels left uncomputed are never read; the outputs are zeroed outside
+    // the region. A graph input read only through kernel maps is gathered
+    // whole (a copy; its taps are index arithmetic).
     if (!region) throw Error("frustum policy: no evaluated region given");
     plan->region = region->data;
     auto& req = scratch.req;
     required_masks(m, dims, *region, req, scratch.full, kFullSetFraction);
     if (times) lap(times->masks);
-    // Per grid, the union of its layers' masks, accumulated in place into the
-    // first layer's mask; a grid where some layer needs every voxel is simply
-    // full (no mask pass, no lookup table).
-    struct Union {
-      GridDims dims;
-      size_t first = 0;  // value whose mask holds the union
-      bool full = false;
-    };
-    std::vector<Union> unions;
-    // A graph input read only through kernel maps is kept whole: gathering it
-    // is a copy, its neighbour tables are index arithmetic (no row lookups,
-    // no coordinate set at 240x144x240), and voxels a needed one reads have
-    // their true values either way. Voxels outside the needed sets then read
-    // true inputs instead of zeros, which no needed voxel can see.
-    std::vector<char> whole(nv, 0);
-    for (size_t i = 0; i < size_t(m.num_inputs); ++i) whole[i] = input_read_through_maps_only(m, int(i));
     for (size_t i = 0; i < nv; ++i) {
-      if (whole[i]) continue;
-      auto it = std::find_if(unions.begin(), unions.end(), [&](auto& u) { return u.dims == dims[i]; });
-      if (it == unions.end()) {
-        unions.push_back(Union{dims[i], i, bool(scratch.full[i])});
-      } else if (!it->full) {
-        if (scratch.full[i]) {
-          it->full = true;
-        } else {
-          auto& dst = req[it->first];
-          for (size_t e = 0; e < req[i].size(); ++e) dst[e] |= req[i][e];
-        }
-      }
-    }
-    // Every grid is stored whole, so every conv runs on the dense kernels
-    // (geometry, no tables, no row lookups, bf16 where asked); a grid needed
-    // in part computes only the runs of its needed voxels (RowRanges), and
-    // one needed almost everywhere (kFullSetFraction) is computed whole.
-    // Voxels not computed are never read by a computed one (each value's
-    // needed set contains every voxel its consumers' needed voxels read);
-    // the outputs are zeroed outside the region.
-    std::vector<std::shared_ptr<const RowRanges>> set_ranges;
-    for (auto& u : unions) {
-      const auto& mask = req[u.first];
-      if (!u.full) {
-        const int64_t needed = std::count_if(mask.begin(), mask.end(), [](uint8_t v) { return v != 0; });
-        u.full = double(needed) >= kFullSetFraction * double(u.dims.count());
-      }
-      sets.emplace_back(u.dims, CoordSet::full(u.dims));
-      set_ranges.push_back(u.full ? nullptr : RowRanges::from_mask(u.dims, mask.data()));
-    }
-    for (size_t i = 0; i < nv; ++i) {
-      if (whole[i]) {
-        plan->values[i].set = CoordSet::full(dims[i]);
-        continue;
-      }
-      const size_t g = size_t(std::find_if(sets.begin(), sets.end(), [&](auto& s) { return s.first == dims[i]; }) -
-                              sets.begin());
-      plan->values[i].set = sets[g].second;
-      plan->values[i].ranges = set_ranges[g];
+      if (scratch.full[i] || (i < size_t(m.num_inputs) && input_read_through_maps_only(m, int(i)))) continue;
+      plan->values[i].ranges = RowRanges::from_mask(dims[i], req[i].data());
     }
   }
   for (size_t i = 0; i < nv; ++i) plan->values[i].dims = dims[i];
