@@ -39,26 +39,41 @@ static void for_rows(const RowRanges* rr, int64_t rows, int threads, F&& body, i
 }
 
 std::shared_ptr<const RowRanges> RowRanges::from_mask(GridDims dims, const uint8_t* mask) {
+  // Runs are widened to whole blocks of kRunBlock voxels along x (the line's
+  // last block may be shorter): a gap of a few voxels, or a run of three,
+  // would otherwise cut the micro-tiles short and leave the FMA units waiting
+  // on a few accumulators. The extra rows are computed and never read.
+  constexpr int64_t kRunBlock = 8;
   auto r = std::make_shared<RowRanges>();
   r->tile_first.push_back(0);
   int64_t in_tile = 0;
   const int64_t lines = int64_t(dims.y) * dims.z;
   for (int64_t l = 0; l < lines; ++l) {
+    const uint8_t* m = mask + l * dims.x;
     const int64_t base = l * dims.x;
-    for (int64_t x = 0; x < dims.x;) {
-      if (!mask[base + x]) {
-        ++x;
+    for (int64_t x0 = 0; x0 < dims.x;) {
+      // The next block with a needed voxel, then every following such block.
+      auto needed = [&](int64_t b0) {
+        const int64_t b1 = std::min<int64_t>(b0 + kRunBlock, dims.x);
+        for (int64_t x = b0; x < b1; ++x)
+          if (m[x]) return true;
+        return false;
+      };
+      if (!needed(x0)) {
+        x0 += kRunBlock;
         continue;
       }
-      const int64_t b = x;
-      while (x < dims.x && mask[base + x]) ++x;
-      r->runs.emplace_back(base + b, base + x);
-      r->rows += x - b;
-      in_tile += x - b;
+      int64_t x1 = x0;
+      while (x1 < dims.x && needed(x1)) x1 += kRunBlock;
+      x1 = std::min<int64_t>(x1, dims.x);
+      r->runs.emplace_back(base + x0, base + x1);
+      r->rows += x1 - x0;
+      in_tile += x1 - x0;
       if (in_tile >= kOpTileRows) {
         r->tile_first.push_back(r->runs.size());
         in_tile = 0;
       }
+      x0 = x1;
     }
   }
   if (r->tile_first.back() != r->runs.size()) r->tile_first.push_back(r->runs.size());
