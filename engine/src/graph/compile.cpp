@@ -371,10 +371,19 @@ void dilate_through(const std::vector<uint8_t>& out_mask, GridDims od, const Map
   static thread_local std::vector<uint8_t> t1, t2;
   // x: [oz][oy][ox] -> [oz][oy][ix]
   t1.assign(size_t(od.z) * od.y * id.x, 0);
+  const bool shift_only = !g.transposed && s == 1;  // input x = out x + k*d - p: shifted ORs (vectorised)
   for (int z = 0; z < od.z; ++z)
     for (int y = 0; y < od.y; ++y) {
       const uint8_t* src = out_mask.data() + (size_t(z) * od.y + y) * od.x;
       uint8_t* dst = t1.data() + (size_t(z) * od.y + y) * id.x;
+      if (shift_only) {
+        for (int k = 0; k < ks; ++k) {
+          const int off = k * d - p;  // dst[o + off] |= src[o]
+          const int o0 = std::max(0, -off), o1 = std::min(od.x, id.x - off);
+          for (int o = o0; o < o1; ++o) dst[o + off] |= src[o];
+        }
+        continue;
+      }
       for (int x = 0; x < od.x; ++x)
         if (src[x])
           for (int k = 0; k < ks; ++k)

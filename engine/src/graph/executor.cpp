@@ -506,7 +506,7 @@ void execute(const CompiledModel& m, std::span<const float> input, const std::ve
     const RowRanges* rr = p.values[i].ranges.get();
     sc.ranges = rr;
     switch (n.op) {
-      case OpKind::input: gather_dense(input.data(), n.channels, *p.values[i].set, out); break;
+      case OpKind::input: gather_dense(input.data(), n.channels, *p.values[i].set, out, threads); break;
       case OpKind::conv:
       case OpKind::deconv: {
         ConstFeatureView res;
@@ -546,12 +546,15 @@ void execute(const CompiledModel& m, std::span<const float> input, const std::ve
     const int c = m.values[size_t(o)].channels;
     slot.first = {c, vp.dims.z, vp.dims.y, vp.dims.x};
     slot.second.resize(size_t(vp.dims.count() * c));
-    scatter_dense(view(o), *vp.set, slot.second.data(), 0.f);
+    scatter_dense(view(o), *vp.set, slot.second.data(), 0.f, threads);
     if (opt.policy == Policy::frustum) {
       const int64_t plane = vp.dims.count();
+      const uint8_t* keep = opt.region->data.data();
+      float* dst = slot.second.data();
+#pragma omp parallel for schedule(static) num_threads(threads) if (threads > 1)
       for (int ch = 0; ch < c; ++ch)
         for (int64_t e = 0; e < plane; ++e)
-          if (!opt.region->data[size_t(e)]) slot.second[size_t(ch * plane + e)] = 0.f;
+          if (!keep[e]) dst[ch * plane + e] = 0.f;
     }
   }
   if (opt.labels) refine_labels(m, ws, ranks, opt.policy == Policy::frustum ? opt.region : nullptr, threads);

@@ -678,7 +678,16 @@ void dense_packed(const ConvKernelArgs& a, typename StageRow<B, CIN>::T* stage) 
     const int64_t L = (run - 1) * S + reach;
     const int64_t xs = ox0 * S - pad;
     const int64_t v0 = xs < 0 ? 0 : xs, v1 = xs + L < g.in_x ? xs + L : g.in_x;
-    for (int l = 0; l < nlines; ++l) {
+    // float32, packed rows, a segment whose x-range is inside the grid: read
+    // the input lines in place (the stage only supplies the zeros of the
+    // borders, bf16 rounding and slices).
+    const bool in_place = !B && a.in_stride == CIN && v0 == xs && v1 == xs + L;
+    const T* src = stage;
+    if (in_place) {
+      src = reinterpret_cast<const T*>(a.in);
+      for (int l = 0; l < nlines; ++l) lines[l].off += xs * CIN;
+    }
+    for (int l = 0; l < nlines && !in_place; ++l) {
       T* dst = stage + int64_t(l) * L * RW;
       const float* line = a.in + lines[l].off;
       if (v1 <= v0) {
@@ -697,17 +706,17 @@ void dense_packed(const ConvKernelArgs& a, typename StageRow<B, CIN>::T* stage) 
     for (int c0 = 0; c0 < a.cout; c0 += block) {
       const int width = int(min64(block, a.cout - c0));
       switch ((width + 15) / 16) {
-        case 1: dense_segment<NV == 1 ? MR : 24, 1, CIN, S, B>(a, stage, lines, nlines, ks, d, o, run, c0, width); break;
+        case 1: dense_segment<NV == 1 ? MR : 24, 1, CIN, S, B>(a, src, lines, nlines, ks, d, o, run, c0, width); break;
         case 2:
           if constexpr (NV >= 2)
-            dense_segment<NV == 2 ? MR : 12, 2, CIN, S, B>(a, stage, lines, nlines, ks, d, o, run, c0, width);
+            dense_segment<NV == 2 ? MR : 12, 2, CIN, S, B>(a, src, lines, nlines, ks, d, o, run, c0, width);
           break;
         case 3:
           if constexpr (NV >= 3)
-            dense_segment<NV == 3 ? MR : 8, 3, CIN, S, B>(a, stage, lines, nlines, ks, d, o, run, c0, width);
+            dense_segment<NV == 3 ? MR : 8, 3, CIN, S, B>(a, src, lines, nlines, ks, d, o, run, c0, width);
           break;
         default:
-          if constexpr (NV >= 4) dense_segment<MR, 4, CIN, S, B>(a, stage, lines, nlines, ks, d, o, run, c0, width);
+          if constexpr (NV >= 4) dense_segment<MR, 4, CIN, S, B>(a, src, lines, nlines, ks, d, o, run, c0, width);
           break;
       }
     }

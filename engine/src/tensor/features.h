@@ -44,7 +44,8 @@ struct SparseTensor {
 };
 
 // Dense NCDHW [channels][z][y][x] <-> rows. Inactive voxels become `fill`.
-void gather_dense(const float* dense, int channels, const CoordSet& set, FeatureView out);
-void scatter_dense(ConstFeatureView in, const CoordSet& set, float* dense, float fill);
+// threads > 1: split over fixed row chunks (each voxel written by one thread).
+void gather_dense(const float* dense, int channels, const CoordSet& set, FeatureView out, int threads = 1);
+void scatter_dense(ConstFeatureView in, const CoordSet& set, float* dense, float fill, int threads = 1);
 
 }  // namespace ssc::engine

@@ -244,23 +244,38 @@ void run_softmax(ConstFeatureView in, FeatureView out, int threads,
   });
 }
 
-void gather_dense(const float* dense, int channels, const CoordSet& set, FeatureView out) {
+void gather_dense(const float* dense, int channels, const CoordSet& set, FeatureView out, int threads) {
   const int64_t plane = set.dims().count();
-  for (int64_t r = 0; r < set.size(); ++r) {
-    const int64_t l = set.linear(r);
-    float* d = out.row(r);
-    for (int c = 0; c < channels; ++c) d[c] = dense[c * plane + l];
-  }
+  for_tiles(set.size(), threads, [&](int, int64_t begin, int64_t end) {
+    if (channels == 1 && set.is_full() && out.stride == 1) {
+      std::memcpy(out.row(begin), dense + begin, sizeof(float) * size_t(end - begin));
+      return;
+    }
+    for (int64_t r = begin; r < end; ++r) {
+      const int64_t l = set.linear(r);
+      float* d = out.row(r);
+      for (int c = 0; c < channels; ++c) d[c] = dense[c * plane + l];
+    }
+  }, 4096);
 }
 
-void scatter_dense(ConstFeatureView in, const CoordSet& set, float* dense, float fill) {
+void scatter_dense(ConstFeatureView in, const CoordSet& set, float* dense, float fill, int threads) {
   const int64_t plane = set.dims().count();
   if (!set.is_full()) std::fill(dense, dense + plane * in.channels, fill);
-  for (int64_t r = 0; r < set.size(); ++r) {
-    const int64_t l = set.linear(r);
-    const float* s = in.row(r);
-    for (int c = 0; c < in.channels; ++c) dense[c * plane + l] = s[c];
-  }
+  for_tiles(set.size(), threads, [&](int, int64_t begin, int64_t end) {
+    if (set.is_full()) {  // channel by channel: contiguous writes into each plane
+      for (int c = 0; c < in.channels; ++c) {
+        float* d = dense + c * plane;
+        for (int64_t r = begin; r < end; ++r) d[r] = in.row(r)[c];
+      }
+      return;
+    }
+    for (int64_t r = begin; r < end; ++r) {
+      const int64_t l = set.linear(r);
+      const float* s = in.row(r);
+      for (int c = 0; c < in.channels; ++c) dense[c * plane + l] = s[c];
+    }
+  }, 4096);
 }
 
 }  // namespace ssc::engine
