@@ -1,10 +1,12 @@
 """ssc against the PyTorch peer, side by side in one run.
 
     /usr/bin/python3 benchmarks/peer/compare.py --ssc build/bin/ssc [--arch A ...|--all]
-        [--models-dir D] [--rounds 2] [--runs 20] [--threads 2] [--policy dense|frustum] [--profile-runs 1]
+        [--models-dir D] [--rounds 2] [--runs 20] [--threads 2] [--policy dense,frustum] [--precision fp32,bf16]
+        [--profile-runs 1]
         [--format md|json|csv] [--out FILE]
 
-For each round and each model it runs `ssc bench` and then the peer
+For each round and each model it runs `ssc bench` (once per policy x precision
+asked for) and then the peer
 (peer_bench.py, best configuration, and the as-installed one on the first
 round), alternating so that both see the same machine state; the loaded
 2-core VMs drift over seconds. The table reports, per model, the median over
@@ -27,10 +29,10 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 ARCHS = ["sscnet", "edgenet-d", "realtime", "cgs-sscnet", "cgs-edgenet-d", "cgs-realtime"]
 
 
-def run_ssc(args, arch, tmpdir):
-    out = os.path.join(tmpdir, f"ssc-{arch}.json")
-    cmd = [args.ssc, "bench", "--threads", str(args.threads), "--runs", str(args.runs), "--policy", args.policy,
-           "--profile-runs", str(args.profile_runs), "--json", out]
+def run_ssc(args, arch, policy, precision, tmpdir):
+    out = os.path.join(tmpdir, f"ssc-{arch}-{policy}-{precision}.json")
+    cmd = [args.ssc, "bench", "--threads", str(args.threads), "--runs", str(args.runs), "--policy", policy,
+           "--precision", precision, "--profile-runs", str(args.profile_runs), "--json", out]
     cmd += ["--model", os.path.join(args.models_dir, arch + ".sscm")] if args.models_dir else ["--arch", arch]
     p = subprocess.run(cmd, capture_output=True, text=True)
     if p.returncode != 0:
@@ -65,7 +67,9 @@ def main(argv):
     ap.add_argument("--installed-runs", type=int, default=0,
                     help="runs of the as-installed PyTorch configuration (default: --runs; it is the slow one)")
     ap.add_argument("--policy", default="dense",
-                    help="ssc's policy; frustum without a region uses ssc bench's built-in NYU-like scenes")
+                    help="ssc's policies, comma-separated (dense,frustum); frustum without a region uses ssc "
+                         "bench's built-in NYU-like scenes")
+    ap.add_argument("--precision", default="fp32", help="ssc's precisions, comma-separated (fp32,bf16)")
     ap.add_argument("--profile-runs", type=int, default=1,
                     help="profiled ssc runs (for the executed GFLOP; 0 = none)")
     ap.add_argument("--format", choices=["md", "json", "csv"], default="md")
@@ -79,18 +83,24 @@ def main(argv):
         ap.error("give --arch A (repeatable) or --all")
     if args.rounds < 1:
         ap.error("--rounds must be >= 1")
+    policies = [p for p in args.policy.split(",") if p]
+    precisions = [p for p in args.precision.split(",") if p]
+    configs = [(po, pr) for po in policies for pr in precisions]
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        data = {a: {"ssc": [], "best": [], "installed": []} for a in archs}
+        data = {a: {"ssc": {c: [] for c in configs}, "best": [], "installed": []} for a in archs}
         for rnd in range(args.rounds):
             for arch in archs:
-                data[arch]["ssc"].append(run_ssc(args, arch, tmp))
+                for c in configs:
+                    data[arch]["ssc"][c].append(run_ssc(args, arch, c[0], c[1], tmp))
                 data[arch]["best"].append(run_peer(args, arch, "best", tmp))
                 if rnd == 0:
                     data[arch]["installed"].append(run_peer(args, arch, "installed", tmp))
                 print(f"compare: round {rnd + 1} {arch} done", file=sys.stderr, flush=True)
         for arch in archs:
-            d = data[arch]
+          for (policy, precision) in configs:
+            d = dict(data[arch])
+            d["ssc"] = data[arch]["ssc"][(policy, precision)]
             ssc_fps = statistics.median(r["fps_median"] for r in d["ssc"])
             best_fps = statistics.median(r["fps_median"] for r in d["best"])
             inst_fps = statistics.median(r["fps_median"] for r in d["installed"])
@@ -112,7 +122,8 @@ def main(argv):
                 "rounds": args.rounds,
                 "runs": args.runs,
                 "threads": args.threads,
-                "policy": args.policy,
+                "policy": policy,
+                "precision": precision,
             })
     texts = {fmt: render(rows, fmt) for fmt in ("md", "json", "csv")}
     outs = [(args.out, args.format)] if args.out else []
@@ -131,12 +142,12 @@ def render(rows, fmt):
     if fmt == "csv":
         keys = list(rows[0].keys())
         return ",".join(keys) + "\n" + "".join(",".join(str(r[k]) for k in keys) + "\n" for r in rows)
-    text = ("| model | policy | GFLOP | ssc GFLOP executed | ssc FPS | PyTorch best FPS | ratio | PyTorch installed FPS "
+    text = ("| model | policy | precision | GFLOP | ssc GFLOP executed | ssc FPS | PyTorch best FPS | ratio | PyTorch installed FPS "
             "| ssc MiB | PyTorch MiB | memory ratio | PyTorch ConvTranspose3d s |\n"
-            "|---|---|---|---|---|---|---|---|---|---|---|---|\n")
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|\n")
     for r in rows:
         gx = "-" if r["gflop_executed"] is None else f"{r['gflop_executed']:.1f}"
-        text += (f"| {r['arch']} | {r['policy']} | {r['gflop_dense']:.1f} | {gx} | {r['ssc_fps']:.3f} "
+        text += (f"| {r['arch']} | {r['policy']} | {r['precision']} | {r['gflop_dense']:.1f} | {gx} | {r['ssc_fps']:.3f} "
                  f"| {r['pytorch_best_fps']:.3f} | {r['ratio_vs_best']:.2f}x | {r['pytorch_installed_fps']:.3f} "
                  f"| {r['ssc_peak_rss_mib']:.0f} | {r['pytorch_best_peak_rss_mib']:.0f} "
                  f"| {r['ssc_peak_rss_mib'] / r['pytorch_best_peak_rss_mib']:.2f} "
