@@ -28,23 +28,21 @@ MaskOptions mask_options(const FrustumOptions& o) {
 
 }  // namespace
 
+// Both regions are decided block by block by ssc::block_region (visibility.h),
+// which equals thresholding the block means of compute_eval_codes /
+// compute_mask_codes (the definition; tests/scenes/test_region_fast.cpp checks
+// it voxel for voxel) without computing the full code volume.
 FrustumRegion frustum_region(const DepthImage& depth, const Intrinsics& intrinsics, const SceneBin& scene,
                              const FrustumOptions& options) {
   const int factor = block_factor(options);
   if (!(scene.labels.dims == kGrid240)) fail(label_for(options), "ground truth is not on the 240x144x240 grid");
-  const FloatVolume codes = compute_eval_codes(depth, intrinsics, scene, kGrid240.x / factor, mask_options(options));
   FrustumRegion r;
   r.room_known = true;
-  r.mask = LabelVolume(options.output_grid, 0);
-  for (size_t i = 0; i < codes.data.size(); ++i) {
-    const float c = codes.data[i];
-    // Union of ssc eval's SC (-1 <= c < 0) and SSC (|c| < 1 or c == -1) regions.
-    const bool scored = c >= -1.0f && c < 1.0f;
-    if (scored || (options.include_free && c == 1.0f)) {
-      r.mask.data[i] = 1;
-      ++r.active;
-    }
-  }
+  // Union of ssc eval's SC (-1 <= c < 0) and SSC (|c| < 1 or c == -1) regions
+  // on the block means c: -1 <= c < 1; with include_free also c == 1.
+  r.mask = block_region(depth, intrinsics, scene.pose, scene.origin, &scene.labels, factor,
+                        options.include_free ? BlockRule::scored_or_free : BlockRule::scored, mask_options(options));
+  for (uint8_t v : r.mask.data) r.active += v;
   return r;
 }
 
@@ -53,30 +51,10 @@ FrustumRegion frustum_region(const DepthImage& depth, const Intrinsics& intrinsi
   const int f = block_factor(options);
   // No room: every voxel is inside it and none is above the ceiling (ceiling_row
   // of an all-empty volume is the top row).
-  const LabelVolume room(kGrid240, 0);
-  const FloatVolume codes = compute_mask_codes(depth, intrinsics, pose, origin, room, mask_options(options));
   FrustumRegion r;
   r.room_known = false;
-  r.mask = LabelVolume(options.output_grid, 0);
-  const GridDims o = options.output_grid;
-  int64_t active = 0;
-#pragma omp parallel for schedule(static) reduction(+ : active)
-  for (int z = 0; z < o.z; ++z)
-    for (int y = 0; y < o.y; ++y)
-      for (int x = 0; x < o.x; ++x) {
-        bool seen = false;
-        for (int dz = 0; dz < f && !seen; ++dz)
-          for (int dy = 0; dy < f && !seen; ++dy)
-            for (int dx = 0; dx < f && !seen; ++dx) {
-              const float c = codes.at(x * f + dx, y * f + dy, z * f + dz);
-              seen = c == mask_code::surface || c == mask_code::free_space || c == mask_code::occluded;
-            }
-        if (seen) {
-          r.mask.at(x, y, z) = 1;
-          ++active;
-        }
-      }
-  r.active = active;
+  r.mask = block_region(depth, intrinsics, pose, origin, nullptr, f, BlockRule::observed, mask_options(options));
+  for (uint8_t v : r.mask.data) r.active += v;
   return r;
 }
 

@@ -3,8 +3,11 @@
 #include <omp.h>
 
 #include <algorithm>
+#include <chrono>
 #include <cmath>
 #include <cstdio>
+#include <cstring>
+#include <limits>
 
 #include "ssc/formats/error.h"
 #include "ssc/raycast.h"
@@ -34,6 +37,224 @@ void check_inputs(const DepthImage& depth, const Intrinsics& in, const Pose& pos
 
 inline bool valid_depth(float d) { return d > 0.0f && std::isfinite(d); }
 
+// Adds the wall time since the last lap to one MaskTimings field; reads no
+// clock when no timings are asked for.
+class Laps {
+ public:
+  explicit Laps(MaskTimings* t) : t_(t) {
+    if (t_) last_ = std::chrono::steady_clock::now();
+  }
+  void lap(double MaskTimings::*field) {
+    if (!t_) return;
+    const auto now = std::chrono::steady_clock::now();
+    t_->*field += std::chrono::duration<double>(now - last_).count();
+    last_ = now;
+  }
+  MaskTimings* get() const { return t_; }
+
+ private:
+  MaskTimings* t_;
+  std::chrono::steady_clock::time_point last_{};
+};
+
+// std::round and std::floor of a float without a libm call (the baseline
+// x86-64 build has no roundss): exact for every float. v - trunc(v) is exact,
+// and |v| >= 2^23 is already an integer (inf and NaN are returned as they are).
+__attribute__((optimize("no-trapping-math"), always_inline)) inline float round_exact(float v) {
+  const bool small = __builtin_fabsf(v) < 8388608.0f;
+  const float vv = small ? v : 0.0f;
+  const float t = static_cast<float>(static_cast<int32_t>(vv));
+  const float frac = vv - t;
+  const float up = t + 1.0f, down = t - 1.0f;
+  float r = frac >= 0.5f ? up : t;
+  r = frac <= -0.5f ? down : r;
+  // std::round keeps the sign of a zero result: round(-0.3) = -0.
+  r = r == 0.0f ? __builtin_copysignf(0.0f, vv) : r;
+  return small ? r : v;
+}
+__attribute__((optimize("no-trapping-math"), always_inline)) inline float floor_exact(float v) {
+  const bool small = __builtin_fabsf(v) < 8388608.0f;
+  const float vv = small ? v : 0.0f;
+  const float t = static_cast<float>(static_cast<int32_t>(vv));
+  float r = t > vv ? t - 1.0f : t;
+  r = r == 0.0f ? __builtin_copysignf(0.0f, vv) : r;  // floor(-0.) = -0.
+  return small ? r : v;
+}
+
+// The camera-side part of a voxel's code, shared by compute_mask_codes and the
+// block-level region (block_region), so that both decide every voxel with the
+// same float operations. Voxel centre, world then camera frame
+// (p_cam = R^T (p_w - t)); then the projection and the quad test described in
+// compute_mask_codes (pass 1).
+struct VoxelGeometry {
+  float r00, r01, r02, tx, r10, r11, r12, ty, r20, r21, r22, tz;
+  float o0, o1, o2, unit;
+  float fx, fy, cx, cy;
+  int w, h;
+  const float* d;
+
+  VoxelGeometry(const DepthImage& depth, const Intrinsics& in, const Pose& pose, const std::array<float, 3>& origin,
+                float voxel)
+      : r00(pose[0]), r01(pose[1]), r02(pose[2]), tx(pose[3]), r10(pose[4]), r11(pose[5]), r12(pose[6]),
+        ty(pose[7]), r20(pose[8]), r21(pose[9]), r22(pose[10]), tz(pose[11]), o0(origin[0]), o1(origin[1]),
+        o2(origin[2]), unit(voxel), fx(in.fx), fy(in.fy), cx(in.cx), cy(in.cy), w(depth.width), h(depth.height),
+        d(depth.metres.data()) {}
+
+  float pix(int u, int v) const { return d[size_t(v) * size_t(w) + size_t(u)]; }
+
+  // The code of a voxel that is inside the room, not above the ceiling and not
+  // a surface voxel; or kPending with the camera-frame centre in dir (the ray
+  // decides), and dn_valid = whether its nearest pixel has depth.
+  static constexpr float kPending = 100.0f;
+  __attribute__((always_inline)) float code(int x, int y, int z, float dir[3], bool& dn_valid) const {
+    const float wx = (float(z) + 0.5f) * unit + o0 - tx;
+    const float wy = (float(x) + 0.5f) * unit + o1 - ty;
+    const float wz = (float(y) + 0.5f) * unit + o2 - tz;
+    const float ccx = r00 * wx + r10 * wy + r20 * wz;
+    const float ccy = r01 * wx + r11 * wy + r21 * wz;
+    const float ccz = r02 * wx + r12 * wy + r22 * wz;
+    if (!(ccz > 0.0f)) return mask_code::out_of_view;
+    const float pu = fx * ccx / ccz + cx, pv = fy * ccy / ccz + cy;
+    const float ru = round_exact(pu), rv = round_exact(pv);
+    if (!(ru >= 0.0f && rv >= 0.0f && ru <= float(w - 1) && rv <= float(h - 1))) return mask_code::out_of_view;
+    const float dn = pix(int(ru), int(rv));
+    dn_valid = valid_depth(dn);
+    if (dn_valid) {
+      const int u0 = std::clamp(int(floor_exact(pu)), 0, w - 1), v0 = std::clamp(int(floor_exact(pv)), 0, h - 1);
+      const int u1 = std::min(u0 + 1, w - 1), v1 = std::min(v0 + 1, h - 1);
+      float lo = dn, hi = dn;
+      for (float dv : {pix(u0, v0), pix(u1, v0), pix(u0, v1), pix(u1, v1)})
+        if (valid_depth(dv)) {
+          lo = std::min(lo, dv);
+          hi = std::max(hi, dv);
+        }
+      if (ccz < lo) return mask_code::free_space;
+      if (ccz > hi) return mask_code::occluded;
+    }
+    dir[0] = ccx;
+    dir[1] = ccy;
+    dir[2] = ccz;
+    return kPending;
+  }
+
+  // The image position of a ray's direction (the voxel centre's projection).
+  void project(const float dir[3], float& pu, float& pv) const {
+    pu = fx * dir[0] / dir[2] + cx;
+    pv = fy * dir[1] / dir[2] + cy;
+  }
+
+  // Flags the pixel quad containing the projection and its 8 neighbours (so
+  // that a ray on a quad border still sees the triangles on both sides).
+  void flag_quads(const float dir[3], uint8_t* quads) const {
+    float pu, pv;
+    project(dir, pu, pv);
+    const int u0 = int(std::floor(pu)), v0 = int(std::floor(pv));
+    for (int dv = -1; dv <= 1; ++dv)
+      for (int du = -1; du <= 1; ++du) {
+        const int qu = u0 + du, qv = v0 + dv;
+        if (qu >= 0 && qv >= 0 && qu + 1 < w && qv + 1 < h) quads[size_t(qv) * size_t(w) + size_t(qu)] = 1;
+      }
+  }
+
+  // The code of a pending voxel from its ray's hit.
+  float resolve(const float dir[3], const RayHit& hit) const {
+    // The voxel centre is at t = 1: anything nearer occludes it.
+    if (hit.hit()) return hit.t < 1.0f ? mask_code::occluded : mask_code::free_space;
+    // No triangle on this ray: the voxel projects into a hole, next to an
+    // image border, or into a dropped discontinuity triangle.
+    const float ccz = dir[2];
+    float pu, pv;
+    project(dir, pu, pv);
+    const float dn = pix(int(std::round(pu)), int(std::round(pv)));
+    if (!valid_depth(dn)) return mask_code::missing_depth;
+    // Between the quad's depths (a silhouette): the nearest pixel decides, as in
+    // SSCNet's TSDF rule.
+    return (dn - ccz) >= 0.0f ? mask_code::free_space : mask_code::occluded;
+  }
+
+  // What resolve() gives for this ray, decided without Embree where the answer
+  // cannot depend on Embree's rounding; kPending elsewhere. The mesh is a
+  // height field over the image: a ray from the camera meets only the
+  // triangles whose projection contains the ray's projection, i.e. those of
+  // the pixel quad containing it (triangulate's split, connectivity and
+  // missing-corner rules). When the projection lies at least `kEdge` pixels
+  // inside one quad and off its diagonal, the triangle there (or its absence:
+  // no hit, then the nearest-pixel rule) is the only candidate, and when the
+  // hit's t (computed in double from the same float vertices) is at least
+  // kNear off 1 (the voxel centre), t < 1 is decided: Embree's float error
+  // is orders of magnitude below both margins. edge_relative/absolute as in
+  // triangulate.
+  static constexpr float kEdge = 0.01f;
+  static constexpr double kNear = 1e-4;
+  float analytic(const float dir[3], float edge_relative, float edge_absolute) const {
+    float pu, pv;
+    project(dir, pu, pv);
+    const float fu0 = floor_exact(pu), fv0 = floor_exact(pv);
+    const int u0 = int(fu0), v0 = int(fv0);
+    if (u0 < 0 || v0 < 0 || u0 + 1 >= w || v0 + 1 >= h) return kPending;
+    const float fu = pu - fu0, fv = pv - fv0;
+    if (fu < kEdge || fu > 1.0f - kEdge || fv < kEdge || fv > 1.0f - kEdge) return kPending;
+    const float da = pix(u0, v0), db = pix(u0 + 1, v0), dc = pix(u0, v0 + 1), dd = pix(u0 + 1, v0 + 1);
+    const bool va = valid_depth(da), vb = valid_depth(db), vc = valid_depth(dc), vd = valid_depth(dd);
+    // Corners 0 a (u0,v0), 1 b (u0+1,v0), 2 c (u0,v0+1), 3 d (u0+1,v0+1).
+    int tri[3] = {-1, -1, -1};
+    const auto pick = [&](int i, int j, int k) { tri[0] = i, tri[1] = j, tri[2] = k; };
+    const float diag_ad = fu - fv, diag_bc = fu + fv - 1.0f;
+    bool near_edge = false;
+    if (va && vb && vc && vd) {
+      if (std::fabs(da - dd) <= std::fabs(db - dc)) {
+        near_edge = std::fabs(diag_ad) < kEdge;
+        diag_ad > 0 ? pick(0, 1, 3) : pick(0, 3, 2);
+      } else {
+        near_edge = std::fabs(diag_bc) < kEdge;
+        diag_bc < 0 ? pick(0, 1, 2) : pick(1, 3, 2);
+      }
+    } else if (va && vb && vd) {
+      near_edge = std::fabs(diag_ad) < kEdge;
+      if (diag_ad > 0) pick(0, 1, 3);
+    } else if (va && vd && vc) {
+      near_edge = std::fabs(diag_ad) < kEdge;
+      if (diag_ad < 0) pick(0, 3, 2);
+    } else if (va && vb && vc) {
+      near_edge = std::fabs(diag_bc) < kEdge;
+      if (diag_bc < 0) pick(0, 1, 2);
+    } else if (vb && vd && vc) {
+      near_edge = std::fabs(diag_bc) < kEdge;
+      if (diag_bc > 0) pick(1, 3, 2);
+    }
+    if (near_edge) return kPending;
+    const float ds[4] = {da, db, dc, dd};
+    if (tri[0] >= 0) {
+      const float a = ds[tri[0]], b = ds[tri[1]], c = ds[tri[2]];
+      const float lo = std::min({a, b, c}), hi = std::max({a, b, c});
+      if (hi - lo <= edge_relative * lo + edge_absolute) {
+        // The triangle exists: its vertices exactly as triangulate makes them.
+        double P[3][3];
+        for (int k = 0; k < 3; ++k) {
+          const int q = tri[k];
+          const int u = u0 + (q & 1), v = v0 + (q >> 1);
+          const float d = ds[q];
+          P[k][0] = double((float(u) - cx) * d / fx);
+          P[k][1] = double((float(v) - cy) * d / fy);
+          P[k][2] = double(d);
+        }
+        const double e1[3] = {P[1][0] - P[0][0], P[1][1] - P[0][1], P[1][2] - P[0][2]};
+        const double e2[3] = {P[2][0] - P[0][0], P[2][1] - P[0][1], P[2][2] - P[0][2]};
+        const double n[3] = {e1[1] * e2[2] - e1[2] * e2[1], e1[2] * e2[0] - e1[0] * e2[2], e1[0] * e2[1] - e1[1] * e2[0]};
+        const double num = n[0] * P[0][0] + n[1] * P[0][1] + n[2] * P[0][2];
+        const double den = n[0] * double(dir[0]) + n[1] * double(dir[1]) + n[2] * double(dir[2]);
+        if (!(std::fabs(den) > 0)) return kPending;
+        const double t = num / den;
+        if (!(t > 0) || std::fabs(t - 1.0) < kNear) return kPending;
+        return t < 1.0 ? mask_code::occluded : mask_code::free_space;
+      }
+    }
+    // No triangle under the projection: no hit.
+    RayHit none;
+    return resolve(dir, none);
+  }
+};
+
 }  // namespace
 
 namespace {
@@ -45,7 +266,10 @@ DepthMesh triangulate(const DepthImage& depth, const Intrinsics& in, const MaskO
   const int w = depth.width, h = depth.height;
   if (w <= 0 || h <= 0 || depth.metres.size() != size_t(w) * size_t(h)) fail(label_for(o), "depth buffer does not match its size");
   DepthMesh mesh;
-  std::vector<uint32_t> index(size_t(w) * size_t(h), 0xFFFFFFFFu);
+  // Reused across calls on this thread (no fresh pages per frame).
+  thread_local std::vector<uint32_t> index_storage;
+  std::vector<uint32_t>& index = index_storage;
+  index.assign(size_t(w) * size_t(h), 0xFFFFFFFFu);
   const auto at = [&](int u, int v) { return depth.metres[size_t(v) * size_t(w) + size_t(u)]; };
   const auto vertex = [&](int u, int v) {
     uint32_t& id = index[size_t(v) * size_t(w) + size_t(u)];
@@ -105,24 +329,26 @@ DepthMesh build_depth_mesh(const DepthImage& depth, const Intrinsics& in, const 
 }
 
 int ceiling_row(const LabelVolume& labels) {
+  // Top row down, so that the first row found is the highest: the highest
+  // ceiling voxel, else the highest occupied voxel, else the top row.
   const GridDims d = labels.dims;
-  int top_ceiling = -1, top_occupied = -1;
-  for (int z = 0; z < d.z; ++z)
-    for (int y = 0; y < d.y; ++y) {
-      const uint8_t* row = labels.data.data() + d.index(0, y, z);
-      for (int x = 0; x < d.x; ++x) {
-        const uint8_t l = row[x];
-        if (l == 1) top_ceiling = std::max(top_ceiling, y);
-        if (l != 0 && l != 255) top_occupied = std::max(top_occupied, y);
-      }
+  const auto row = [&](int y, int z) { return labels.data.data() + d.index(0, y, z); };
+  for (int y = d.y - 1; y >= 0; --y)
+    for (int z = 0; z < d.z; ++z)
+      if (std::memchr(row(y, z), 1, size_t(d.x))) return y;
+  for (int y = d.y - 1; y >= 0; --y)
+    for (int z = 0; z < d.z; ++z) {
+      const uint8_t* r = row(y, z);
+      int occupied = 0;
+      for (int x = 0; x < d.x; ++x) occupied |= int(r[x] != 0 && r[x] != 255);
+      if (occupied) return y;
     }
-  if (top_ceiling >= 0) return top_ceiling;
-  if (top_occupied >= 0) return top_occupied;
   return d.y - 1;
 }
 
 FloatVolume compute_mask_codes(const DepthImage& depth, const Intrinsics& in, const Pose& pose,
                                const std::array<float, 3>& origin, const LabelVolume& labels, const MaskOptions& o) {
+  Laps laps(o.timings);
   check_inputs(depth, in, pose, origin, o);
   const std::string who = label_for(o);
   const GridDims g = o.dims;
@@ -130,6 +356,7 @@ FloatVolume compute_mask_codes(const DepthImage& depth, const Intrinsics& in, co
     fail(who, "ground truth is " + std::to_string(labels.dims.x) + "x" + std::to_string(labels.dims.y) + "x" +
                   std::to_string(labels.dims.z) + ", expected " + std::to_string(g.x) + "x" + std::to_string(g.y) + "x" +
                   std::to_string(g.z));
+  laps.lap(&MaskTimings::checks);
   const float unit = o.voxel_size;
   // R (row-major) and t of camera-to-world.
   const float r00 = pose[0], r01 = pose[1], r02 = pose[2], tx = pose[3];
@@ -138,6 +365,7 @@ FloatVolume compute_mask_codes(const DepthImage& depth, const Intrinsics& in, co
 
   // Surface voxels exactly as SSCNet's TSDF marks them (protocol section 4.2).
   std::vector<uint8_t> surface(size_t(g.count()), 0);
+  laps.lap(&MaskTimings::buffers);
   for (int v = 0; v < depth.height; ++v)
     for (int u = 0; u < depth.width; ++u) {
       const float dpt = depth.metres[size_t(v) * size_t(depth.width) + size_t(u)];
@@ -151,11 +379,13 @@ FloatVolume compute_mask_codes(const DepthImage& depth, const Intrinsics& in, co
       const int iz = int(std::floor((wx - origin[0]) / unit));
       if (g.contains(ix, iy, iz)) surface[size_t(g.index(ix, iy, iz))] = 1;
     }
+  laps.lap(&MaskTimings::surface);
 
   const int ceil_y = ceiling_row(labels);
+  laps.lap(&MaskTimings::room);
   FloatVolume codes(g, mask_code::free_space);
+  laps.lap(&MaskTimings::buffers);
   const int w = depth.width, h = depth.height;
-  const auto pix = [&](int u, int v) { return depth.metres[size_t(v) * size_t(w) + size_t(u)]; };
 
   // Pass 1, one z slice per iteration (static split; every voxel's code depends
   // on that voxel alone, so nothing depends on the thread count). A ray from the
@@ -172,6 +402,7 @@ FloatVolume compute_mask_codes(const DepthImage& depth, const Intrinsics& in, co
     uint32_t voxel;
     float dir[3];
   };
+  const VoxelGeometry geo(depth, in, pose, origin, unit);
   std::vector<std::vector<Pending>> pending(size_t(g.z));
 #pragma omp parallel for schedule(static)
   for (int z = 0; z < g.z; ++z) {
@@ -193,45 +424,14 @@ FloatVolume compute_mask_codes(const DepthImage& depth, const Intrinsics& in, co
           code = mask_code::surface;
           continue;
         }
-        // Voxel centre, world then camera frame (p_cam = R^T (p_w - t)).
-        const float wx = (float(z) + 0.5f) * unit + origin[0] - tx;
-        const float wy = (float(x) + 0.5f) * unit + origin[1] - ty;
-        const float wz = (float(y) + 0.5f) * unit + origin[2] - tz;
-        const float cx = r00 * wx + r10 * wy + r20 * wz;
-        const float cy = r01 * wx + r11 * wy + r21 * wz;
-        const float cz = r02 * wx + r12 * wy + r22 * wz;
-        if (!(cz > 0.0f)) {
-          code = mask_code::out_of_view;
-          continue;
-        }
-        const float pu = in.fx * cx / cz + in.cx, pv = in.fy * cy / cz + in.cy;
-        const float ru = std::round(pu), rv = std::round(pv);
-        if (!(ru >= 0.0f && rv >= 0.0f && ru <= float(w - 1) && rv <= float(h - 1))) {
-          code = mask_code::out_of_view;
-          continue;
-        }
-        const float dn = pix(int(ru), int(rv));
-        if (valid_depth(dn)) {
-          const int u0 = std::clamp(int(std::floor(pu)), 0, w - 1), v0 = std::clamp(int(std::floor(pv)), 0, h - 1);
-          const int u1 = std::min(u0 + 1, w - 1), v1 = std::min(v0 + 1, h - 1);
-          float lo = dn, hi = dn;
-          for (float dv : {pix(u0, v0), pix(u1, v0), pix(u0, v1), pix(u1, v1)})
-            if (valid_depth(dv)) {
-              lo = std::min(lo, dv);
-              hi = std::max(hi, dv);
-            }
-          if (cz < lo) {
-            code = mask_code::free_space;
-            continue;
-          }
-          if (cz > hi) {
-            code = mask_code::occluded;
-            continue;
-          }
-        }
-        mine.push_back(Pending{uint32_t(i), {cx, cy, cz}});
+        Pending p{uint32_t(i), {0, 0, 0}};
+        bool dn_valid = false;
+        const float c = geo.code(x, y, z, p.dir, dn_valid);
+        if (c == VoxelGeometry::kPending) mine.push_back(p);
+        else code = c;
       }
   }
+  laps.lap(&MaskTimings::classify);
 
   // Pass 2: the rays, in voxel order, against the quads they can meet.
   size_t total = 0;
@@ -248,49 +448,517 @@ FloatVolume compute_mask_codes(const DepthImage& depth, const Intrinsics& in, co
       rays[k].dir[2] = p.dir[2];
       rays[k].tnear = 0.0f;
       which[k] = p.voxel;
-      // The quad containing the projection, and its neighbours, so that a ray
-      // on a quad border still sees the triangles on both sides.
-      const float pu = in.fx * p.dir[0] / p.dir[2] + in.cx, pv = in.fy * p.dir[1] / p.dir[2] + in.cy;
-      const int u0 = int(std::floor(pu)), v0 = int(std::floor(pv));
-      for (int dv = -1; dv <= 1; ++dv)
-        for (int du = -1; du <= 1; ++du) {
-          const int qu = u0 + du, qv = v0 + dv;
-          if (qu >= 0 && qv >= 0 && qu + 1 < w && qv + 1 < h) quads[size_t(qv) * size_t(w) + size_t(qu)] = 1;
-        }
+      geo.flag_quads(p.dir, quads.data());
       ++k;
     }
   pending.clear();
   pending.shrink_to_fit();
   const DepthMesh mesh = triangulate(depth, in, o, quads);
+  laps.lap(&MaskTimings::mesh);
   RayScene scene(BuildQuality::medium);
   scene.add_mesh(mesh.vertices, mesh.triangles, 0);
   scene.commit();
+  laps.lap(&MaskTimings::bvh);
   std::vector<RayHit> hits(total);
   scene.intersect(rays, hits);
-#pragma omp parallel for schedule(static)
-  for (int64_t j = 0; j < int64_t(total); ++j) {
-    float& code = codes.data[which[size_t(j)]];
-    const RayHit& hit = hits[size_t(j)];
-    if (hit.hit()) {
-      // The voxel centre is at t = 1: anything nearer occludes it.
-      code = hit.t < 1.0f ? mask_code::occluded : mask_code::free_space;
-      continue;
-    }
-    // No triangle on this ray: the voxel projects into a hole, next to an
-    // image border, or into a dropped discontinuity triangle.
-    const Ray& r = rays[size_t(j)];
-    const float cz = r.dir[2];
-    const float pu = in.fx * r.dir[0] / cz + in.cx, pv = in.fy * r.dir[1] / cz + in.cy;
-    const float dn = pix(int(std::round(pu)), int(std::round(pv)));
-    if (!valid_depth(dn)) {
-      code = mask_code::missing_depth;
-      continue;
-    }
-    // Between the quad's depths (a silhouette): the nearest pixel decides, as in
-    // SSCNet's TSDF rule.
-    code = (dn - cz) >= 0.0f ? mask_code::free_space : mask_code::occluded;
+  laps.lap(&MaskTimings::rays);
+  if (o.timings) {
+    o.timings->rays_cast += int64_t(total);
+    o.timings->triangles += int64_t(mesh.triangles.size() / 3);
   }
+#pragma omp parallel for schedule(static)
+  for (int64_t j = 0; j < int64_t(total); ++j)
+    codes.data[which[size_t(j)]] = geo.resolve(rays[size_t(j)].dir, hits[size_t(j)]);
+  laps.lap(&MaskTimings::resolve);
   return codes;
+}
+
+namespace {
+
+// The surface voxel of every pixel of row v (-1: no valid depth, or outside
+// the grid) and its block: compute_mask_codes' surface arithmetic, lane by
+// lane the same IEEE operations (no reassociation, no contraction), with a
+// floor that needs no libm call, so that the loop vectorises.
+__attribute__((optimize("no-trapping-math", "fp-contract=off"))) void surface_row(
+    int w, int v, const float* __restrict d, float fx, float fy, float icx, float icy, const float* P,
+    const float* origin, float unit, GridDims g, int f, int32_t* __restrict vox, int32_t* __restrict blk) {
+  const float vy = float(v) - icy;
+  const float r00 = P[0], r01 = P[1], r02 = P[2], tx = P[3], r10 = P[4], r11 = P[5], r12 = P[6], ty = P[7],
+              r20 = P[8], r21 = P[9], r22 = P[10], tz = P[11];
+  const float o0 = origin[0], o1 = origin[1], o2 = origin[2];
+  const float X = float(g.x), Y = float(g.y), Z = float(g.z), ff = float(f);
+  const int32_t gx = g.x, gy = g.y, bx = g.x / f, by = g.y / f;
+#pragma omp simd
+  for (int u = 0; u < w; ++u) {
+    const float dpt = d[u];
+    const int32_t ok = int32_t(dpt > 0.0f) & int32_t(dpt <= 3.402823466e38f);  // valid_depth
+    const float cx = (float(u) - icx) * dpt / fx, cy = vy * dpt / fy, cz = dpt;
+    const float wx = r00 * cx + r01 * cy + r02 * cz + tx;
+    const float wy = r10 * cx + r11 * cy + r12 * cz + ty;
+    const float wz = r20 * cx + r21 * cy + r22 * cz + tz;
+    const float fxv = floor_exact((wy - o1) / unit);
+    const float fyv = floor_exact((wz - o2) / unit);
+    const float fzv = floor_exact((wx - o0) / unit);
+    const int32_t in = ok & int32_t(fxv >= 0.0f) & int32_t(fyv >= 0.0f) & int32_t(fzv >= 0.0f) & int32_t(fxv < X) &
+                       int32_t(fyv < Y) & int32_t(fzv < Z);
+    const float sx = in ? fxv : 0.0f, sy = in ? fyv : 0.0f, sz = in ? fzv : 0.0f;
+    const int32_t ix = int32_t(sx), iy = int32_t(sy), iz = int32_t(sz);
+    const int32_t jx = int32_t(floor_exact(sx / ff)), jy = int32_t(floor_exact(sy / ff)),
+                  jz = int32_t(floor_exact(sz / ff));
+    vox[u] = in ? (iz * gy + iy) * gx + ix : -1;
+    blk[u] = (jz * by + jy) * bx + jx;
+  }
+}
+
+// Min and max of the valid depths and whether all / any pixels are valid, over
+// aligned 2^k tiles of the image (a mip pyramid). query() covers a pixel
+// rectangle with at most 3x3 tiles of one level: a superset of the rectangle,
+// which is all the block tests below need (they only get more cautious).
+class DepthPyramid {
+ public:
+  struct Summary {
+    float lo = std::numeric_limits<float>::infinity(), hi = -std::numeric_limits<float>::infinity();
+    bool all = true, any = false;
+  };
+  void build(const DepthImage& depth) {
+    int w = depth.width, h = depth.height;
+    size_t n = 0;
+    for (int lw = w, lh = h;; lw = (lw + 1) / 2, lh = (lh + 1) / 2) {
+      n += size_t(lw) * size_t(lh);
+      if (lw == 1 && lh == 1) break;
+    }
+    cells_.resize(n);
+    dims_.clear();
+    offset_.clear();
+    size_t off = 0;
+    for (int i = 0, m = w * h; i < m; ++i) {
+      const float d = depth.metres[size_t(i)];
+      Cell& c = cells_[size_t(i)];
+      c.valid = valid_depth(d);
+      c.lo = c.valid ? d : std::numeric_limits<float>::infinity();
+      c.hi = c.valid ? d : -std::numeric_limits<float>::infinity();
+      c.all = c.valid;
+    }
+    dims_.push_back({w, h});
+    offset_.push_back(0);
+    while (w > 1 || h > 1) {
+      const int nw = (w + 1) / 2, nh = (h + 1) / 2;
+      const size_t prev = off;
+      off += size_t(w) * size_t(h);
+      for (int v = 0; v < nh; ++v)
+        for (int u = 0; u < nw; ++u) {
+          Cell c{std::numeric_limits<float>::infinity(), -std::numeric_limits<float>::infinity(), 0, 1};
+          for (int dv = 0; dv < 2; ++dv)
+            for (int du = 0; du < 2; ++du) {
+              const int cu = 2 * u + du, cv = 2 * v + dv;
+              if (cu >= w || cv >= h) continue;
+              const Cell& s = cells_[prev + size_t(cv) * size_t(w) + size_t(cu)];
+              c.lo = std::min(c.lo, s.lo);
+              c.hi = std::max(c.hi, s.hi);
+              c.valid |= s.valid;  // any
+              c.all &= s.all;
+            }
+          cells_[off + size_t(v) * size_t(nw) + size_t(u)] = c;
+        }
+      w = nw, h = nh;
+      dims_.push_back({w, h});
+      offset_.push_back(off);
+    }
+  }
+  // Pixels u0..u1, v0..v1 (inclusive, inside the image).
+  Summary query(int u0, int v0, int u1, int v1) const {
+    size_t k = 0;
+    while (k + 1 < dims_.size() && (((u1 >> k) - (u0 >> k)) > 2 || ((v1 >> k) - (v0 >> k)) > 2)) ++k;
+    Summary q;
+    const int lw = dims_[k][0];
+    for (int v = v0 >> k; v <= (v1 >> k); ++v)
+      for (int u = u0 >> k; u <= (u1 >> k); ++u) {
+        const Cell& c = cells_[offset_[k] + size_t(v) * size_t(lw) + size_t(u)];
+        q.lo = std::min(q.lo, c.lo);
+        q.hi = std::max(q.hi, c.hi);
+        q.any |= c.valid != 0;
+        q.all &= c.all != 0;
+      }
+    return q;
+  }
+
+ private:
+  struct Cell {
+    float lo, hi;
+    uint8_t valid, all;  // valid: any pixel of the tile valid
+  };
+  std::vector<Cell> cells_;
+  std::vector<std::array<int, 2>> dims_;
+  std::vector<size_t> offset_;
+};
+
+// The region rule on an interval [lo, hi] of possible block sums: 1 holds for
+// every sum in it, 0 for none, -1 undecided.
+int decide_sum(BlockRule rule, int64_t lo, int64_t hi, int64_t n3) {
+  const int64_t a = -n3, b = rule == BlockRule::scored ? n3 - 1 : n3;
+  if (hi < a || lo > b) return 0;
+  if (lo >= a && hi <= b) return 1;
+  return -1;
+}
+
+}  // namespace
+
+LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Pose& pose,
+                         const std::array<float, 3>& origin, const LabelVolume* labels, int factor, BlockRule rule,
+                         const MaskOptions& o) {
+  Laps laps(o.timings);
+  check_inputs(depth, in, pose, origin, o);
+  const std::string who = label_for(o);
+  const GridDims g = o.dims;
+  if (labels && (!(labels->dims == g) || labels->data.size() != size_t(g.count())))
+    fail(who, "ground truth is " + std::to_string(labels->dims.x) + "x" + std::to_string(labels->dims.y) + "x" +
+                  std::to_string(labels->dims.z) + ", expected " + std::to_string(g.x) + "x" + std::to_string(g.y) +
+                  "x" + std::to_string(g.z));
+  const int f = factor;
+  if (f < 1 || f > 64 || (f & (f - 1)) || g.x % f || g.y % f || g.z % f)
+    fail(who, "cannot decide " + std::to_string(f) + "^3 blocks of a " + std::to_string(g.x) + "x" +
+                  std::to_string(g.y) + "x" + std::to_string(g.z) + " grid (the factor must be a power of two "
+                  "dividing every side)");
+  const GridDims bg{g.x / f, g.y / f, g.z / f};
+  const int64_t n3 = int64_t(f) * f * f;
+  const bool observed = rule == BlockRule::observed;
+  const int w = depth.width, h = depth.height;
+  const float unit = o.voxel_size;
+  const VoxelGeometry geo(depth, in, pose, origin, unit);
+  laps.lap(&MaskTimings::checks);
+
+  // Per-call buffers, kept by this thread between calls (no fresh pages per
+  // frame). `surface` stays all zero between calls.
+  // (Plain references, so that the OpenMP threads below use this thread's buffers.)
+  struct Buffers {
+    std::vector<int32_t> pixel_voxel;  // voxel of each pixel's point, -1 = none
+    std::vector<uint8_t> surface;      // the grid
+    std::vector<uint8_t> block_surface, quads;
+    std::vector<uint16_t> n_outside, n_above;
+    std::vector<float> lattice;  // camera z, u, v of the block corners
+    std::vector<int32_t> block_sum;
+    std::vector<Ray> rays;
+    std::vector<RayHit> hits;
+    std::vector<uint32_t> which;
+    DepthPyramid pyramid;
+  };
+  thread_local Buffers buffers;
+  std::vector<int32_t>& pixel_voxel = buffers.pixel_voxel;
+  std::vector<uint8_t>& surface = buffers.surface;
+  std::vector<uint8_t>& block_surface = buffers.block_surface;
+  std::vector<uint16_t>& n_outside = buffers.n_outside;
+  std::vector<uint16_t>& n_above = buffers.n_above;
+  std::vector<float>& lattice = buffers.lattice;
+  DepthPyramid& pyramid = buffers.pyramid;
+  pixel_voxel.resize(size_t(w) * size_t(h));
+  std::vector<int32_t>& pixel_block = buffers.block_sum;  // reused below for the sums
+  pixel_block.resize(std::max(size_t(w) * size_t(h), size_t(bg.count())));
+  if (surface.size() != size_t(g.count())) surface.assign(size_t(g.count()), 0);
+  block_surface.assign(size_t(bg.count()), 0);
+  laps.lap(&MaskTimings::buffers);
+
+  // Surface voxels (as compute_mask_codes: the same float operations), and the
+  // room-agreement check of compute_eval_codes on the same points.
+#pragma omp parallel for schedule(static)
+  for (int v = 0; v < h; ++v)
+    surface_row(w, v, depth.metres.data() + size_t(v) * size_t(w), in.fx, in.fy, in.cx, in.cy, pose.data(),
+                origin.data(), unit, g, f, pixel_voxel.data() + size_t(v) * size_t(w),
+                pixel_block.data() + size_t(v) * size_t(w));
+  struct Clear {  // restores the all-zero surface, also on an exception
+    std::vector<uint8_t>& s;
+    std::vector<int32_t>& m;
+    ~Clear() {
+      for (int32_t i : m)
+        if (i >= 0) s[size_t(i)] = 0;
+    }
+  } clear_at_exit{surface, pixel_voxel};
+  // Only ones are stored (relaxed atomic byte stores), so the order does not matter.
+  int64_t valid = 0, inside = 0;
+  const int64_t npix = int64_t(w) * h;
+#pragma omp parallel for schedule(static) reduction(+ : valid, inside)
+  for (int64_t p = 0; p < npix; ++p) {
+    valid += valid_depth(depth.metres[size_t(p)]);
+    const int32_t i = pixel_voxel[size_t(p)];
+    if (i < 0) continue;
+    __atomic_store_n(&surface[size_t(i)], uint8_t(1), __ATOMIC_RELAXED);
+    __atomic_store_n(&block_surface[size_t(pixel_block[size_t(p)])], uint8_t(1), __ATOMIC_RELAXED);
+    if (labels && labels->data[size_t(i)] != 255) ++inside;
+  }
+  laps.lap(&MaskTimings::surface);
+  if (labels && o.min_room_agreement > 0) {
+    const double share = valid > 0 ? double(inside) / double(valid) : 0.0;
+    if (share < o.min_room_agreement) {
+      char buf[200];
+      std::snprintf(buf, sizeof buf,
+                    "depth does not match the ground truth: only %.1f%% of its valid pixels fall inside the room "
+                    "(at least %.0f%% expected)",
+                    100.0 * share, 100.0 * o.min_room_agreement);
+      fail(who, buf);
+    }
+  }
+
+  // The room: the ceiling row, and per block the voxels outside the room (-4)
+  // and inside it above the ceiling (-5).
+  const int ceil_y = labels ? ceiling_row(*labels) : g.y - 1;
+  n_outside.assign(size_t(bg.count()), 0);
+  n_above.assign(size_t(bg.count()), 0);
+  if (labels) {
+    const uint8_t* L = labels->data.data();
+#pragma omp parallel
+    {
+      std::vector<uint8_t> c255(size_t(g.x)), cab(size_t(g.x));
+#pragma omp for schedule(static)
+      for (int bz = 0; bz < bg.z; ++bz)
+        for (int by = 0; by < bg.y; ++by) {
+          std::fill(c255.begin(), c255.end(), 0);
+          std::fill(cab.begin(), cab.end(), 0);
+          bool any_above = false;
+          for (int dz = 0; dz < f; ++dz)
+            for (int dy = 0; dy < f; ++dy) {
+              const int y = by * f + dy;
+              const uint8_t* row = L + g.index(0, y, bz * f + dz);
+              if (y > ceil_y) {
+                any_above = true;
+                for (int x = 0; x < g.x; ++x) {
+                  const uint8_t out = row[x] == 255;
+                  c255[size_t(x)] += out;
+                  cab[size_t(x)] += uint8_t(1 - out);
+                }
+              } else {
+                for (int x = 0; x < g.x; ++x) c255[size_t(x)] += uint8_t(row[x] == 255);
+              }
+            }
+          for (int bx = 0; bx < bg.x; ++bx) {
+            int a = 0, b = 0;
+            for (int dx = 0; dx < f; ++dx) {
+              a += c255[size_t(bx * f + dx)];
+              b += cab[size_t(bx * f + dx)];
+            }
+            const size_t bi = size_t(bg.index(bx, by, bz));
+            n_outside[bi] = uint16_t(a);
+            n_above[bi] = uint16_t(any_above ? b : 0);
+          }
+        }
+    }
+  }
+  laps.lap(&MaskTimings::room);
+
+  // Block corners in the camera (double precision; the tests below keep
+  // margins far above the float error of the per-voxel arithmetic).
+  const int lx = bg.x + 1, ly = bg.y + 1, lz = bg.z + 1;
+  lattice.resize(size_t(lx) * size_t(ly) * size_t(lz) * 3);
+#pragma omp parallel for schedule(static)
+  for (int k = 0; k < lz; ++k)
+    for (int j = 0; j < ly; ++j)
+      for (int i = 0; i < lx; ++i) {
+        const double wx = double(k) * f * unit + origin[0] - pose[3];
+        const double wy = double(i) * f * unit + origin[1] - pose[7];
+        const double wz = double(j) * f * unit + origin[2] - pose[11];
+        const double cx = pose[0] * wx + pose[4] * wy + pose[8] * wz;
+        const double cy = pose[1] * wx + pose[5] * wy + pose[9] * wz;
+        const double cz = pose[2] * wx + pose[6] * wy + pose[10] * wz;
+        float* c = lattice.data() + ((size_t(k) * size_t(ly) + size_t(j)) * size_t(lx) + size_t(i)) * 3;
+        c[0] = float(cz);
+        c[1] = cz > 0 ? float(double(in.fx) * cx / cz + in.cx) : 0.0f;
+        c[2] = cz > 0 ? float(double(in.fy) * cy / cz + in.cy) : 0.0f;
+      }
+  pyramid.build(depth);
+  laps.lap(&MaskTimings::classify);
+
+  // Every block: decided from bounds where possible, else voxel by voxel
+  // (compute_mask_codes' pass 1); what is still open then waits for its rays.
+  struct Open {
+    uint32_t block;
+    int32_t known;  // sum of the codes decided so far
+  };
+  struct Pending {
+    uint32_t block;
+    float dir[3];
+  };
+  thread_local std::vector<std::vector<Open>> open_storage;
+  thread_local std::vector<std::vector<Pending>> pending_storage;
+  std::vector<std::vector<Open>>& open_by_slab = open_storage;
+  std::vector<std::vector<Pending>>& pending_by_slab = pending_storage;
+  open_by_slab.resize(size_t(bg.z));
+  pending_by_slab.resize(size_t(bg.z));
+  LabelVolume mask(bg, 0);
+  const float margin_px = 0.05f;
+  const uint8_t* L = labels ? labels->data.data() : nullptr;
+#pragma omp parallel
+  {
+    std::vector<Pending> mine;
+#pragma omp for schedule(static)
+    for (int bz = 0; bz < bg.z; ++bz) {
+      std::vector<Open>& opens = open_by_slab[size_t(bz)];
+      std::vector<Pending>& pend = pending_by_slab[size_t(bz)];
+      opens.clear();
+      pend.clear();
+      for (int by = 0; by < bg.y; ++by)
+        for (int bx = 0; bx < bg.x; ++bx) {
+          const size_t bi = size_t(bg.index(bx, by, bz));
+          const int64_t nout = n_outside[bi], nab = n_above[bi], nact = n3 - nout - nab;
+          const int64_t known = -4 * nout - 5 * nab;
+          int verdict = -1;
+          if (observed) {
+            if (nact == 0) verdict = 0;
+          } else {
+            verdict = decide_sum(rule, known - 3 * nact, known + nact, n3);
+          }
+          // One code for every active voxel, from the block's projection.
+          if (verdict < 0 && !block_surface[bi]) {
+            float zlo = std::numeric_limits<float>::infinity(), zhi = -zlo, ulo = zlo, uhi = -zlo, vlo = zlo, vhi = -zlo;
+            for (int c = 0; c < 8; ++c) {
+              const float* p = lattice.data() +
+                               ((size_t(bz + (c >> 2 & 1)) * size_t(ly) + size_t(by + (c >> 1 & 1))) * size_t(lx) +
+                                size_t(bx + (c & 1))) *
+                                   3;
+              zlo = std::min(zlo, p[0]), zhi = std::max(zhi, p[0]);
+              ulo = std::min(ulo, p[1]), uhi = std::max(uhi, p[1]);
+              vlo = std::min(vlo, p[2]), vhi = std::max(vhi, p[2]);
+            }
+            float c = 0.0f;
+            bool one = false;
+            if (zhi < -1e-3f) {
+              c = mask_code::out_of_view, one = true;
+            } else if (zlo > 0.1f) {
+              if (uhi < -0.5f - margin_px || vhi < -0.5f - margin_px || ulo > float(w) - 0.5f + margin_px ||
+                  vlo > float(h) - 0.5f + margin_px) {
+                c = mask_code::out_of_view, one = true;
+              } else if (ulo - margin_px >= 0.0f && vlo - margin_px >= 0.0f && uhi + margin_px <= float(w - 1) &&
+                         vhi + margin_px <= float(h - 1)) {
+                const int u0 = int(std::floor(ulo - margin_px)), v0 = int(std::floor(vlo - margin_px));
+                const int u1 = std::min(int(std::floor(uhi + margin_px)) + 1, w - 1),
+                          v1 = std::min(int(std::floor(vhi + margin_px)) + 1, h - 1);
+                const DepthPyramid::Summary q = pyramid.query(u0, v0, u1, v1);
+                if (q.all && zhi * (1.0f + 1e-5f) + 1e-4f < q.lo) {
+                  c = mask_code::free_space, one = true;
+                } else if (q.all && zlo * (1.0f - 1e-5f) - 1e-4f > q.hi) {
+                  c = mask_code::occluded, one = true;
+                } else if (!q.any) {
+                  // No valid pixel near the projection: no triangle can be hit
+                  // (every quad containing a projected point has its corners
+                  // one pixel around it), and the nearest pixel has no depth.
+                  const DepthPyramid::Summary q1 =
+                      pyramid.query(std::max(u0 - 1, 0), std::max(v0 - 1, 0), std::min(u1 + 1, w - 1), std::min(v1 + 1, h - 1));
+                  if (!q1.any) c = mask_code::missing_depth, one = true;
+                }
+              }
+            }
+            if (one) {
+              if (observed) verdict = (c == mask_code::free_space || c == mask_code::occluded) ? 1 : 0;
+              else verdict = decide_sum(rule, known + int64_t(c) * nact, known + int64_t(c) * nact, n3);
+            }
+          }
+          if (verdict < 0) {
+            // Voxel by voxel.
+            int64_t sum = 0, pv = 0, pi = 0;
+            bool seen = false;
+            mine.clear();
+            for (int dz = 0; dz < f && !(observed && seen); ++dz)
+              for (int dy = 0; dy < f && !(observed && seen); ++dy)
+                for (int dx = 0; dx < f; ++dx) {
+                  const int x = bx * f + dx, y = by * f + dy, z = bz * f + dz;
+                  const size_t i = size_t(g.index(x, y, z));
+                  if (L && L[i] == 255) {
+                    sum += -4;
+                    continue;
+                  }
+                  if (y > ceil_y) {
+                    sum += -5;
+                    continue;
+                  }
+                  if (surface[i]) {
+                    seen = true;
+                    continue;
+                  }
+                  Pending p{uint32_t(bi), {0, 0, 0}};
+                  bool dn_valid = false;
+                  float code = geo.code(x, y, z, p.dir, dn_valid);
+                  if (code == VoxelGeometry::kPending) code = geo.analytic(p.dir, o.edge_relative, o.edge_absolute);
+                  if (code == VoxelGeometry::kPending) {
+                    // A ray gives -1 or 1, or -2 when it hits nothing and the
+                    // nearest pixel has no depth.
+                    if (dn_valid) ++pv, seen = true;
+                    else ++pi, mine.push_back(p);
+                    if (!observed && dn_valid) mine.push_back(p);
+                    continue;
+                  }
+                  sum += int64_t(code);
+                  seen |= code == mask_code::free_space || code == mask_code::occluded;
+                }
+            if (observed) verdict = seen ? 1 : (pi == 0 ? 0 : -1);
+            else verdict = decide_sum(rule, sum - pv - 2 * pi, sum + pv + pi, n3);
+            if (verdict < 0) {
+              opens.push_back(Open{uint32_t(bi), int32_t(sum)});
+              pend.insert(pend.end(), mine.begin(), mine.end());
+            }
+          }
+          if (verdict >= 0) mask.data[bi] = uint8_t(verdict);
+        }
+    }
+  }
+  laps.lap(&MaskTimings::classify);
+
+  // The rays of the open blocks, in block order, against the quads they can
+  // meet (the same quads compute_mask_codes would triangulate for them).
+  size_t total = 0, nopen = 0;
+  for (const auto& p : pending_by_slab) total += p.size();
+  for (const auto& p : open_by_slab) nopen += p.size();
+  if (nopen == 0) {
+    laps.lap(&MaskTimings::resolve);
+    return mask;
+  }
+  std::vector<uint8_t>& quads = buffers.quads;
+  quads.assign(size_t(w) * size_t(h), 0);
+  std::vector<Ray>& rays = buffers.rays;
+  std::vector<uint32_t>& which = buffers.which;
+  std::vector<RayHit>& hits = buffers.hits;
+  rays.assign(total, Ray{});
+  which.resize(total);
+  hits.resize(total);
+  size_t k = 0;
+  for (const auto& list : pending_by_slab)
+    for (const Pending& p : list) {
+      rays[k].dir[0] = p.dir[0];
+      rays[k].dir[1] = p.dir[1];
+      rays[k].dir[2] = p.dir[2];
+      rays[k].tnear = 0.0f;
+      which[k] = p.block;
+      geo.flag_quads(p.dir, quads.data());
+      ++k;
+    }
+  int64_t triangles = 0;
+  if (total > 0) {
+    const DepthMesh mesh = triangulate(depth, in, o, quads);
+    triangles = int64_t(mesh.triangles.size() / 3);
+    laps.lap(&MaskTimings::mesh);
+    RayScene scene(BuildQuality::medium);
+    scene.add_mesh(mesh.vertices, mesh.triangles, 0);
+    scene.commit();
+    laps.lap(&MaskTimings::bvh);
+    scene.intersect(rays, hits);
+    laps.lap(&MaskTimings::rays);
+  }
+  if (o.timings) {
+    o.timings->rays_cast += int64_t(total);
+    o.timings->triangles += triangles;
+  }
+  // Sums of the open blocks (observed: whether a ray gave 1 or -1).
+  std::vector<int32_t>& block_sum = buffers.block_sum;
+  for (const auto& list : open_by_slab)
+    for (const Open& b : list) block_sum[b.block] = observed ? 0 : b.known;
+  for (size_t j = 0; j < total; ++j) {
+    const float c = geo.resolve(rays[j].dir, hits[j]);
+    if (observed) block_sum[which[j]] |= int32_t(c == mask_code::free_space || c == mask_code::occluded);
+    else block_sum[which[j]] += int32_t(c);
+  }
+  for (const auto& list : open_by_slab)
+    for (const Open& b : list) {
+      const int64_t sum = block_sum[b.block];
+      mask.data[b.block] = uint8_t(observed ? sum != 0 : decide_sum(rule, sum, sum, n3) == 1);
+    }
+  laps.lap(&MaskTimings::resolve);
+  return mask;
 }
 
 FloatVolume downsample_codes(const FloatVolume& codes, int factor) {
@@ -320,6 +988,7 @@ FloatVolume compute_eval_codes(const DepthImage& depth, const Intrinsics& in, co
                                const MaskOptions& options) {
   MaskOptions o = options;
   o.dims = scene.labels.dims;
+  Laps laps(o.timings);
   if (resolution != o.dims.x && (o.dims.x % resolution != 0 || resolution <= 0))
     fail(label_for(o), "resolution " + std::to_string(resolution) + " does not divide the grid width " + std::to_string(o.dims.x));
   check_inputs(depth, in, scene.pose, scene.origin, o);
@@ -334,9 +1003,13 @@ FloatVolume compute_eval_codes(const DepthImage& depth, const Intrinsics& in, co
       fail(label_for(o), buf);
     }
   }
+  laps.lap(&MaskTimings::checks);
   FloatVolume full = compute_mask_codes(depth, in, scene.pose, scene.origin, scene.labels, o);
   if (resolution == o.dims.x) return full;
-  return downsample_codes(full, o.dims.x / resolution);
+  Laps down(o.timings);
+  FloatVolume out = downsample_codes(full, o.dims.x / resolution);
+  down.lap(&MaskTimings::downsample);
+  return out;
 }
 
 double depth_room_agreement(const DepthImage& depth, const Intrinsics& in, const Pose& pose,

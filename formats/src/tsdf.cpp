@@ -60,6 +60,62 @@ __attribute__((optimize("no-trapping-math", "fp-contract=off"))) void project_ro
   }
 }
 
+// floorf without a libm call, branch-free (vectorises under baseline SSE2):
+// exact for |v| < 2^23, and larger values, inf and NaN are returned as they are
+// (already integers, or failing every range check), as floorf does.
+__attribute__((optimize("no-trapping-math", "fp-contract=off"), always_inline)) inline float floor_exact(float v) {
+  const bool small = __builtin_fabsf(v) < 8388608.0f;
+  const float vv = small ? v : 0.0f;
+  const float t = static_cast<float>(static_cast<int32_t>(vv));
+  const float r = t > vv ? t - 1.0f : t;
+  return small ? r : v;
+}
+
+// depth2Grid for one pixel row: the linear index of the voxel holding each
+// pixel's back-projected point, or -1 outside the grid. The same IEEE float
+// operations per lane as SSCNet's scalar loop (no reassociation, no
+// contraction; see project_row), so the same voxels.
+__attribute__((optimize("no-trapping-math", "fp-contract=off"))) void backproject_row(
+    int W, int py, const float* __restrict d, float fx, float fy, float cx, float cy, const float* P,
+    const float* origin, float unit, GridDims dims, int32_t* __restrict out) {
+  const float vy = float(py) - cy;
+  const float p0 = P[0], p1 = P[1], p2 = P[2], p3 = P[3], p4 = P[4], p5 = P[5], p6 = P[6], p7 = P[7], p8 = P[8],
+              p9 = P[9], p10 = P[10], p11 = P[11];
+  const float o0 = origin[0], o1 = origin[1], o2 = origin[2];
+  const float X = float(dims.x), Y = float(dims.y), Z = float(dims.z);
+  const int32_t dx = dims.x, dy = dims.y;
+#pragma omp simd
+  for (int px = 0; px < W; ++px) {
+    const float dd = d[px];
+    const float c0 = (float(px) - cx) * dd / fx;
+    const float c1 = vy * dd / fy;
+    const float c2 = dd;
+    float b0 = p0 * c0 + p1 * c1 + p2 * c2;
+    float b1 = p4 * c0 + p5 * c1 + p6 * c2;
+    float b2 = p8 * c0 + p9 * c1 + p10 * c2;
+    b0 = b0 + p3;
+    b1 = b1 + p7;
+    b2 = b2 + p11;
+    const float fz = floor_exact((b0 - o0) / unit);
+    const float fxv = floor_exact((b1 - o1) / unit);
+    const float fyv = floor_exact((b2 - o2) / unit);
+    const int32_t in = int32_t(fxv >= 0.0f) & int32_t(fxv < X) & int32_t(fyv >= 0.0f) & int32_t(fyv < Y) &
+                       int32_t(fz >= 0.0f) & int32_t(fz < Z);
+    const int32_t ix = in ? static_cast<int32_t>(fxv) : 0, iy = in ? static_cast<int32_t>(fyv) : 0,
+                  iz = in ? static_cast<int32_t>(fz) : 0;
+    const int32_t idx = (iz * dy + iy) * dx + ix;
+    out[px] = in ? idx : -1;
+  }
+}
+
+// No NaN, inf or negative depth (one pass that vectorises).
+__attribute__((optimize("no-trapping-math"))) bool all_depths_ok(const float* d, size_t n) {
+  int32_t bad = 0;
+#pragma omp simd reduction(| : bad)
+  for (size_t i = 0; i < n; ++i) bad |= int32_t(!(d[i] >= 0.0f && d[i] <= 3.402823466e38f));
+  return bad == 0;
+}
+
 void check_options(const TsdfOptions& o) {
   const GridDims d = o.dims;
   if (d.x < 1 || d.y < 1 || d.z < 1 || d.x > 2048 || d.y > 2048 || d.z > 2048 || d.count() > (int64_t(1) << 31))
@@ -99,8 +155,8 @@ void compute_tsdf_into(TsdfResult& result, const DepthImage& depth, const Intrin
   if (!(intrinsics.fx > 0) || !(intrinsics.fy > 0) || !std::isfinite(intrinsics.cx) || !std::isfinite(intrinsics.cy) ||
       !std::isfinite(intrinsics.fx) || !std::isfinite(intrinsics.fy))
     throw Error("tsdf: intrinsics must be finite with positive focal lengths");
-  for (float d : depth.metres)
-    if (!std::isfinite(d) || d < 0.0f) throw Error("tsdf: depth holds NaN, inf or a negative value");
+  if (!all_depths_ok(depth.metres.data(), depth.metres.size()))
+    throw Error("tsdf: depth holds NaN, inf or a negative value");
 
   const GridDims dims = options.dims;
   const int X = dims.x, Y = dims.y, Z = dims.z;
@@ -118,43 +174,29 @@ void compute_tsdf_into(TsdfResult& result, const DepthImage& depth, const Intrin
   std::vector<uint8_t>& surface = surface_storage;
   // Kept all-zero between calls: only the voxels marked here are cleared at
   // the end (a full 8 MB clear per frame costs more than the marking).
-  thread_local std::vector<size_t> marked_storage;
-  std::vector<size_t>& marked = marked_storage;
+  thread_local std::vector<int32_t> marked_storage;
+  std::vector<int32_t>& marked = marked_storage;
   if (surface.size() != static_cast<size_t>(dims.count())) surface.assign(static_cast<size_t>(dims.count()), 0);
   marked.clear();
   struct Clear {  // also on an exception
     std::vector<uint8_t>& s;
-    std::vector<size_t>& m;
+    std::vector<int32_t>& m;
     ~Clear() {
-      for (size_t i : m) s[i] = 0;
+      for (int32_t i : m)
+        if (i >= 0) s[size_t(i)] = 0;
       m.clear();
     }
   } clear_at_exit{surface, marked};
-  for (int py = 0; py < H; ++py) {
-    for (int px = 0; px < W; ++px) {
-      const float d = dm[size_t(py) * size_t(W) + size_t(px)];
-      const float c0 = (float(px) - cx) * d / fx;
-      const float c1 = (float(py) - cy) * d / fy;
-      const float c2 = d;
-      float b0 = P[0] * c0 + P[1] * c1 + P[2] * c2;
-      float b1 = P[4] * c0 + P[5] * c1 + P[6] * c2;
-      float b2 = P[8] * c0 + P[9] * c1 + P[10] * c2;
-      b0 = b0 + P[3];
-      b1 = b1 + P[7];
-      b2 = b2 + P[11];
-      const float fz = std::floor((b0 - origin[0]) / unit);
-      const float fxv = std::floor((b1 - origin[1]) / unit);
-      const float fyv = std::floor((b2 - origin[2]) / unit);
-      // Range-check in float before converting (SSCNet's int cast of a huge
-      // value would be undefined here).
-      if (!(fxv >= 0.0f && fxv < float(X) && fyv >= 0.0f && fyv < float(Y) && fz >= 0.0f && fz < float(Z))) continue;
-      const size_t idx = size_t(dims.index(int(fxv), int(fyv), int(fz)));
-      if (!surface[idx]) {
-        surface[idx] = 1;
-        marked.push_back(idx);
-      }
-    }
-  }
+  // The voxel of every pixel (or -1), rows in parallel (static split), then
+  // marked; the per-pixel list doubles as the list of voxels to clear.
+  marked.resize(size_t(W) * size_t(H));
+  int32_t* vox = marked.data();
+#pragma omp parallel for schedule(static)
+  for (int py = 0; py < H; ++py)
+    backproject_row(W, py, dm + size_t(py) * size_t(W), fx, fy, cx, cy, P, origin.data(), unit, dims, vox + size_t(py) * size_t(W));
+  // Only ones are stored, so the order of the marks does not matter.
+  for (size_t i = 0, n = marked.size(); i < n; ++i)
+    if (vox[i] >= 0) surface[size_t(vox[i])] = 1;
 
   const int T = options.truncation_voxels;
   thread_local std::vector<uint16_t> d2_storage;

@@ -27,6 +27,24 @@ inline constexpr float outside_room = -4.0f;
 inline constexpr float above_ceiling = -5.0f;
 }  // namespace mask_code
 
+// Where the wall time of one region / mask computation goes (seconds), for
+// benchmarks (bench_preprocess): set MaskOptions::timings and the functions of
+// this header and of ssc/frustum.h add to it. Off (nullptr) reads no clock.
+struct MaskTimings {
+  double checks = 0;      // input checks, incl. the room-agreement check
+  double room = 0;        // room bookkeeping: ceiling row, outside-room voxels/blocks
+  double surface = 0;     // surface voxels from the depth pixels
+  double buffers = 0;     // allocating and filling per-call volumes (first-touch page faults)
+  double classify = 0;    // voxels (or blocks) decided without a ray
+  double mesh = 0;        // gathering the rays and triangulating the quads they need
+  double bvh = 0;         // Embree scene and BVH build
+  double rays = 0;        // ray casting
+  double resolve = 0;     // codes from the hits
+  double downsample = 0;  // block means and the region mask at the output grid
+  int64_t rays_cast = 0;  // rays given to Embree
+  int64_t triangles = 0;  // triangles in the BVH
+};
+
 struct MaskOptions {
   GridDims dims = kGrid240;
   float voxel_size = 0.02f;
@@ -41,6 +59,8 @@ struct MaskOptions {
   double min_room_agreement = 0.5;
   // Name used in error messages (e.g. the depth file).
   std::string name;
+  // Stage times (benchmarks); nullptr = not measured.
+  MaskTimings* timings = nullptr;
 };
 
 // The observed surface as a triangle mesh in the camera frame (x right, y down,
@@ -75,6 +95,26 @@ FloatVolume downsample_codes(const FloatVolume& codes, int factor = 4);
 // (240 = none, 60 = factor 4). The function `ssc masks` and `ssc eval` share.
 FloatVolume compute_eval_codes(const DepthImage& depth, const Intrinsics& intrinsics, const SceneBin& scene,
                                int resolution, const MaskOptions& options = {});
+
+// A per-block decision on the codes of compute_mask_codes, made without the
+// full-resolution code volume (what ssc::frustum_region uses; ssc/frustum.h).
+// S is the sum of the codes of one factor^3 block of options.dims.
+enum class BlockRule {
+  scored,          // -f^3 <= S < f^3: block mean in [-1, 1), ssc eval's SC or SSC region
+  scored_or_free,  // -f^3 <= S <= f^3: the same plus all-free blocks (mean exactly 1)
+  observed,        // the block holds a voxel coded 0, 1 or -1
+};
+// The mask (1 = rule holds) on the grid options.dims / factor, identical to
+// deciding the rule on compute_mask_codes(depth, intrinsics, pose, origin,
+// labels, options) block by block; labels == nullptr stands for a volume
+// without a room (every voxel inside it, none above the ceiling). Most blocks
+// are decided from bounds on their codes (the room counts, the block's
+// projection against a min/max pyramid of the depth, bounds on the codes a ray
+// can give) and only the rest are cast. The same errors as compute_mask_codes;
+// the same result whatever the thread count. docs/preprocess.md.
+LabelVolume block_region(const DepthImage& depth, const Intrinsics& intrinsics, const Pose& pose,
+                         const std::array<float, 3>& origin, const LabelVolume* labels, int factor, BlockRule rule,
+                         const MaskOptions& options = {});
 
 // Plausibility check that a depth frame belongs to a ground truth: the share of
 // valid depth pixels whose back-projected point lands in a voxel of the grid

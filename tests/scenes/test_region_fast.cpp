@@ -1,0 +1,191 @@
+// The block-level region (ssc::block_region, behind ssc::frustum_region) against
+// its definition: the rule applied block by block to the full 240-grid codes of
+// compute_mask_codes / compute_eval_codes (Embree for every undecided voxel).
+// On the NYU sample, on synthetic scenes (ssc::synth, as `ssc synth` makes
+// them), on frames with holes punched into the depth and on poses that leave
+// much of the volume out of view; every output factor; 1 and 2 threads.
+#include <doctest/doctest.h>
+#include <omp.h>
+
+#include <cstdio>
+#include <random>
+
+#include "ssc/formats/error.h"
+#include "ssc/formats/sscnet.h"
+#include "ssc/frustum.h"
+#include "ssc/synth.h"
+#include "ssc/visibility.h"
+#include "test_support.h"
+
+using namespace ssc;
+
+namespace {
+
+// The definition with the ground truth: -1 <= mean < 1 (include_free: <= 1).
+LabelVolume reference_scored(const FloatVolume& c240, int factor, bool include_free) {
+  const FloatVolume c = factor == 1 ? c240 : downsample_codes(c240, factor);
+  LabelVolume m(c.dims, 0);
+  for (size_t i = 0; i < c.data.size(); ++i) {
+    const float v = c.data[i];
+    m.data[i] = uint8_t((v >= -1.0f && v < 1.0f) || (include_free && v == 1.0f));
+  }
+  return m;
+}
+
+// The definition without ground truth: a voxel coded 0, 1 or -1 in the block.
+LabelVolume reference_observed(const FloatVolume& c240, int f) {
+  const GridDims g = c240.dims, o{g.x / f, g.y / f, g.z / f};
+  LabelVolume m(o, 0);
+  for (int z = 0; z < g.z; ++z)
+    for (int y = 0; y < g.y; ++y)
+      for (int x = 0; x < g.x; ++x) {
+        const float c = c240.at(x, y, z);
+        if (c == 0.0f || c == 1.0f || c == -1.0f) m.at(x / f, y / f, z / f) = 1;
+      }
+  return m;
+}
+
+int64_t differences(const LabelVolume& a, const LabelVolume& b) {
+  REQUIRE(a.dims == b.dims);
+  int64_t n = 0;
+  for (size_t i = 0; i < a.data.size(); ++i) n += a.data[i] != b.data[i];
+  return n;
+}
+
+int64_t ones(const LabelVolume& a) {
+  int64_t n = 0;
+  for (uint8_t v : a.data) n += v != 0;
+  return n;
+}
+
+// Both regions of one frame at every factor, fast against the definition.
+void check_frame(const std::string& what, const DepthImage& depth, const Intrinsics& in, const SceneBin& bin) {
+  MaskOptions mo;
+  mo.min_room_agreement = 0;
+  const FloatVolume with_room = compute_mask_codes(depth, in, bin.pose, bin.origin, bin.labels, mo);
+  const FloatVolume no_room = compute_mask_codes(depth, in, bin.pose, bin.origin, LabelVolume(kGrid240, 0), mo);
+  for (int f : {4, 1, 2, 8}) {
+    FrustumOptions fo;
+    fo.output_grid = GridDims{240 / f, 144 / f, 240 / f};
+    fo.mask.min_room_agreement = 0;
+    for (bool include_free : {false, true}) {
+      fo.include_free = include_free;
+      const FrustumRegion r = frustum_region(depth, in, bin, fo);
+      const LabelVolume ref = reference_scored(with_room, f, include_free);
+      INFO(what << ", .bin, factor " << f << ", include_free " << include_free);
+      CHECK(differences(r.mask, ref) == 0);
+      CHECK(r.active == ones(ref));
+      CHECK(r.room_known);
+    }
+    const FrustumRegion n = frustum_region(depth, in, bin.pose, bin.origin, fo);
+    const LabelVolume ref = reference_observed(no_room, f);
+    INFO(what << ", no ground truth, factor " << f);
+    CHECK(differences(n.mask, ref) == 0);
+    CHECK(n.active == ones(ref));
+    CHECK(!n.room_known);
+    if (f == 4)
+      std::printf("region fast == definition: %s: %lld (.bin) and %lld (no ground truth) of %lld blocks\n",
+                  what.c_str(), (long long)ones(reference_scored(with_room, 4, false)), (long long)ones(ref),
+                  (long long)ref.data.size());
+  }
+}
+
+struct Sample {
+  SceneBin bin;
+  DepthImage depth;
+};
+const Sample* sample() {
+  static std::optional<Sample> s;
+  static bool tried = false;
+  if (!tried) {
+    tried = true;
+    if (auto dir = test::nyu_sample_dir())
+      s = Sample{read_scene_bin(*dir + "/NYU0001_0000.bin"), read_depth(*dir + "/NYU0001_0000.png")};
+  }
+  return s ? &*s : nullptr;
+}
+
+}  // namespace
+
+TEST_CASE("fast_region_equals_the_code_definition_on_the_nyu_sample") {
+  const Sample* s = sample();
+  if (!s) return;
+  check_frame("NYU0001_0000", s->depth, Intrinsics{}, s->bin);
+  // The same, with the room check on (it passes on the sample).
+  const FrustumRegion r = frustum_region(s->depth, Intrinsics{}, s->bin, {});
+  CHECK(r.active > 1000);
+}
+
+TEST_CASE("fast_region_equals_the_code_definition_with_holes_and_poses_out_of_the_volume") {
+  const Sample* s = sample();
+  if (!s) return;
+  // Rectangular holes of missing depth, and single missing pixels.
+  DepthImage holes = s->depth;
+  std::mt19937 rng(5);
+  for (int k = 0; k < 40; ++k) {
+    const int u0 = int(rng() % 600), v0 = int(rng() % 440), du = 2 + int(rng() % 40), dv = 2 + int(rng() % 40);
+    for (int v = v0; v < std::min(480, v0 + dv); ++v)
+      for (int u = u0; u < std::min(640, u0 + du); ++u) holes.metres[size_t(v) * 640 + size_t(u)] = 0.0f;
+  }
+  for (int k = 0; k < 5000; ++k) holes.metres[rng() % holes.metres.size()] = 0.0f;
+  check_frame("NYU0001_0000 with holes", holes, Intrinsics{}, s->bin);
+  // The camera moved back and turned: much of the volume out of view or behind it.
+  SceneBin moved = s->bin;
+  moved.pose[3] -= 0.7f;
+  moved.pose[7] += 0.4f;
+  const float c = std::cos(0.35f), sn = std::sin(0.35f);
+  for (int r = 0; r < 3; ++r) {
+    const float a = moved.pose[size_t(r) * 4 + 0], b = moved.pose[size_t(r) * 4 + 2];
+    moved.pose[size_t(r) * 4 + 0] = c * a - sn * b;
+    moved.pose[size_t(r) * 4 + 2] = sn * a + c * b;
+  }
+  check_frame("NYU0001_0000 moved camera", s->depth, Intrinsics{}, moved);
+  // The camera inside the volume's first voxels (blocks straddling the camera plane).
+  SceneBin inside = s->bin;
+  inside.pose[3] = inside.origin[0] + 0.05f;
+  check_frame("NYU0001_0000 camera at the volume edge", s->depth, Intrinsics{}, inside);
+}
+
+TEST_CASE("fast_region_equals_the_code_definition_on_synthetic_scenes") {
+  for (int i = 1; i <= 3; ++i) {
+    const synth::Scene sc = synth::generate_scene(7, i, i == 3 ? synth::Style::nyucad : synth::Style::nyu);
+    check_frame(sc.name, sc.depth, Intrinsics{}, sc.bin);
+  }
+}
+
+TEST_CASE("fast_region_is_identical_with_one_and_two_threads_and_on_reuse") {
+  const synth::Scene sc = synth::generate_scene(3, 1, synth::Style::nyu);
+  const int before = omp_get_max_threads();
+  FrustumOptions fo;
+  omp_set_num_threads(1);
+  const FrustumRegion a = frustum_region(sc.depth, Intrinsics{}, sc.bin, fo);
+  const FrustumRegion an = frustum_region(sc.depth, Intrinsics{}, sc.bin.pose, sc.bin.origin, fo);
+  omp_set_num_threads(2);
+  const FrustumRegion b = frustum_region(sc.depth, Intrinsics{}, sc.bin, fo);
+  const FrustumRegion bn = frustum_region(sc.depth, Intrinsics{}, sc.bin.pose, sc.bin.origin, fo);
+  // Another frame in between, then the first again (the reused buffers are clean).
+  const synth::Scene other = synth::generate_scene(3, 2, synth::Style::nyu);
+  (void)frustum_region(other.depth, Intrinsics{}, other.bin, fo);
+  const FrustumRegion c = frustum_region(sc.depth, Intrinsics{}, sc.bin, fo);
+  omp_set_num_threads(before);
+  CHECK(a.active > 0);
+  CHECK(a.mask.data == b.mask.data);
+  CHECK(an.mask.data == bn.mask.data);
+  CHECK(a.mask.data == c.mask.data);
+}
+
+TEST_CASE("block_region_refuses_bad_factors_and_grids") {
+  const synth::Scene sc = synth::generate_scene(3, 1, synth::Style::nyu);
+  CHECK_THROWS_AS(block_region(sc.depth, Intrinsics{}, sc.bin.pose, sc.bin.origin, nullptr, 7, BlockRule::observed),
+                  Error);
+  CHECK_THROWS_AS(block_region(sc.depth, Intrinsics{}, sc.bin.pose, sc.bin.origin, nullptr, 0, BlockRule::observed),
+                  Error);
+  const LabelVolume wrong(GridDims{10, 10, 10}, 0);
+  CHECK_THROWS_AS(block_region(sc.depth, Intrinsics{}, sc.bin.pose, sc.bin.origin, &wrong, 4, BlockRule::scored),
+                  Error);
+  // A depth frame from another scene is refused with the .bin, as ssc eval refuses it.
+  SceneBin turned = sc.bin;
+  for (int r = 0; r < 3; ++r) turned.pose[size_t(r) * 4 + 2] = -turned.pose[size_t(r) * 4 + 2];
+  for (int r = 0; r < 3; ++r) turned.pose[size_t(r) * 4 + 0] = -turned.pose[size_t(r) * 4 + 0];
+  CHECK_THROWS_AS(frustum_region(sc.depth, Intrinsics{}, turned, {}), Error);
+}
