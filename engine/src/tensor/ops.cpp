@@ -66,12 +66,17 @@ std::shared_ptr<const RowRanges> RowRanges::from_mask(GridDims dims, const uint8
       int64_t x1 = x0;
       while (x1 < dims.x && needed(x1)) x1 += kRunBlock;
       x1 = std::min<int64_t>(x1, dims.x);
-      r->runs.emplace_back(base + x0, base + x1);
-      r->rows += x1 - x0;
-      in_tile += x1 - x0;
-      if (in_tile >= kOpTileRows) {
-        r->tile_first.push_back(r->runs.size());
-        in_tile = 0;
+      // At most kOpTileRows rows a run: the ops' per-thread table scratch
+      // holds that many rows (lines longer than 256 voxels).
+      for (int64_t b = x0; b < x1; b += kOpTileRows) {
+        const int64_t e = std::min(x1, b + kOpTileRows);
+        r->runs.emplace_back(base + b, base + e);
+        r->rows += e - b;
+        in_tile += e - b;
+        if (in_tile >= kOpTileRows) {
+          r->tile_first.push_back(r->runs.size());
+          in_tile = 0;
+        }
       }
       x0 = x1;
     }
