@@ -115,6 +115,12 @@ struct VoxelGeometry {
     const float ccz = r02 * wx + r12 * wy + r22 * wz;
     if (!(ccz > 0.0f)) return mask_code::out_of_view;
     const float pu = fx * ccx / ccz + cx, pv = fy * ccy / ccz + cy;
+    return code_from(ccx, ccy, ccz, pu, pv, dir, dn_valid);
+  }
+  // The rest of code() from the camera-frame centre and its projection.
+  __attribute__((always_inline)) float code_from(float ccx, float ccy, float ccz, float pu, float pv, float dir[3],
+                                                 bool& dn_valid) const {
+    if (!(ccz > 0.0f)) return mask_code::out_of_view;
     const float ru = round_exact(pu), rv = round_exact(pv);
     if (!(ru >= 0.0f && rv >= 0.0f && ru <= float(w - 1) && rv <= float(h - 1))) return mask_code::out_of_view;
     const float dn = pix(int(ru), int(rv));
@@ -475,6 +481,31 @@ FloatVolume compute_mask_codes(const DepthImage& depth, const Intrinsics& in, co
 
 namespace {
 
+// The camera-frame centres and projections of voxels x0 .. x0+n-1 of row
+// (y, z): lane by lane the same IEEE operations as VoxelGeometry::code (no
+// reassociation, no contraction), so that the divisions vectorise.
+__attribute__((optimize("no-trapping-math", "fp-contract=off"))) void project_voxel_row(
+    const VoxelGeometry& G, int x0, int n, int y, int z, float* __restrict ox, float* __restrict oy,
+    float* __restrict oz, float* __restrict opu, float* __restrict opv) {
+  const float wx = (float(z) + 0.5f) * G.unit + G.o0 - G.tx;
+  const float wz = (float(y) + 0.5f) * G.unit + G.o2 - G.tz;
+  const float r00 = G.r00, r10 = G.r10, r20 = G.r20, r01 = G.r01, r11 = G.r11, r21 = G.r21, r02 = G.r02,
+              r12 = G.r12, r22 = G.r22, unit = G.unit, o1 = G.o1, ty = G.ty, fx = G.fx, fy = G.fy, cx = G.cx,
+              cy = G.cy;
+#pragma omp simd
+  for (int k = 0; k < n; ++k) {
+    const float wy = (float(x0 + k) + 0.5f) * unit + o1 - ty;
+    const float ccx = r00 * wx + r10 * wy + r20 * wz;
+    const float ccy = r01 * wx + r11 * wy + r21 * wz;
+    const float ccz = r02 * wx + r12 * wy + r22 * wz;
+    ox[k] = ccx;
+    oy[k] = ccy;
+    oz[k] = ccz;
+    opu[k] = fx * ccx / ccz + cx;
+    opv[k] = fy * ccy / ccz + cy;
+  }
+}
+
 // The surface voxel of every pixel of row v (-1: no valid depth, or outside
 // the grid) and its block: compute_mask_codes' surface arithmetic, lane by
 // lane the same IEEE operations (no reassociation, no contraction), with a
@@ -784,6 +815,62 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
   LabelVolume mask(bg, 0);
   const float margin_px = 0.05f;
   const uint8_t* L = labels ? labels->data.data() : nullptr;
+  // Whether every voxel centre inside the box with these 8 corners (camera z,
+  // u, v each) gets one code c from compute_mask_codes' pass 1 or from a ray
+  // (surface and room aside): all behind the camera or out of the image (-3),
+  // all nearer than every valid depth around their projections with no pixel
+  // missing there (1), all farther (-1), or no valid pixel near them at all
+  // (-2: no triangle can be hit, since every quad containing a projected
+  // point has its corners within one pixel of it, and the nearest pixel has
+  // no depth). The corners bound the centres (linear-fractional projection:
+  // extremes at vertices); the margins are far above the float error.
+  // all_valid: the centres are in front of the camera and project inside the
+  // image next to valid pixels only, so that each gets 0, 1 or -1.
+  const auto uniform = [&](const float* const* cs, float& c, bool& all_valid) {
+    all_valid = false;
+    float zlo = std::numeric_limits<float>::infinity(), zhi = -zlo, ulo = zlo, uhi = -zlo, vlo = zlo, vhi = -zlo;
+    for (int k = 0; k < 8; ++k) {
+      const float* p = cs[k];
+      zlo = std::min(zlo, p[0]), zhi = std::max(zhi, p[0]);
+      ulo = std::min(ulo, p[1]), uhi = std::max(uhi, p[1]);
+      vlo = std::min(vlo, p[2]), vhi = std::max(vhi, p[2]);
+    }
+    if (zhi < -1e-3f) {
+      c = mask_code::out_of_view;
+      return true;
+    }
+    if (!(zlo > 0.1f)) return false;
+    if (uhi < -0.5f - margin_px || vhi < -0.5f - margin_px || ulo > float(w) - 0.5f + margin_px ||
+        vlo > float(h) - 0.5f + margin_px) {
+      c = mask_code::out_of_view;
+      return true;
+    }
+    if (!(ulo - margin_px >= 0.0f && vlo - margin_px >= 0.0f && uhi + margin_px <= float(w - 1) &&
+          vhi + margin_px <= float(h - 1)))
+      return false;
+    const int u0 = int(std::floor(ulo - margin_px)), v0 = int(std::floor(vlo - margin_px));
+    const int u1 = std::min(int(std::floor(uhi + margin_px)) + 1, w - 1),
+              v1 = std::min(int(std::floor(vhi + margin_px)) + 1, h - 1);
+    const DepthPyramid::Summary q = pyramid.query(u0, v0, u1, v1);
+    all_valid = q.all;
+    if (q.all && zhi * (1.0f + 1e-5f) + 1e-4f < q.lo) {
+      c = mask_code::free_space;
+      return true;
+    }
+    if (q.all && zlo * (1.0f - 1e-5f) - 1e-4f > q.hi) {
+      c = mask_code::occluded;
+      return true;
+    }
+    if (!q.any) {
+      const DepthPyramid::Summary q1 =
+          pyramid.query(std::max(u0 - 1, 0), std::max(v0 - 1, 0), std::min(u1 + 1, w - 1), std::min(v1 + 1, h - 1));
+      if (!q1.any) {
+        c = mask_code::missing_depth;
+        return true;
+      }
+    }
+    return false;
+  };
 #pragma omp parallel
   {
     std::vector<Pending> mine;
@@ -804,49 +891,30 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
           } else {
             verdict = decide_sum(rule, known - 3 * nact, known + nact, n3);
           }
-          // One code for every active voxel, from the block's projection.
-          if (verdict < 0 && !block_surface[bi]) {
-            float zlo = std::numeric_limits<float>::infinity(), zhi = -zlo, ulo = zlo, uhi = -zlo, vlo = zlo, vhi = -zlo;
-            for (int c = 0; c < 8; ++c) {
-              const float* p = lattice.data() +
-                               ((size_t(bz + (c >> 2 & 1)) * size_t(ly) + size_t(by + (c >> 1 & 1))) * size_t(lx) +
-                                size_t(bx + (c & 1))) *
-                                   3;
-              zlo = std::min(zlo, p[0]), zhi = std::max(zhi, p[0]);
-              ulo = std::min(ulo, p[1]), uhi = std::max(uhi, p[1]);
-              vlo = std::min(vlo, p[2]), vhi = std::max(vhi, p[2]);
-            }
+          // One code for every active voxel, from the block's projection; or
+          // codes that can only be 0, 1 or -1.
+          bool all_valid = false;
+          if (verdict < 0) {
+            const float* cs[8];
+            for (int c = 0; c < 8; ++c)
+              cs[c] = lattice.data() +
+                      ((size_t(bz + (c >> 2 & 1)) * size_t(ly) + size_t(by + (c >> 1 & 1))) * size_t(lx) +
+                       size_t(bx + (c & 1))) *
+                          3;
             float c = 0.0f;
-            bool one = false;
-            if (zhi < -1e-3f) {
-              c = mask_code::out_of_view, one = true;
-            } else if (zlo > 0.1f) {
-              if (uhi < -0.5f - margin_px || vhi < -0.5f - margin_px || ulo > float(w) - 0.5f + margin_px ||
-                  vlo > float(h) - 0.5f + margin_px) {
-                c = mask_code::out_of_view, one = true;
-              } else if (ulo - margin_px >= 0.0f && vlo - margin_px >= 0.0f && uhi + margin_px <= float(w - 1) &&
-                         vhi + margin_px <= float(h - 1)) {
-                const int u0 = int(std::floor(ulo - margin_px)), v0 = int(std::floor(vlo - margin_px));
-                const int u1 = std::min(int(std::floor(uhi + margin_px)) + 1, w - 1),
-                          v1 = std::min(int(std::floor(vhi + margin_px)) + 1, h - 1);
-                const DepthPyramid::Summary q = pyramid.query(u0, v0, u1, v1);
-                if (q.all && zhi * (1.0f + 1e-5f) + 1e-4f < q.lo) {
-                  c = mask_code::free_space, one = true;
-                } else if (q.all && zlo * (1.0f - 1e-5f) - 1e-4f > q.hi) {
-                  c = mask_code::occluded, one = true;
-                } else if (!q.any) {
-                  // No valid pixel near the projection: no triangle can be hit
-                  // (every quad containing a projected point has its corners
-                  // one pixel around it), and the nearest pixel has no depth.
-                  const DepthPyramid::Summary q1 =
-                      pyramid.query(std::max(u0 - 1, 0), std::max(v0 - 1, 0), std::min(u1 + 1, w - 1), std::min(v1 + 1, h - 1));
-                  if (!q1.any) c = mask_code::missing_depth, one = true;
-                }
-              }
-            }
-            if (one) {
+            const bool one = uniform(cs, c, all_valid);
+            if (one && !block_surface[bi]) {
               if (observed) verdict = (c == mask_code::free_space || c == mask_code::occluded) ? 1 : 0;
               else verdict = decide_sum(rule, known + int64_t(c) * nact, known + int64_t(c) * nact, n3);
+            } else if (all_valid && observed) {
+              verdict = 1;  // some voxel is 0, 1 or -1
+            } else if (all_valid && nact == n3) {
+              // Every code in {0, 1, -1}: the sum is in [-n3, n3], so the rule
+              // holds unless (scored) every voxel is free; a surface voxel
+              // settles that.
+              if (rule == BlockRule::scored_or_free || block_surface[bi]) verdict = 1;
+            } else {
+              all_valid = false;
             }
           }
           if (verdict < 0) {
@@ -854,12 +922,22 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
             int64_t sum = 0, pv = 0, pi = 0;
             bool seen = false;
             mine.clear();
-            for (int dz = 0; dz < f && !(observed && seen); ++dz)
-              for (int dy = 0; dy < f && !(observed && seen); ++dy)
-                for (int dx = 0; dx < f; ++dx) {
-                  const int x = bx * f + dx, y = by * f + dy, z = bz * f + dz;
+            // Only blocks that hold them read the room and the surface (the
+            // 240-grid arrays: a cache miss per voxel row).
+            const uint8_t* LL = nout > 0 ? L : nullptr;
+            const bool any_surface = block_surface[bi] != 0;
+            float rx[64], ry[64], rz[64], ru[64], rv[64];
+            const int sx = bx * f, sy = by * f, sz = bz * f, side = f;
+            // With all_valid (scored, no surface voxel): the first voxel not
+            // free decides (sum < n3); `seen` then means "not free".
+            const bool until_not_free = all_valid;
+            for (int dz = 0; dz < side && !((observed || until_not_free) && seen); ++dz)
+              for (int dy = 0; dy < side && !((observed || until_not_free) && seen); ++dy) {
+                project_voxel_row(geo, sx, side, sy + dy, sz + dz, rx, ry, rz, ru, rv);
+                for (int dx = 0; dx < side; ++dx) {
+                  const int x = sx + dx, y = sy + dy, z = sz + dz;
                   const size_t i = size_t(g.index(x, y, z));
-                  if (L && L[i] == 255) {
+                  if (LL && LL[i] == 255) {
                     sum += -4;
                     continue;
                   }
@@ -867,26 +945,29 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
                     sum += -5;
                     continue;
                   }
-                  if (surface[i]) {
+                  if (any_surface && surface[i]) {
                     seen = true;
                     continue;
                   }
                   Pending p{uint32_t(bi), {0, 0, 0}};
                   bool dn_valid = false;
-                  float code = geo.code(x, y, z, p.dir, dn_valid);
+                  float code = geo.code_from(rx[dx], ry[dx], rz[dx], ru[dx], rv[dx], p.dir, dn_valid);
                   if (code == VoxelGeometry::kPending) code = geo.analytic(p.dir, o.edge_relative, o.edge_absolute);
                   if (code == VoxelGeometry::kPending) {
                     // A ray gives -1 or 1, or -2 when it hits nothing and the
                     // nearest pixel has no depth.
-                    if (dn_valid) ++pv, seen = true;
+                    if (dn_valid) ++pv, seen |= observed;  // observed: it gets 1 or -1
                     else ++pi, mine.push_back(p);
                     if (!observed && dn_valid) mine.push_back(p);
                     continue;
                   }
                   sum += int64_t(code);
-                  seen |= code == mask_code::free_space || code == mask_code::occluded;
+                  seen |= until_not_free ? code != mask_code::free_space
+                                         : (code == mask_code::free_space || code == mask_code::occluded);
                 }
+              }
             if (observed) verdict = seen ? 1 : (pi == 0 ? 0 : -1);
+            else if (until_not_free && seen) verdict = 1;
             else verdict = decide_sum(rule, sum - pv - 2 * pi, sum + pv + pi, n3);
             if (verdict < 0) {
               opens.push_back(Open{uint32_t(bi), int32_t(sum)});
