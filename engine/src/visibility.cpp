@@ -780,19 +780,21 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
   lattice.resize(size_t(lx) * size_t(ly) * size_t(lz) * 3);
 #pragma omp parallel for schedule(static)
   for (int k = 0; k < lz; ++k)
-    for (int j = 0; j < ly; ++j)
+    for (int j = 0; j < ly; ++j) {
+      const double wx = double(k) * f * unit + origin[0] - pose[3];
+      const double wz = double(j) * f * unit + origin[2] - pose[11];
+      float* row = lattice.data() + (size_t(k) * size_t(ly) + size_t(j)) * size_t(lx) * 3;
       for (int i = 0; i < lx; ++i) {
-        const double wx = double(k) * f * unit + origin[0] - pose[3];
         const double wy = double(i) * f * unit + origin[1] - pose[7];
-        const double wz = double(j) * f * unit + origin[2] - pose[11];
         const double cx = pose[0] * wx + pose[4] * wy + pose[8] * wz;
         const double cy = pose[1] * wx + pose[5] * wy + pose[9] * wz;
         const double cz = pose[2] * wx + pose[6] * wy + pose[10] * wz;
-        float* c = lattice.data() + ((size_t(k) * size_t(ly) + size_t(j)) * size_t(lx) + size_t(i)) * 3;
-        c[0] = float(cz);
-        c[1] = cz > 0 ? float(double(in.fx) * cx / cz + in.cx) : 0.0f;
-        c[2] = cz > 0 ? float(double(in.fy) * cy / cz + in.cy) : 0.0f;
+        const double iz = cz > 0 ? 1.0 / cz : 0.0;
+        row[3 * i] = float(cz);
+        row[3 * i + 1] = float(double(in.fx) * cx * iz + in.cx);
+        row[3 * i + 2] = float(double(in.fy) * cy * iz + in.cy);
       }
+    }
   pyramid.build(depth);
   laps.lap(&MaskTimings::classify);
 
@@ -874,7 +876,9 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
 #pragma omp parallel
   {
     std::vector<Pending> mine;
-#pragma omp for schedule(static)
+    // Slabs dealt round-robin (the near-surface work clusters in depth); each
+    // block's result depends on that block alone, so on no schedule.
+#pragma omp for schedule(static, 1)
     for (int bz = 0; bz < bg.z; ++bz) {
       std::vector<Open>& opens = open_by_slab[size_t(bz)];
       std::vector<Pending>& pend = pending_by_slab[size_t(bz)];
