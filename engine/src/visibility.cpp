@@ -508,8 +508,8 @@ __attribute__((optimize("no-trapping-math", "fp-contract=off"))) void project_vo
 
 // The surface voxel of every pixel of row v (-1: no valid depth, or outside
 // the grid) and its block: compute_mask_codes' surface arithmetic, lane by
-// lane the same IEEE operations (no reassociation, no contraction), with a
-// floor that needs no libm call, so that the loop vectorises.
+// lane the same IEEE operations (no reassociation, no contraction) and no
+// floor call, so that the loop vectorises.
 __attribute__((optimize("no-trapping-math", "fp-contract=off"))) void surface_row(
     int w, int v, const float* __restrict d, float fx, float fy, float icx, float icy, const float* P,
     const float* origin, float unit, GridDims g, int f, int32_t* __restrict vox, int32_t* __restrict blk) {
@@ -517,8 +517,10 @@ __attribute__((optimize("no-trapping-math", "fp-contract=off"))) void surface_ro
   const float r00 = P[0], r01 = P[1], r02 = P[2], tx = P[3], r10 = P[4], r11 = P[5], r12 = P[6], ty = P[7],
               r20 = P[8], r21 = P[9], r22 = P[10], tz = P[11];
   const float o0 = origin[0], o1 = origin[1], o2 = origin[2];
-  const float X = float(g.x), Y = float(g.y), Z = float(g.z), ff = float(f);
+  const float X = float(g.x), Y = float(g.y), Z = float(g.z);
   const int32_t gx = g.x, gy = g.y, bx = g.x / f, by = g.y / f;
+  int shift = 0;  // f is a power of two
+  while ((1 << shift) < f) ++shift;
 #pragma omp simd
   for (int u = 0; u < w; ++u) {
     const float dpt = d[u];
@@ -527,17 +529,16 @@ __attribute__((optimize("no-trapping-math", "fp-contract=off"))) void surface_ro
     const float wx = r00 * cx + r01 * cy + r02 * cz + tx;
     const float wy = r10 * cx + r11 * cy + r12 * cz + ty;
     const float wz = r20 * cx + r21 * cy + r22 * cz + tz;
-    const float fxv = floor_exact((wy - o1) / unit);
-    const float fyv = floor_exact((wz - o2) / unit);
-    const float fzv = floor_exact((wx - o0) / unit);
-    const int32_t in = ok & int32_t(fxv >= 0.0f) & int32_t(fyv >= 0.0f) & int32_t(fzv >= 0.0f) & int32_t(fxv < X) &
-                       int32_t(fyv < Y) & int32_t(fzv < Z);
-    const float sx = in ? fxv : 0.0f, sy = in ? fyv : 0.0f, sz = in ? fzv : 0.0f;
-    const int32_t ix = int32_t(sx), iy = int32_t(sy), iz = int32_t(sz);
-    const int32_t jx = int32_t(floor_exact(sx / ff)), jy = int32_t(floor_exact(sy / ff)),
-                  jz = int32_t(floor_exact(sz / ff));
+    // floor(q) >= 0 <=> q >= 0 and floor(q) < n <=> q < n (n an integer), and
+    // for q >= 0 floor is the int conversion: no floor needed.
+    const float qx = (wy - o1) / unit;
+    const float qy = (wz - o2) / unit;
+    const float qz = (wx - o0) / unit;
+    const int32_t in = ok & int32_t(qx >= 0.0f) & int32_t(qy >= 0.0f) & int32_t(qz >= 0.0f) & int32_t(qx < X) &
+                       int32_t(qy < Y) & int32_t(qz < Z);
+    const int32_t ix = in ? int32_t(qx) : 0, iy = in ? int32_t(qy) : 0, iz = in ? int32_t(qz) : 0;
     vox[u] = in ? (iz * gy + iy) * gx + ix : -1;
-    blk[u] = (jz * by + jy) * bx + jx;
+    blk[u] = ((iz >> shift) * by + (iy >> shift)) * bx + (ix >> shift);
   }
 }
 
@@ -688,46 +689,6 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
   block_surface.assign(size_t(bg.count()), 0);
   laps.lap(&MaskTimings::buffers);
 
-  // Surface voxels (as compute_mask_codes: the same float operations), and the
-  // room-agreement check of compute_eval_codes on the same points.
-#pragma omp parallel for schedule(static)
-  for (int v = 0; v < h; ++v)
-    surface_row(w, v, depth.metres.data() + size_t(v) * size_t(w), in.fx, in.fy, in.cx, in.cy, pose.data(),
-                origin.data(), unit, g, f, pixel_voxel.data() + size_t(v) * size_t(w),
-                pixel_block.data() + size_t(v) * size_t(w));
-  struct Clear {  // restores the all-zero surface, also on an exception
-    std::vector<uint8_t>& s;
-    std::vector<int32_t>& m;
-    ~Clear() {
-      for (int32_t i : m)
-        if (i >= 0) s[size_t(i)] = 0;
-    }
-  } clear_at_exit{surface, pixel_voxel};
-  // Only ones are stored (relaxed atomic byte stores), so the order does not matter.
-  int64_t valid = 0, inside = 0;
-  const int64_t npix = int64_t(w) * h;
-#pragma omp parallel for schedule(static) reduction(+ : valid, inside)
-  for (int64_t p = 0; p < npix; ++p) {
-    valid += valid_depth(depth.metres[size_t(p)]);
-    const int32_t i = pixel_voxel[size_t(p)];
-    if (i < 0) continue;
-    __atomic_store_n(&surface[size_t(i)], uint8_t(1), __ATOMIC_RELAXED);
-    __atomic_store_n(&block_surface[size_t(pixel_block[size_t(p)])], uint8_t(1), __ATOMIC_RELAXED);
-    if (labels && labels->data[size_t(i)] != 255) ++inside;
-  }
-  laps.lap(&MaskTimings::surface);
-  if (labels && o.min_room_agreement > 0) {
-    const double share = valid > 0 ? double(inside) / double(valid) : 0.0;
-    if (share < o.min_room_agreement) {
-      char buf[200];
-      std::snprintf(buf, sizeof buf,
-                    "depth does not match the ground truth: only %.1f%% of its valid pixels fall inside the room "
-                    "(at least %.0f%% expected)",
-                    100.0 * share, 100.0 * o.min_room_agreement);
-      fail(who, buf);
-    }
-  }
-
   // The room: the ceiling row, and per block the voxels outside the room (-4)
   // and inside it above the ceiling (-5).
   const int ceil_y = labels ? ceiling_row(*labels) : g.y - 1;
@@ -773,6 +734,50 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
     }
   }
   laps.lap(&MaskTimings::room);
+
+  // Surface voxels (as compute_mask_codes: the same float operations), and the
+  // room-agreement check of compute_eval_codes on the same points.
+#pragma omp parallel for schedule(static)
+  for (int v = 0; v < h; ++v)
+    surface_row(w, v, depth.metres.data() + size_t(v) * size_t(w), in.fx, in.fy, in.cx, in.cy, pose.data(),
+                origin.data(), unit, g, f, pixel_voxel.data() + size_t(v) * size_t(w),
+                pixel_block.data() + size_t(v) * size_t(w));
+  struct Clear {  // restores the all-zero surface, also on an exception
+    std::vector<uint8_t>& s;
+    std::vector<int32_t>& m;
+    ~Clear() {
+      for (int32_t i : m)
+        if (i >= 0) s[size_t(i)] = 0;
+    }
+  } clear_at_exit{surface, pixel_voxel};
+  // Only ones are stored (relaxed atomic byte stores), so the order does not matter.
+  int64_t valid = 0, inside = 0;
+  const int64_t npix = int64_t(w) * h;
+#pragma omp parallel for schedule(static) reduction(+ : valid, inside)
+  for (int64_t p = 0; p < npix; ++p) {
+    valid += valid_depth(depth.metres[size_t(p)]);
+    const int32_t i = pixel_voxel[size_t(p)];
+    if (i < 0) continue;
+    __atomic_store_n(&surface[size_t(i)], uint8_t(1), __ATOMIC_RELAXED);
+    __atomic_store_n(&block_surface[size_t(pixel_block[size_t(p)])], uint8_t(1), __ATOMIC_RELAXED);
+    if (labels) {  // the label is read only in blocks partly outside the room
+      const int64_t no = n_outside[size_t(pixel_block[size_t(p)])];
+      inside += no == 0 ? 1 : no == n3 ? 0 : int64_t(labels->data[size_t(i)] != 255);
+    }
+  }
+  laps.lap(&MaskTimings::surface);
+  if (labels && o.min_room_agreement > 0) {
+    const double share = valid > 0 ? double(inside) / double(valid) : 0.0;
+    if (share < o.min_room_agreement) {
+      char buf[200];
+      std::snprintf(buf, sizeof buf,
+                    "depth does not match the ground truth: only %.1f%% of its valid pixels fall inside the room "
+                    "(at least %.0f%% expected)",
+                    100.0 * share, 100.0 * o.min_room_agreement);
+      fail(who, buf);
+    }
+  }
+
 
   // Block corners in the camera (double precision; the tests below keep
   // margins far above the float error of the per-voxel arithmetic).

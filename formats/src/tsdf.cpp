@@ -60,17 +60,6 @@ __attribute__((optimize("no-trapping-math", "fp-contract=off"))) void project_ro
   }
 }
 
-// floorf without a libm call, branch-free (vectorises under baseline SSE2):
-// exact for |v| < 2^23, and larger values, inf and NaN are returned as they are
-// (already integers, or failing every range check), as floorf does.
-__attribute__((optimize("no-trapping-math", "fp-contract=off"), always_inline)) inline float floor_exact(float v) {
-  const bool small = __builtin_fabsf(v) < 8388608.0f;
-  const float vv = small ? v : 0.0f;
-  const float t = static_cast<float>(static_cast<int32_t>(vv));
-  const float r = t > vv ? t - 1.0f : t;
-  return small ? r : v;
-}
-
 // depth2Grid for one pixel row: the linear index of the voxel holding each
 // pixel's back-projected point, or -1 outside the grid. The same IEEE float
 // operations per lane as SSCNet's scalar loop (no reassociation, no
@@ -96,13 +85,16 @@ __attribute__((optimize("no-trapping-math", "fp-contract=off"))) void backprojec
     b0 = b0 + p3;
     b1 = b1 + p7;
     b2 = b2 + p11;
-    const float fz = floor_exact((b0 - o0) / unit);
-    const float fxv = floor_exact((b1 - o1) / unit);
-    const float fyv = floor_exact((b2 - o2) / unit);
-    const int32_t in = int32_t(fxv >= 0.0f) & int32_t(fxv < X) & int32_t(fyv >= 0.0f) & int32_t(fyv < Y) &
-                       int32_t(fz >= 0.0f) & int32_t(fz < Z);
-    const int32_t ix = in ? static_cast<int32_t>(fxv) : 0, iy = in ? static_cast<int32_t>(fyv) : 0,
-                  iz = in ? static_cast<int32_t>(fz) : 0;
+    // SSCNet floors these and range-checks the floors; floor(q) >= 0 <=> q >= 0,
+    // floor(q) < n <=> q < n for an integer n, and for q >= 0 the floor is the
+    // int conversion: the same voxels without a floor.
+    const float qz = (b0 - o0) / unit;
+    const float qx = (b1 - o1) / unit;
+    const float qy = (b2 - o2) / unit;
+    const int32_t in = int32_t(qx >= 0.0f) & int32_t(qx < X) & int32_t(qy >= 0.0f) & int32_t(qy < Y) &
+                       int32_t(qz >= 0.0f) & int32_t(qz < Z);
+    const int32_t ix = in ? static_cast<int32_t>(qx) : 0, iy = in ? static_cast<int32_t>(qy) : 0,
+                  iz = in ? static_cast<int32_t>(qz) : 0;
     const int32_t idx = (iz * dy + iy) * dx + ix;
     out[px] = in ? idx : -1;
   }
