@@ -153,6 +153,9 @@ int main(int argc, char** argv) {
         s_sum{"F-TSDF + region (.bin)"};
     std::vector<std::vector<double>> parts_bin(std::size(kParts)), parts_nogt(std::size(kParts));
     MaskTimings last_bin{}, last_nogt{};
+    // The first call of the process (cold buffers, first Embree use): what a
+    // single-frame `ssc infer` pays. Only measured with --warmup >= 1.
+    double first_tsdf = 0, first_bin = 0, first_nogt = 0;
     TsdfResult kept;
     FrustumRegion r_bin, r_nogt;
     for (int run = -warmup; run < runs; ++run) {
@@ -170,6 +173,7 @@ int main(int argc, char** argv) {
       fo.mask.timings = &tn;
       r_nogt = frustum_region(depth, intr, scene.pose, scene.origin, fo);
       const double w3 = wall_now(), c3 = cpu_now();
+      if (run == -warmup) first_tsdf = w1 - w0, first_bin = w2 - w1, first_nogt = w3 - w2;
       if (run < 0) continue;
       s_tsdf.wall.push_back(w1 - w0), s_tsdf.cpu.push_back(c1 - c0);
       s_bin.wall.push_back(w2 - w1), s_bin.cpu.push_back(c2 - c1);
@@ -195,10 +199,11 @@ int main(int argc, char** argv) {
       std::printf("{\"frame\": \"%s\", \"model\": \"%s\", \"arch\": \"%s\", \"input_grid\": [%d, %d, %d], "
                   "\"input_voxel_size\": %g, \"output_grid\": [%d, %d, %d], \"threads\": %d, \"runs\": %d, "
                   "\"warmup\": %d, \"date\": \"%s\", \"load_start\": %.2f, \"load_end\": %.2f, "
-                  "\"read_depth_ms\": %.3f, \"read_bin_ms\": %.3f",
+                  "\"read_depth_ms\": %.3f, \"read_bin_ms\": %.3f, \"first_call_ms\": {\"tsdf\": %.3f, "
+                  "\"region_bin\": %.3f, \"region_nogt\": %.3f}",
                   frame.c_str(), model_path.c_str(), info.arch.c_str(), topt.dims.x, topt.dims.y, topt.dims.z,
                   double(topt.voxel_size), out_grid.x, out_grid.y, out_grid.z, threads, runs, warmup, when, load0[0],
-                  load1[0], read_depth_s * ms, read_bin_s * ms);
+                  load1[0], read_depth_s * ms, read_bin_s * ms, first_tsdf * ms, first_bin * ms, first_nogt * ms);
       for (const Series* s : {&s_tsdf, &s_bin, &s_nogt, &s_sum}) {
         std::string key = s == &s_tsdf ? "tsdf" : s == &s_bin ? "region_bin" : s == &s_nogt ? "region_nogt" : "tsdf_plus_region_bin";
         std::printf(", \"%s\": {\"median_ms\": %.4f, \"min_ms\": %.4f, \"max_ms\": %.4f, \"cpu_median_ms\": %.4f}",
@@ -256,6 +261,10 @@ int main(int argc, char** argv) {
                 (long long)last_bin.rays_cast, (long long)last_nogt.rays_cast, (long long)last_bin.triangles,
                 (long long)last_nogt.triangles, (long long)r_bin.active, (long long)r_nogt.active,
                 (long long)out_grid.count());
+    if (warmup > 0)
+      std::printf("First call (cold buffers, as a single-frame `ssc infer` pays it): F-TSDF %.3f ms, region .bin %.3f "
+                  "ms, region without ground truth %.3f ms.\n",
+                  first_tsdf * ms, first_bin * ms, first_nogt * ms);
     std::printf("Checksums (FNV-1a): F-TSDF %016llx, region .bin %016llx, region no ground truth %016llx.\n",
                 (unsigned long long)h_tsdf, (unsigned long long)h_bin, (unsigned long long)h_nogt);
   } catch (const std::exception& e) {

@@ -506,19 +506,20 @@ __attribute__((optimize("no-trapping-math", "fp-contract=off"))) void project_vo
   }
 }
 
-// The surface voxel of every pixel of row v (-1: no valid depth, or outside
-// the grid) and its block: compute_mask_codes' surface arithmetic, lane by
+// The surface voxel of every pixel of row v as its block and its index in the
+// block (-1: no valid depth, or outside the grid): compute_mask_codes' surface
+// arithmetic, lane by
 // lane the same IEEE operations (no reassociation, no contraction) and no
 // floor call, so that the loop vectorises.
 __attribute__((optimize("no-trapping-math", "fp-contract=off"))) void surface_row(
     int w, int v, const float* __restrict d, float fx, float fy, float icx, float icy, const float* P,
-    const float* origin, float unit, GridDims g, int f, int32_t* __restrict vox, int32_t* __restrict blk) {
+    const float* origin, float unit, GridDims g, int f, int32_t* __restrict loc, int32_t* __restrict blk) {
   const float vy = float(v) - icy;
   const float r00 = P[0], r01 = P[1], r02 = P[2], tx = P[3], r10 = P[4], r11 = P[5], r12 = P[6], ty = P[7],
               r20 = P[8], r21 = P[9], r22 = P[10], tz = P[11];
   const float o0 = origin[0], o1 = origin[1], o2 = origin[2];
   const float X = float(g.x), Y = float(g.y), Z = float(g.z);
-  const int32_t gx = g.x, gy = g.y, bx = g.x / f, by = g.y / f;
+  const int32_t bx = g.x / f, by = g.y / f;
   int shift = 0;  // f is a power of two
   while ((1 << shift) < f) ++shift;
 #pragma omp simd
@@ -537,13 +538,14 @@ __attribute__((optimize("no-trapping-math", "fp-contract=off"))) void surface_ro
     const int32_t in = ok & int32_t(qx >= 0.0f) & int32_t(qy >= 0.0f) & int32_t(qz >= 0.0f) & int32_t(qx < X) &
                        int32_t(qy < Y) & int32_t(qz < Z);
     const int32_t ix = in ? int32_t(qx) : 0, iy = in ? int32_t(qy) : 0, iz = in ? int32_t(qz) : 0;
-    vox[u] = in ? (iz * gy + iy) * gx + ix : -1;
+    const int32_t m = f - 1;
+    loc[u] = in ? ((iz & m) * f + (iy & m)) * f + (ix & m) : -1;
     blk[u] = ((iz >> shift) * by + (iy >> shift)) * bx + (ix >> shift);
   }
 }
 
 // Min and max of the valid depths and whether all / any pixels are valid, over
-// aligned 2^k tiles of the image (a mip pyramid). query() covers a pixel
+// aligned 2^k tiles of the image, k >= 1 (a mip pyramid). query() covers a pixel
 // rectangle with at most 3x3 tiles of one level: a superset of the rectangle,
 // which is all the block tests below need (they only get more cautious).
 class DepthPyramid {
@@ -552,8 +554,11 @@ class DepthPyramid {
     float lo = std::numeric_limits<float>::infinity(), hi = -std::numeric_limits<float>::infinity();
     bool all = true, any = false;
   };
+  // The finest level holds 2x2 pixel tiles (a query of one or two pixels
+  // gets a 2x2 tile around them: still a superset).
   void build(const DepthImage& depth) {
-    int w = depth.width, h = depth.height;
+    const int pw = depth.width, ph = depth.height;
+    int w = (pw + 1) / 2, h = (ph + 1) / 2;
     size_t n = 0;
     for (int lw = w, lh = h;; lw = (lw + 1) / 2, lh = (lh + 1) / 2) {
       n += size_t(lw) * size_t(lh);
@@ -562,17 +567,27 @@ class DepthPyramid {
     cells_.resize(n);
     dims_.clear();
     offset_.clear();
-    size_t off = 0;
-    for (int i = 0, m = w * h; i < m; ++i) {
-      const float d = depth.metres[size_t(i)];
-      Cell& c = cells_[size_t(i)];
-      c.valid = valid_depth(d);
-      c.lo = c.valid ? d : std::numeric_limits<float>::infinity();
-      c.hi = c.valid ? d : -std::numeric_limits<float>::infinity();
-      c.all = c.valid;
-    }
+    const float* d = depth.metres.data();
+#pragma omp parallel for schedule(static)
+    for (int v = 0; v < h; ++v)
+      for (int u = 0; u < w; ++u) {
+        Cell c{std::numeric_limits<float>::infinity(), -std::numeric_limits<float>::infinity(), 0, 1};
+        for (int dv = 0; dv < 2; ++dv)
+          for (int du = 0; du < 2; ++du) {
+            const int pu = 2 * u + du, pv = 2 * v + dv;
+            if (pu >= pw || pv >= ph) continue;
+            const float x = d[size_t(pv) * size_t(pw) + size_t(pu)];
+            const bool ok = valid_depth(x);
+            c.lo = ok && x < c.lo ? x : c.lo;
+            c.hi = ok && x > c.hi ? x : c.hi;
+            c.valid |= uint8_t(ok);
+            c.all &= uint8_t(ok);
+          }
+        cells_[size_t(v) * size_t(w) + size_t(u)] = c;
+      }
     dims_.push_back({w, h});
     offset_.push_back(0);
+    size_t off = 0;
     while (w > 1 || h > 1) {
       const int nw = (w + 1) / 2, nh = (h + 1) / 2;
       const size_t prev = off;
@@ -599,12 +614,13 @@ class DepthPyramid {
   }
   // Pixels u0..u1, v0..v1 (inclusive, inside the image).
   Summary query(int u0, int v0, int u1, int v1) const {
-    size_t k = 0;
-    while (k + 1 < dims_.size() && (((u1 >> k) - (u0 >> k)) > 2 || ((v1 >> k) - (v0 >> k)) > 2)) ++k;
+    size_t k = 0;  // level k holds tiles of 2^(k+1) pixels
+    while (k + 1 < dims_.size() && (((u1 >> (k + 1)) - (u0 >> (k + 1))) > 2 || ((v1 >> (k + 1)) - (v0 >> (k + 1))) > 2))
+      ++k;
     Summary q;
-    const int lw = dims_[k][0];
-    for (int v = v0 >> k; v <= (v1 >> k); ++v)
-      for (int u = u0 >> k; u <= (u1 >> k); ++u) {
+    const int lw = dims_[k][0], sh = int(k) + 1;
+    for (int v = v0 >> sh; v <= (v1 >> sh); ++v)
+      for (int u = u0 >> sh; u <= (u1 >> sh); ++u) {
         const Cell& c = cells_[offset_[k] + size_t(v) * size_t(lw) + size_t(u)];
         q.lo = std::min(q.lo, c.lo);
         q.hi = std::max(q.hi, c.hi);
@@ -660,11 +676,11 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
   laps.lap(&MaskTimings::checks);
 
   // Per-call buffers, kept by this thread between calls (no fresh pages per
-  // frame). `surface` stays all zero between calls.
+  // frame).
   // (Plain references, so that the OpenMP threads below use this thread's buffers.)
   struct Buffers {
-    std::vector<int32_t> pixel_voxel;  // voxel of each pixel's point, -1 = none
-    std::vector<uint8_t> surface;      // the grid
+    std::vector<int32_t> pixel_voxel;  // each pixel's surface voxel: index in its block, -1 = none
+    std::vector<uint8_t> surface;      // surface bits, block by block (bytes_per_block each)
     std::vector<uint8_t> block_surface, quads;
     std::vector<uint16_t> n_outside, n_above;
     std::vector<float> lattice;  // camera z, u, v of the block corners
@@ -685,7 +701,10 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
   pixel_voxel.resize(size_t(w) * size_t(h));
   std::vector<int32_t>& pixel_block = buffers.block_sum;  // reused below for the sums
   pixel_block.resize(std::max(size_t(w) * size_t(h), size_t(bg.count())));
-  if (surface.size() != size_t(g.count())) surface.assign(size_t(g.count()), 0);
+  // One bit per voxel, block-major (a block's bits in bytes_per_block bytes):
+  // 1/8 of the grid's bytes, and a block's bits share a cache line.
+  const int64_t bytes_per_block = std::max<int64_t>(1, n3 / 8);
+  surface.assign(size_t(bg.count() * bytes_per_block), 0);
   block_surface.assign(size_t(bg.count()), 0);
   laps.lap(&MaskTimings::buffers);
 
@@ -742,27 +761,26 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
     surface_row(w, v, depth.metres.data() + size_t(v) * size_t(w), in.fx, in.fy, in.cx, in.cy, pose.data(),
                 origin.data(), unit, g, f, pixel_voxel.data() + size_t(v) * size_t(w),
                 pixel_block.data() + size_t(v) * size_t(w));
-  struct Clear {  // restores the all-zero surface, also on an exception
-    std::vector<uint8_t>& s;
-    std::vector<int32_t>& m;
-    ~Clear() {
-      for (int32_t i : m)
-        if (i >= 0) s[size_t(i)] = 0;
-    }
-  } clear_at_exit{surface, pixel_voxel};
-  // Only ones are stored (relaxed atomic byte stores), so the order does not matter.
+  // Serial: plain byte ors (a locked or per pixel costs more than the loop).
   int64_t valid = 0, inside = 0;
   const int64_t npix = int64_t(w) * h;
-#pragma omp parallel for schedule(static) reduction(+ : valid, inside)
   for (int64_t p = 0; p < npix; ++p) {
     valid += valid_depth(depth.metres[size_t(p)]);
     const int32_t i = pixel_voxel[size_t(p)];
     if (i < 0) continue;
-    __atomic_store_n(&surface[size_t(i)], uint8_t(1), __ATOMIC_RELAXED);
-    __atomic_store_n(&block_surface[size_t(pixel_block[size_t(p)])], uint8_t(1), __ATOMIC_RELAXED);
+    const int64_t b = pixel_block[size_t(p)];
+    surface[size_t(b * bytes_per_block + (i >> 3))] |= uint8_t(1u << (i & 7));
+    block_surface[size_t(b)] = 1;
     if (labels) {  // the label is read only in blocks partly outside the room
       const int64_t no = n_outside[size_t(pixel_block[size_t(p)])];
-      inside += no == 0 ? 1 : no == n3 ? 0 : int64_t(labels->data[size_t(i)] != 255);
+      if (no == n3) continue;
+      if (no == 0) {
+        ++inside;
+        continue;
+      }
+      const int64_t bxi = b % bg.x, byi = (b / bg.x) % bg.y, bzi = b / (int64_t(bg.x) * bg.y);
+      const int lx0 = i % f, ly0 = (i / f) % f, lz0 = i / (f * f);
+      inside += labels->data[size_t(g.index(int(bxi) * f + lx0, int(byi) * f + ly0, int(bzi) * f + lz0))] != 255;
     }
   }
   laps.lap(&MaskTimings::surface);
@@ -954,7 +972,8 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
                     sum += -5;
                     continue;
                   }
-                  if (any_surface && surface[i]) {
+                  const int li = (dz * f + dy) * f + dx;
+                  if (any_surface && (surface[size_t(int64_t(bi) * bytes_per_block + (li >> 3))] >> (li & 7) & 1)) {
                     seen = true;
                     continue;
                   }

@@ -186,9 +186,13 @@ void compute_tsdf_into(TsdfResult& result, const DepthImage& depth, const Intrin
 #pragma omp parallel for schedule(static)
   for (int py = 0; py < H; ++py)
     backproject_row(W, py, dm + size_t(py) * size_t(W), fx, fy, cx, cy, P, origin.data(), unit, dims, vox + size_t(py) * size_t(W));
-  // Only ones are stored, so the order of the marks does not matter.
-  for (size_t i = 0, n = marked.size(); i < n; ++i)
-    if (vox[i] >= 0) surface[size_t(vox[i])] = 1;
+  // Only ones are stored (relaxed atomic byte stores), so the order of the
+  // marks does not matter.
+  const int64_t npix = int64_t(marked.size());
+  uint8_t* surf = surface.data();
+#pragma omp parallel for schedule(static)
+  for (int64_t i = 0; i < npix; ++i)
+    if (vox[i] >= 0) __atomic_store_n(&surf[size_t(vox[i])], uint8_t(1), __ATOMIC_RELAXED);
 
   const int T = options.truncation_voxels;
   thread_local std::vector<uint16_t> d2_storage;
