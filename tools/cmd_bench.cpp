@@ -64,7 +64,7 @@ using Clock = std::chrono::steady_clock;
 
 struct Options {
   std::string model, arch, policy = "dense", precision = "fp32", input, region, depth, bin, json, csv, models_dir;
-  bool synthetic = false, table = false;
+  bool synthetic = false, table = false, compute_far_field = false;
   int threads = 2, runs = 20, warmup = 2, profile_runs = 5, scenes = 2;
   uint64_t seed = 1;
 };
@@ -260,7 +260,7 @@ struct Result {
   double region_fraction = 1;  // mean over the frames (frustum)
   double median_s = 0, min_s = 0, max_s = 0;
   ssc::FmaPeak peak;
-  double plan_s = 0, plan_masks_s = 0, plan_sets_s = 0, plan_maps_s = 0, plan_arena_s = 0, outputs_s = 0;
+  double plan_s = 0, plan_masks_s = 0, plan_sets_s = 0, plan_maps_s = 0, plan_arena_s = 0, outputs_s = 0, far_field_s = 0;
   std::vector<LayerRow> layers;
 };
 
@@ -311,7 +311,7 @@ std::string to_json(const Result& r) {
     << ", \"profile_runs\": " << r.profile_runs << ", \"plan_ms\": " << fmt(r.plan_s * 1e3, 3)
     << ", \"plan_masks_ms\": " << fmt(r.plan_masks_s * 1e3, 3) << ", \"plan_sets_ms\": " << fmt(r.plan_sets_s * 1e3, 3)
     << ", \"plan_maps_ms\": " << fmt(r.plan_maps_s * 1e3, 3) << ", \"plan_arena_ms\": " << fmt(r.plan_arena_s * 1e3, 3)
-    << ", \"outputs_ms\": " << fmt(r.outputs_s * 1e3, 3) << ", \"per_layer\": ";
+    << ", \"outputs_ms\": " << fmt(r.outputs_s * 1e3, 3) << ", \"far_field_ms\": " << fmt(r.far_field_s * 1e3, 3) << ", \"per_layer\": ";
   if (r.profile_runs == 0) {
     s << "null}";
     return s.str();
@@ -368,6 +368,7 @@ void summarise_profiles(const std::vector<ssc::RunProfile>& profs, Result& r) {
   r.plan_maps_s = med([](const ssc::RunProfile& p) { return p.plan_maps_s; });
   r.plan_arena_s = med([](const ssc::RunProfile& p) { return p.plan_arena_s; });
   r.outputs_s = med([](const ssc::RunProfile& p) { return p.outputs_s; });
+  r.far_field_s = med([](const ssc::RunProfile& p) { return p.far_field_s; });
   for (size_t i = 0; i < nl; ++i) {
     const ssc::LayerProfile& f = profs[0].layers[i];
     LayerRow l;
@@ -435,6 +436,7 @@ Result bench_one(const Options& o) {
   ro.policy = ssc::parse_policy(o.policy);
   ro.threads = o.threads;
   ro.precision = ssc::parse_precision(o.precision);
+  ro.skip_far_field = !o.compute_far_field;
   ssc::Workspace ws;
   auto run_frame = [&](int i, ssc::RunProfile* prof) {
     const Frame& f = frames[size_t(i) % frames.size()];
@@ -498,9 +500,10 @@ void print_result(const Result& r) {
     flops += l.flops_executed;
   }
   std::printf("\n### Per layer (medians of %d profiled runs)\n\n", r.profile_runs);
-  std::printf("plan: %.2f ms (masks %.2f, coordinate sets %.2f, kernel maps %.2f, arena %.2f); outputs + refinement %.2f ms\n\n",
+  std::printf("plan: %.2f ms (masks %.2f, coordinate sets %.2f, kernel maps %.2f, arena %.2f); far field %.2f ms; "
+              "outputs + refinement %.2f ms\n\n",
               r.plan_s * 1e3, r.plan_masks_s * 1e3, r.plan_sets_s * 1e3, r.plan_maps_s * 1e3, r.plan_arena_s * 1e3,
-              r.outputs_s * 1e3);
+              r.far_field_s * 1e3, r.outputs_s * 1e3);
   std::printf("| layer | op | cin->cout | taps | active | build ms | move ms | arith ms | GFLOP exec | GFLOP/s | of peak | GFLOP/s CPU | of peak CPU |\n");
   std::printf("|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
   for (const LayerRow& l : r.layers) {
@@ -648,6 +651,8 @@ ssc::tools::Command reg("bench", "Measure a model's speed and memory on this mac
                           app.add_option("--warmup", o->warmup, "untimed runs first (default 2)");
                           app.add_option("--json", o->json, "write the result as JSON");
                           app.add_option("--csv", o->csv, "write CSV: the per-layer table (one model) or the table (--table)");
+                          app.add_flag("--compute-far-field", o->compute_far_field,
+                                       "compute the F-TSDF's constant far field instead of writing it (RunOptions::skip_far_field off)");
                           app.add_flag("--table", o->table, "every architecture, one child process each");
                           app.add_option("--models-dir", o->models_dir, "--table: use DIR/<arch>.sscm instead of --arch");
                           return [o] { run(*o); };

@@ -20,6 +20,40 @@ inline std::vector<float> random_values(size_t n, uint32_t seed, float lo = -1.f
   return v;
 }
 
+// Random weights with non-trivial batch-norm statistics, scaled by fan-in so
+// activations stay O(1) through deep graphs.
+inline WeightMap random_weights(const GraphDef& g, uint32_t seed) {
+  std::mt19937 rng(seed);
+  std::uniform_real_distribution<float> u(-1.0f, 1.0f);
+  WeightMap w;
+  for (const auto& p : g.params) {
+    HostTensor t;
+    t.shape = p.shape;
+    int64_t n = 1;
+    for (int64_t d : p.shape) n *= d;
+    t.values.resize(size_t(n));
+    const std::string& name = p.name;
+    float lo = -0.1f, hi = 0.1f;
+    if (p.shape.size() == 5) {
+      // conv [Cout, Cin, k^3]: fan-in Cin*k^3; deconv [Cin, Cout, 8]: fan-in Cin.
+      const bool deconv = p.shape[2] == 2;  // only transposed convs have kernel 2
+      const double fan = deconv ? double(p.shape[0]) : double(n / p.shape[0]);
+      hi = float(std::sqrt(3.0 / fan) * 1.2);
+      lo = -hi;
+    } else if (name.ends_with(".running_var")) {
+      lo = 0.3f, hi = 2.0f;
+    } else if (name.ends_with(".weight")) {  // batch-norm gamma
+      lo = 0.5f, hi = 1.5f;
+    } else if (name.ends_with(".running_mean")) {
+      lo = -0.3f, hi = 0.3f;
+    }
+    for (float& v : t.values) v = lo + (hi - lo) * (u(rng) * 0.5f + 0.5f);
+    w[name] = std::move(t);
+  }
+  return w;
+}
+
+
 inline engine::CoordSetPtr random_set(GridDims d, double density, uint32_t seed) {
   std::mt19937 rng(seed);
   std::bernoulli_distribution keep(density);

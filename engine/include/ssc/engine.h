@@ -94,6 +94,7 @@ struct RunProfile {
   double plan_sets_s = 0;    //   coordinate sets of the active voxels
   double plan_maps_s = 0;    //   kernel maps (also in the layers' build_s)
   double plan_arena_s = 0;   //   lifetimes and arena layout
+  double far_field_s = 0;    // this input's far field (RunOptions::skip_far_field): phases, constants, runs
   double outputs_s = 0;      // dense outputs and the refinement
   double total_s = 0;        // the whole run() call
   int64_t flops_executed() const;
@@ -110,6 +111,11 @@ struct RunOptions {
   bool labels = true;  // compute Workspace::labels()
   int threads = 0;     // OpenMP threads for this call; 0 = the OpenMP default
   Precision precision = Precision::fp32;
+  // Voxels whose value the F-TSDF's exact far field (+0.001 / -0.001) fixes
+  // are not computed but written as the constant that computing them gives
+  // (bitwise: the same kernel on constant rows). Outputs are identical either
+  // way; false computes everything (for comparison).
+  bool skip_far_field = true;
   RunProfile* profile = nullptr;  // non-null: per-layer timings and FLOPs of this run
 };
 

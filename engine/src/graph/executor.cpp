@@ -19,6 +19,7 @@
 #include <set>
 
 #include "graph/compiled.h"
+#include "graph/far_field.h"
 #include "kernels/cpu_features.h"
 #include "ssc/formats/error.h"
 #include "tensor/ops.h"
@@ -117,6 +118,11 @@ struct WorkspaceState {
   int plans_built = 0;
   std::vector<OpTimes> times;  // profiling, one per thread
   MaskScratch masks;           // frustum planning, reused from region to region
+  // The F-TSDF's far field of the last run (graph/far_field.h): per value the
+  // rows computed (nullptr = the plan's) and the constant rows written.
+  FarField far_field;
+  std::vector<std::shared_ptr<const RowRanges>> ff_compute;
+  std::vector<std::array<std::shared_ptr<const RowRanges>, 3>> ff_fill;
 };
 
 // One layer's profile from its measured wall/CPU time and the threads' part times.
@@ -131,7 +137,9 @@ static LayerProfile layer_profile(const CompiledModel& m, Plan& p, int i, const 
   if (n.relu) L.op += "+relu";
   L.cout = n.channels;
   L.cin = n.inputs.empty() ? n.channels : m.values[size_t(n.inputs[0])].channels;
-  L.rows_active = vp.ranges ? vp.ranges->rows : vp.set->size();
+  const RowRanges* computed =
+      size_t(i) < ws.ff_compute.size() && ws.ff_compute[size_t(i)] ? ws.ff_compute[size_t(i)].get() : vp.ranges.get();
+  L.rows_active = computed ? computed->rows : vp.set->size();
   L.rows_dense = vp.dims.count();
   OpTimes sum;
   for (int t = 0; t < threads; ++t) {
@@ -157,16 +165,21 @@ static LayerProfile layer_profile(const CompiledModel& m, Plan& p, int i, const 
     const KernelMap& map = *p.maps[size_t(i)];
     L.kernel_volume = map.volume();
     if (conv) {
-      if (p.present[size_t(i)] < 0) {
-        if (vp.ranges) {
-          std::vector<int32_t> scratch(size_t(map.volume()) * size_t(std::max<int64_t>(1, vp.dims.x)));
-          p.present[size_t(i)] = vp.ranges->present_entries(map, scratch.data());
-        } else {
-          p.present[size_t(i)] = map.present_entries();
-        }
-      }
       const int64_t macs_per_tap = int64_t(L.cin) * L.cout;
-      L.flops_executed = 2 * macs_per_tap * p.present[size_t(i)];
+      if (computed != vp.ranges.get()) {  // far field: this run's rows
+        std::vector<int32_t> scratch(size_t(map.volume()) * size_t(std::max<int64_t>(1, vp.dims.x)));
+        L.flops_executed = 2 * macs_per_tap * computed->present_entries(map, scratch.data());
+      } else {
+        if (p.present[size_t(i)] < 0) {
+          if (vp.ranges) {
+            std::vector<int32_t> scratch(size_t(map.volume()) * size_t(std::max<int64_t>(1, vp.dims.x)));
+            p.present[size_t(i)] = vp.ranges->present_entries(map, scratch.data());
+          } else {
+            p.present[size_t(i)] = map.present_entries();
+          }
+        }
+        L.flops_executed = 2 * macs_per_tap * p.present[size_t(i)];
+      }
       // Dense equivalent as ssc::model_cost counts it: a conv computes K taps
       // for every output voxel, a deconv scatters every input voxel into K outputs.
       const int64_t dense_rows = n.op == OpKind::conv ? vp.dims.count() : p.values[size_t(n.inputs[0])].dims.count();
@@ -492,6 +505,44 @@ void execute(const CompiledModel& m, std::span<const float> input, const std::ve
     return FeatureView{ws.arena.get() + b.offset + vp.col, vp.set->size(), m.values[size_t(v)].channels, vp.stride};
   };
 
+  // The F-TSDF's far field (graph/far_field.h): which rows to compute and
+  // which to write as constants, for this input.
+  const size_t nv = m.values.size();
+  const bool far = opt.skip_far_field && m.num_inputs == 1 && m.values[0].channels == 1;
+  ws.ff_compute.clear();
+  ws.ff_fill.clear();
+  if (far) {
+    Clock::time_point t_ff;
+    if (prof) t_ff = Clock::now();
+    FarFieldCalls calls;
+    calls.dims.resize(nv);
+    calls.in_stride.assign(nv, 0);
+    calls.identity.assign(nv, 0);
+    calls.bf16 = opt.precision == Precision::bf16;
+    for (size_t i = 0; i < nv; ++i) {
+      calls.dims[i] = p.values[i].dims;
+      const CNode& n = m.values[i];
+      if (n.op == OpKind::conv) {
+        calls.in_stride[i] = p.values[size_t(n.inputs[0])].stride;
+        calls.identity[i] = p.maps[i]->identity();
+      }
+    }
+    analyse_far_field(m, calls, input.data(), ws.far_field, threads);
+    ws.ff_compute.assign(nv, nullptr);
+    ws.ff_fill.assign(nv, {});
+    // Per value, independently (the result does not depend on the split).
+#pragma omp parallel for schedule(dynamic) num_threads(threads) if (threads > 1)
+    for (size_t i = 0; i < nv; ++i) {
+      if (!ws.far_field.active[i] || m.values[i].op == OpKind::input) continue;
+      // Frustum: only where the value is needed at all.
+      const uint8_t* needed = p.values[i].ranges ? ws.masks.req[i].data() : nullptr;
+      phase_ranges(p.values[i].dims, ws.far_field.phase[i].data(), needed, 8, ws.ff_compute[i], ws.ff_fill[i]);
+      for (int q = 1; q <= 2; ++q)
+        if (ws.far_field.constant[i][size_t(q)].empty()) ws.ff_fill[i][size_t(q)] = nullptr;
+    }
+    if (prof) prof->far_field_s = seconds(t_ff, Clock::now());
+  }
+
   for (size_t i = 0; i < m.values.size(); ++i) {
     const CNode& n = m.values[i];
     const FeatureView out = view(int(i));
@@ -504,6 +555,7 @@ void execute(const CompiledModel& m, std::span<const float> input, const std::ve
     }
     auto in = [&](size_t k) { return ConstFeatureView(view(n.inputs[k])); };
     const RowRanges* rr = p.values[i].ranges.get();
+    if (far && ws.ff_compute[i]) rr = ws.ff_compute[i].get();
     sc.ranges = rr;
     switch (n.op) {
       case OpKind::input: gather_dense(input.data(), n.channels, *p.values[i].set, out, threads); break;
@@ -533,6 +585,12 @@ void execute(const CompiledModel& m, std::span<const float> input, const std::ve
         }
         break;
       }
+    }
+    if (far && ws.ff_compute[i]) {  // the far field's constant rows
+      bool noop = n.op == OpKind::concat;  // a concat whose inputs wrote their slices (their constants too)
+      for (int x : n.inputs) noop = noop && p.values[size_t(x)].in_concat;
+      for (int q = 1; q <= 2 && !noop; ++q)
+        if (ws.ff_fill[i][size_t(q)]) run_fill(ws.far_field.constant[i][size_t(q)].data(), out, *ws.ff_fill[i][size_t(q)], threads);
     }
     if (prof) prof->layers.push_back(layer_profile(m, p, int(i), ws, threads, seconds(t_layer, Clock::now()),
                                                    cpu_seconds() - c_layer, built));

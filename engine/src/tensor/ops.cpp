@@ -38,12 +38,12 @@ static void for_rows(const RowRanges* rr, int64_t rows, int threads, F&& body, i
       body(omp_get_thread_num(), rr->runs[k].first, rr->runs[k].second);
 }
 
-std::shared_ptr<const RowRanges> RowRanges::from_mask(GridDims dims, const uint8_t* mask) {
+std::shared_ptr<const RowRanges> RowRanges::from_mask(GridDims dims, const uint8_t* mask, int64_t block) {
   // Runs are widened to whole blocks of kRunBlock voxels along x (the line's
   // last block may be shorter): a gap of a few voxels, or a run of three,
   // would otherwise cut the micro-tiles short and leave the FMA units waiting
   // on a few accumulators. The extra rows are computed and never read.
-  constexpr int64_t kRunBlock = 8;
+  const int64_t kRunBlock = std::max<int64_t>(1, block);
   auto r = std::make_shared<RowRanges>();
   r->tile_first.push_back(0);
   int64_t in_tile = 0;
@@ -246,6 +246,12 @@ void run_softmax(ConstFeatureView in, FeatureView out, int threads,
       const float inv = 1.f / sum;
       for (int c = 0; c < out.channels; ++c) d[c] *= inv;
     }
+  });
+}
+
+void run_fill(const float* row, FeatureView out, const RowRanges& rows, int threads) {
+  for_rows(&rows, out.rows, threads, [&](int, int64_t begin, int64_t end) {
+    for (int64_t r = begin; r < end; ++r) std::memcpy(out.row(r), row, sizeof(float) * size_t(out.channels));
   });
 }
 

@@ -25,8 +25,9 @@ struct RowRanges {
   std::vector<std::pair<int64_t, int64_t>> runs;
   std::vector<size_t> tile_first;  // tile t = runs [tile_first[t], tile_first[t + 1])
   int64_t rows = 0;                // rows in all runs
-  // The runs of non-zero voxels of a mask over `dims` (x fastest).
-  static std::shared_ptr<const RowRanges> from_mask(GridDims dims, const uint8_t* mask);
+  // The runs of non-zero voxels of a mask over `dims` (x fastest), widened
+  // to whole blocks of `block` voxels along x (1 = exactly the voxels).
+  static std::shared_ptr<const RowRanges> from_mask(GridDims dims, const uint8_t* mask, int64_t block = 8);
   // Entries >= 0 of `map` over the runs (profiling: the taps a conv executes).
   int64_t present_entries(const KernelMap& map, int32_t* scratch) const;
 };
@@ -67,6 +68,8 @@ void run_add(ConstFeatureView a, ConstFeatureView b, bool relu, FeatureView out,
     const RowRanges* ranges = nullptr);
 void run_copy(ConstFeatureView in, FeatureView out, int threads,
     const RowRanges* ranges = nullptr);
+// out.row(r) = row (out.channels floats) for every r in the runs.
+void run_fill(const float* row, FeatureView out, const RowRanges& rows, int threads);
 void run_softmax(ConstFeatureView in, FeatureView out, int threads,
     const RowRanges* ranges = nullptr);
 
