@@ -119,14 +119,16 @@ void keep_equal(uint8_t* dst, const uint8_t* src, size_t n) {
 // the identity table of a 1x1 conv), the same input row stride, the same
 // weights (bf16 or not).
 std::vector<float> conv_constant(const CNode& n, int cin, int64_t in_stride, bool identity, bool bf16,
-                                 const std::vector<float>& c, const float* res) {
+                                 const std::vector<float>& c, const float* res, std::vector<float>& in,
+                                 std::vector<float>& scratch) {
   const MapGeometry& g = n.geom;
   const int ext = identity ? 1 : (g.kernel - 1) * g.dilation + 1;
   const int64_t rows = int64_t(ext) * ext * ext;
-  std::vector<float> in(size_t(rows * in_stride), 0.f), out(size_t(n.channels));
+  in.assign(size_t(rows * in_stride), 0.f);
+  std::vector<float> out(size_t(n.channels));
   for (int64_t r = 0; r < rows; ++r) std::copy(c.begin(), c.end(), in.begin() + r * in_stride);
   const int K = g.volume();
-  std::vector<float> scratch(conv_kernel_scratch_floats(cin, K, n.channels));
+  scratch.resize(std::max(scratch.size(), conv_kernel_scratch_floats(cin, K, n.channels)));
   DenseConvGeometry dg;
   dg.in_x = dg.in_y = dg.in_z = ext;
   dg.out_x = dg.out_y = dg.out_z = 1;
@@ -234,7 +236,8 @@ void analyse_far_field(const CompiledModel& m, const FarFieldCalls& calls, const
         case OpKind::conv:
           c = conv_constant(n, m.values[size_t(n.inputs[0])].channels, calls.in_stride[i], calls.identity[i],
                             calls.bf16, in_c(0),
-                            n.residual >= 0 ? ff.constant[size_t(n.residual)][size_t(p)].data() : nullptr);
+                            n.residual >= 0 ? ff.constant[size_t(n.residual)][size_t(p)].data() : nullptr, ff.tiny,
+                            ff.scratch);
           break;
         case OpKind::maxpool: c = in_c(0); break;
         case OpKind::affine: run_affine(row(in_c(0)), n.scale.data(), n.shift.data(), n.relu, out, 1); break;

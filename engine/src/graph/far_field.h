@@ -40,6 +40,7 @@ struct FarField {
   std::vector<std::array<std::vector<float>, 3>> constant;  // per value: the rows of phases 1 and 2
   std::vector<int64_t> constant_voxels;     // per value (when active)
   std::vector<uint8_t> t1, t2;              // erosion intermediates, kept from run to run (no page faults)
+  std::vector<float> scratch, tiny;         // the constant rows' kernel calls, likewise
 };
 
 // What the analysis needs to know about the real calls.
