@@ -187,9 +187,10 @@ struct VoxelGeometry {
   // inside one quad and off its diagonal, the triangle there (or its absence:
   // no hit, then the nearest-pixel rule) is the only candidate, and when the
   // hit's t (computed in double from the same float vertices) is at least
-  // kNear off 1 (the voxel centre), t < 1 is decided: Embree's float error
-  // is orders of magnitude below both margins. edge_relative/absolute as in
-  // triangulate.
+  // kNear off 1 (the voxel centre) and the ray meets the triangle at more
+  // than ~0.6 degrees, t < 1 is decided: Embree's float error (a few ulp,
+  // times at most 1/sin(angle) = 100) is far below both margins.
+  // edge_relative/absolute as in triangulate. docs/preprocess.md.
   static constexpr float kEdge = 0.01f;
   static constexpr double kNear = 1e-4;
   float analytic(const float dir[3], float edge_relative, float edge_absolute) const {
@@ -249,7 +250,11 @@ struct VoxelGeometry {
         const double n[3] = {e1[1] * e2[2] - e1[2] * e2[1], e1[2] * e2[0] - e1[0] * e2[2], e1[0] * e2[1] - e1[1] * e2[0]};
         const double num = n[0] * P[0][0] + n[1] * P[0][1] + n[2] * P[0][2];
         const double den = n[0] * double(dir[0]) + n[1] * double(dir[1]) + n[2] * double(dir[2]);
-        if (!(std::fabs(den) > 0)) return kPending;
+        // Grazing rays (under ~0.6 degrees to the triangle) go to Embree: there
+        // the float error of t is amplified by 1/sin(angle).
+        const double nn = std::sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2]);
+        const double dd2 = std::sqrt(double(dir[0]) * dir[0] + double(dir[1]) * dir[1] + double(dir[2]) * dir[2]);
+        if (!(std::fabs(den) > 1e-2 * nn * dd2)) return kPending;
         const double t = num / den;
         if (!(t > 0) || std::fabs(t - 1.0) < kNear) return kPending;
         return t < 1.0 ? mask_code::occluded : mask_code::free_space;
@@ -663,10 +668,10 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
                   std::to_string(labels->dims.z) + ", expected " + std::to_string(g.x) + "x" + std::to_string(g.y) +
                   "x" + std::to_string(g.z));
   const int f = factor;
-  if (f < 1 || f > 64 || (f & (f - 1)) || g.x % f || g.y % f || g.z % f)
+  if ((f != 1 && f != 2 && f != 4 && f != 8) || g.x % f || g.y % f || g.z % f)
     fail(who, "cannot decide " + std::to_string(f) + "^3 blocks of a " + std::to_string(g.x) + "x" +
-                  std::to_string(g.y) + "x" + std::to_string(g.z) + " grid (the factor must be a power of two "
-                  "dividing every side)");
+                  std::to_string(g.y) + "x" + std::to_string(g.z) + " grid (the factor must be 1, 2, 4 or 8 and "
+                  "divide every side)");
   const GridDims bg{g.x / f, g.y / f, g.z / f};
   const int64_t n3 = int64_t(f) * f * f;
   const bool observed = rule == BlockRule::observed;

@@ -2,6 +2,8 @@
 // a uint8 mask at the output grid, derived from SSCNet's evaluation codes
 // (ssc/visibility.h, computed with Embree on the 240x144x240 grid and averaged
 // over each block of the output grid, as `ssc eval` does). See docs/infer.md.
+// Both functions decide the blocks with ssc::block_region, which gives exactly
+// that mask without computing the full-resolution codes (docs/preprocess.md).
 //
 //   ssc::FrustumRegion r = ssc::frustum_region(depth, intr, bin, {});          // what ssc eval scores
 //   ssc::FrustumRegion r = ssc::frustum_region(depth, intr, pose, origin, {}); // no ground truth

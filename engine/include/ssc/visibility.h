@@ -107,7 +107,8 @@ enum class BlockRule {
 // The mask (1 = rule holds) on the grid options.dims / factor, identical to
 // deciding the rule on compute_mask_codes(depth, intrinsics, pose, origin,
 // labels, options) block by block; labels == nullptr stands for a volume
-// without a room (every voxel inside it, none above the ceiling). Most blocks
+// without a room (every voxel inside it, none above the ceiling). factor: 1,
+// 2, 4 or 8, dividing every side of options.dims. Most blocks
 // are decided from bounds on their codes (the room counts, the block's
 // projection against a min/max pyramid of the depth, bounds on the codes a ray
 // can give) and only the rest are cast. The same errors as compute_mask_codes;
