@@ -57,27 +57,15 @@ class Laps {
   std::chrono::steady_clock::time_point last_{};
 };
 
-// std::round and std::floor of a float without a libm call (the baseline
-// x86-64 build has no roundss): exact for every float. v - trunc(v) is exact,
-// and |v| >= 2^23 is already an integer (inf and NaN are returned as they are).
-__attribute__((optimize("no-trapping-math"), always_inline)) inline float round_exact(float v) {
-  const bool small = __builtin_fabsf(v) < 8388608.0f;
-  const float vv = small ? v : 0.0f;
-  const float t = static_cast<float>(static_cast<int32_t>(vv));
-  const float frac = vv - t;
-  const float up = t + 1.0f, down = t - 1.0f;
-  float r = frac >= 0.5f ? up : t;
-  r = frac <= -0.5f ? down : r;
-  // std::round keeps the sign of a zero result: round(-0.3) = -0.
-  r = r == 0.0f ? __builtin_copysignf(0.0f, vv) : r;
-  return small ? r : v;
-}
+// std::floor of a float without a libm call (the baseline x86-64 build has no
+// roundss): exact for every float but the sign of a zero result (only
+// compared and converted to int here). v - trunc(v) is exact, and |v| >= 2^23
+// is already an integer (inf and NaN are returned as they are).
 __attribute__((optimize("no-trapping-math"), always_inline)) inline float floor_exact(float v) {
   const bool small = __builtin_fabsf(v) < 8388608.0f;
   const float vv = small ? v : 0.0f;
   const float t = static_cast<float>(static_cast<int32_t>(vv));
   float r = t > vv ? t - 1.0f : t;
-  r = r == 0.0f ? __builtin_copysignf(0.0f, vv) : r;  // floor(-0.) = -0.
   return small ? r : v;
 }
 
@@ -121,12 +109,19 @@ struct VoxelGeometry {
   __attribute__((always_inline)) float code_from(float ccx, float ccy, float ccz, float pu, float pv, float dir[3],
                                                  bool& dn_valid) const {
     if (!(ccz > 0.0f)) return mask_code::out_of_view;
-    const float ru = round_exact(pu), rv = round_exact(pv);
-    if (!(ru >= 0.0f && rv >= 0.0f && ru <= float(w - 1) && rv <= float(h - 1))) return mask_code::out_of_view;
-    const float dn = pix(int(ru), int(rv));
+    // std::round and std::floor in integers: for |p| < 2^23, t = trunc(p) and
+    // p - t are exact, round = t + (p - t >= 0.5) - (p - t <= -0.5) (halves
+    // away from zero) and floor = t - (p - t < 0). Larger |p| (and NaN) are
+    // out of any image: std::round leaves them at least 2^23 away.
+    if (!(std::fabs(pu) < 8388608.0f && std::fabs(pv) < 8388608.0f)) return mask_code::out_of_view;
+    const int tu = int(pu), tv = int(pv);
+    const float fu = pu - float(tu), fv = pv - float(tv);
+    const int ru = tu + int(fu >= 0.5f) - int(fu <= -0.5f), rv = tv + int(fv >= 0.5f) - int(fv <= -0.5f);
+    if (!(ru >= 0 && rv >= 0 && ru <= w - 1 && rv <= h - 1)) return mask_code::out_of_view;
+    const float dn = pix(ru, rv);
     dn_valid = valid_depth(dn);
     if (dn_valid) {
-      const int u0 = std::clamp(int(floor_exact(pu)), 0, w - 1), v0 = std::clamp(int(floor_exact(pv)), 0, h - 1);
+      const int u0 = std::clamp(tu - int(fu < 0.0f), 0, w - 1), v0 = std::clamp(tv - int(fv < 0.0f), 0, h - 1);
       const int u1 = std::min(u0 + 1, w - 1), v1 = std::min(v0 + 1, h - 1);
       float lo = dn, hi = dn;
       for (float dv : {pix(u0, v0), pix(u1, v0), pix(u0, v1), pix(u1, v1)})
