@@ -530,8 +530,12 @@ void execute(const CompiledModel& m, std::span<const float> input, const std::ve
     analyse_far_field(m, calls, input.data(), ws.far_field, threads);
     ws.ff_compute.assign(nv, nullptr);
     ws.ff_fill.assign(nv, {});
-    // Per value, independently (the result does not depend on the split).
-#pragma omp parallel for schedule(dynamic) num_threads(threads) if (threads > 1)
+    // Per value, independently (the result does not depend on the split);
+    // threads only when there is enough to scan.
+    int64_t scan = 0;
+    for (size_t i = 0; i < nv; ++i)
+      if (ws.far_field.active[i]) scan += p.values[i].dims.count();
+#pragma omp parallel for schedule(dynamic) num_threads(threads) if (threads > 1 && scan >= (int64_t(1) << 22))
     for (size_t i = 0; i < nv; ++i) {
       if (!ws.far_field.active[i] || m.values[i].op == OpKind::input) continue;
       // Frustum: only where the value is needed at all.

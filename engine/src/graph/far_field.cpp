@@ -24,6 +24,9 @@ void erode(const uint8_t* in, GridDims id, const MapGeometry& g, GridDims od, ui
   };
   t1.resize(size_t(id.z) * id.y * od.x);
   t2.resize(size_t(id.z) * od.y * od.x);
+  // Threads only for big grids: a parallel region per pass costs more than a
+  // 60x36x60 pass, and far more when the cores are shared.
+  if (int64_t(id.count()) * ks < (int64_t(1) << 22)) threads = 1;
   // x: output x whose taps are all inside the line are [x_lo, x_hi); the
   // others see padding and are 0. Tap k of x reads src[x*s + k*d - p].
   int x_lo = 0, x_hi = od.x;

@@ -250,6 +250,7 @@ void run_softmax(ConstFeatureView in, FeatureView out, int threads,
 }
 
 void run_fill(const float* row, FeatureView out, const RowRanges& rows, int threads) {
+  if (rows.rows * out.channels < (int64_t(1) << 18)) threads = 1;  // small: not worth a parallel region
   for_rows(&rows, out.rows, threads, [&](int, int64_t begin, int64_t end) {
     for (int64_t r = begin; r < end; ++r) std::memcpy(out.row(r), row, sizeof(float) * size_t(out.channels));
   });
