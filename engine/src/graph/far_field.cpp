@@ -261,20 +261,6 @@ void analyse_far_field(const CompiledModel& m, const FarFieldCalls& calls, const
 void phase_ranges(GridDims dims, const uint8_t* phase, const uint8_t* needed, int64_t block,
                   std::shared_ptr<const RowRanges>& compute, std::array<std::shared_ptr<const RowRanges>, 3>& fill) {
   RowRanges c, f[3];
-  for (auto* r : {&c, &f[1], &f[2]}) r->tile_first.push_back(0);
-  int64_t in_tile[3] = {0, 0, 0};
-  auto add = [&](RowRanges& r, int64_t& t, int64_t b, int64_t e) {
-    for (int64_t s = b; s < e; s += kOpTileRows) {
-      const int64_t u = std::min(e, s + kOpTileRows);
-      r.runs.emplace_back(s, u);
-      r.rows += u - s;
-      t += u - s;
-      if (t >= kOpTileRows) {
-        r.tile_first.push_back(r.runs.size());
-        t = 0;
-      }
-    }
-  };
   const int64_t lines = int64_t(dims.y) * dims.z, X = dims.x;
   for (int64_t l = 0; l < lines; ++l) {
     const int64_t base = l * X;
@@ -288,11 +274,11 @@ void phase_ranges(GridDims dims, const uint8_t* phase, const uint8_t* needed, in
       for (int64_t x = b0; x < b1 && !any; ++x) any = ph[x] == 0 && (!nd || nd[x]);
       if (any && open < 0) open = b0;
       if (!any && open >= 0) {
-        add(c, in_tile[0], base + open, base + b0);
+        c.append(base + open, base + b0);
         open = -1;
       }
     }
-    if (open >= 0) add(c, in_tile[0], base + open, base + X);
+    if (open >= 0) c.append(base + open, base + X);
     // Rows to fill: exact runs of each constant phase (where needed).
     for (int64_t x = 0; x < X;) {
       const uint8_t v = (nd && !nd[x]) ? 0 : ph[x];
@@ -302,12 +288,11 @@ void phase_ranges(GridDims dims, const uint8_t* phase, const uint8_t* needed, in
       }
       int64_t e = x + 1;
       while (e < X && ph[e] == v && (!nd || nd[e])) ++e;
-      add(f[v], in_tile[v], base + x, base + e);
+      f[v].append(base + x, base + e);
       x = e;
     }
   }
-  for (auto* r : {&c, &f[1], &f[2]})
-    if (r->tile_first.back() != r->runs.size()) r->tile_first.push_back(r->runs.size());
+  for (auto* r : {&c, &f[1], &f[2]}) r->finish();
   compute = std::make_shared<const RowRanges>(std::move(c));
   for (int q = 1; q <= 2; ++q) fill[size_t(q)] = f[q].runs.empty() ? nullptr : std::make_shared<const RowRanges>(std::move(f[q]));
 }

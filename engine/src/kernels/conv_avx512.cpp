@@ -420,6 +420,24 @@ struct DenseLine {
   int k0;       // offset index of (kz, ky, kx = 0)
 };
 constexpr int kMaxDenseKernel = 11;
+
+// The input lines (kz, ky) that output line (oy, oz) reads inside the grid:
+// their element offsets at x = 0 and offset indices at kx = 0; returns the count.
+inline int valid_lines(const DenseConvGeometry& g, int s, int64_t oy, int64_t oz, int64_t in_stride,
+                       DenseLine* lines) {
+  const int ks = g.kernel, d = g.dilation, pad = g.padding;
+  int n = 0;
+  for (int kz = 0; kz < ks; ++kz) {
+    const int64_t iz = oz * s - pad + int64_t(kz) * d;
+    if (iz < 0 || iz >= g.in_z) continue;
+    for (int ky = 0; ky < ks; ++ky) {
+      const int64_t iy = oy * s - pad + int64_t(ky) * d;
+      if (iy < 0 || iy >= g.in_y) continue;
+      lines[n++] = DenseLine{(iz * g.in_y + iy) * g.in_x * in_stride, (kz * ks + ky) * ks};
+    }
+  }
+  return n;
+}
 constexpr int64_t kStageFloats = 16384;  // 64 KiB: conv1_1's 49 lines x 246 floats fit
 
 template <int MR, int NV, int STEP>
@@ -476,16 +494,7 @@ void dense_cin1(const ConvKernelArgs& a) {
     const int64_t lin = g.row0 + o;
     const int64_t ox0 = lin % g.out_x, q = lin / g.out_x, oy = q % g.out_y, oz = q / g.out_y;
     const int64_t run = min64(a.n_out - o, g.out_x - ox0);
-    int nlines = 0;
-    for (int kz = 0; kz < ks; ++kz) {
-      const int64_t iz = oz * s - pad + int64_t(kz) * d;
-      if (iz < 0 || iz >= g.in_z) continue;
-      for (int ky = 0; ky < ks; ++ky) {
-        const int64_t iy = oy * s - pad + int64_t(ky) * d;
-        if (iy < 0 || iy >= g.in_y) continue;
-        lines[nlines++] = DenseLine{(iz * g.in_y + iy) * g.in_x * a.in_stride, (kz * ks + ky) * ks};
-      }
-    }
+    const int nlines = valid_lines(g, s, oy, oz, a.in_stride, lines);
     // Packed input (in_stride 1): copy the segment's x-range of every valid
     // input line into a zero-padded stage, so that every row of the segment,
     // border rows included, runs as an interior row of whole MR-row tiles
@@ -656,16 +665,7 @@ void dense_packed(const ConvKernelArgs& a, typename StageRow<B, CIN>::T* stage) 
   for (int64_t o = 0; o < a.n_out;) {
     const int64_t lin = g.row0 + o;
     const int64_t ox0 = lin % g.out_x, q = lin / g.out_x, oy = q % g.out_y, oz = q / g.out_y;
-    int nlines = 0;
-    for (int kz = 0; kz < ks; ++kz) {
-      const int64_t iz = oz * S - pad + int64_t(kz) * d;
-      if (iz < 0 || iz >= g.in_z) continue;
-      for (int ky = 0; ky < ks; ++ky) {
-        const int64_t iy = oy * S - pad + int64_t(ky) * d;
-        if (iy < 0 || iy >= g.in_y) continue;
-        lines[nlines++] = DenseLine{(iz * g.in_y + iy) * g.in_x * a.in_stride, (kz * ks + ky) * ks};
-      }
-    }
+    const int nlines = valid_lines(g, S, oy, oz, a.in_stride, lines);
     // As many rows of this line as the stage holds (whole MR tiles when cut).
     int64_t run = min64(a.n_out - o, g.out_x - ox0);
     const int64_t reach = int64_t(ks - 1) * d + 1;

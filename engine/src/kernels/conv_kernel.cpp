@@ -107,7 +107,10 @@ void conv_kernel(const ConvKernelArgs& a) {
   portable_blocks(a);
 }
 
-void conv_kernel_reference(const ConvKernelArgs& a) {
+// The contract as plain loops, every input value and weight passed through
+// `round` first (identity for float32, the bf16 round trip for bf16 mode).
+template <class Round>
+static void reference_loops(const ConvKernelArgs& a, Round round) {
   for (int64_t o = 0; o < a.n_out; ++o) {
     for (int c = 0; c < a.cout; ++c) {
       double acc = a.bias ? a.bias[c] : 0.0;
@@ -115,7 +118,8 @@ void conv_kernel_reference(const ConvKernelArgs& a) {
         const int64_t r = entry(a, o, k);
         if (r < 0) continue;
         for (int i = 0; i < a.cin; ++i)
-          acc += double(a.in[r * a.in_stride + i]) * double(a.weights[(int64_t(k) * a.cin + i) * a.cout + c]);
+          acc += double(round(a.in[r * a.in_stride + i])) *
+                 double(round(a.weights[(int64_t(k) * a.cin + i) * a.cout + c]));
       }
       float v = float(acc);
       if (a.residual) v += a.residual[o * a.residual_stride + c];
@@ -123,6 +127,10 @@ void conv_kernel_reference(const ConvKernelArgs& a) {
       a.out[o * a.out_stride + c] = v;
     }
   }
+}
+
+void conv_kernel_reference(const ConvKernelArgs& a) {
+  reference_loops(a, [](float x) { return x; });
 }
 
 int64_t DenseConvGeometry::tap_row(int64_t o, int k) const {
@@ -219,22 +227,7 @@ std::vector<uint32_t> pack_conv_weights_bf16(const float* packed, int K, int cin
 }
 
 void conv_kernel_reference_bf16(const ConvKernelArgs& a) {
-  for (int64_t o = 0; o < a.n_out; ++o) {
-    for (int c = 0; c < a.cout; ++c) {
-      double acc = a.bias ? a.bias[c] : 0.0;
-      for (int k = 0; k < a.K; ++k) {
-        const int64_t r = entry(a, o, k);
-        if (r < 0) continue;
-        for (int i = 0; i < a.cin; ++i)
-          acc += double(from_bf16(to_bf16(a.in[r * a.in_stride + i]))) *
-                 double(from_bf16(to_bf16(a.weights[(int64_t(k) * a.cin + i) * a.cout + c])));
-      }
-      float v = float(acc);
-      if (a.residual) v += a.residual[o * a.residual_stride + c];
-      if (a.relu) v = v > 0.f ? v : 0.f;
-      a.out[o * a.out_stride + c] = v;
-    }
-  }
+  reference_loops(a, [](float x) { return from_bf16(to_bf16(x)); });
 }
 
 bool conv_kernel_uses_bf16(const ConvKernelArgs& a) {

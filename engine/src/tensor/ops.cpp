@@ -45,8 +45,6 @@ std::shared_ptr<const RowRanges> RowRanges::from_mask(GridDims dims, const uint8
   // on a few accumulators. The extra rows are computed and never read.
   const int64_t kRunBlock = std::max<int64_t>(1, block);
   auto r = std::make_shared<RowRanges>();
-  r->tile_first.push_back(0);
-  int64_t in_tile = 0;
   const int64_t lines = int64_t(dims.y) * dims.z;
   for (int64_t l = 0; l < lines; ++l) {
     const uint8_t* m = mask + l * dims.x;
@@ -66,23 +64,34 @@ std::shared_ptr<const RowRanges> RowRanges::from_mask(GridDims dims, const uint8
       int64_t x1 = x0;
       while (x1 < dims.x && needed(x1)) x1 += kRunBlock;
       x1 = std::min<int64_t>(x1, dims.x);
-      // At most kOpTileRows rows a run: the ops' per-thread table scratch
-      // holds that many rows (lines longer than 256 voxels).
-      for (int64_t b = x0; b < x1; b += kOpTileRows) {
-        const int64_t e = std::min(x1, b + kOpTileRows);
-        r->runs.emplace_back(base + b, base + e);
-        r->rows += e - b;
-        in_tile += e - b;
-        if (in_tile >= kOpTileRows) {
-          r->tile_first.push_back(r->runs.size());
-          in_tile = 0;
-        }
-      }
+      r->append(base + x0, base + x1);
       x0 = x1;
     }
   }
-  if (r->tile_first.back() != r->runs.size()) r->tile_first.push_back(r->runs.size());
+  r->finish();
   return r;
+}
+
+void RowRanges::append(int64_t b, int64_t e) {
+  if (tile_first.empty()) tile_first.push_back(0);
+  // At most kOpTileRows rows a run: the ops' per-thread table scratch holds
+  // that many rows (lines longer than 256 voxels).
+  for (int64_t s = b; s < e; s += kOpTileRows) {
+    const int64_t u = std::min(e, s + kOpTileRows);
+    runs.emplace_back(s, u);
+    rows += u - s;
+    open_tile_rows_ += u - s;
+    if (open_tile_rows_ >= kOpTileRows) {
+      tile_first.push_back(runs.size());
+      open_tile_rows_ = 0;
+    }
+  }
+}
+
+void RowRanges::finish() {
+  if (tile_first.empty()) tile_first.push_back(0);
+  if (tile_first.back() != runs.size()) tile_first.push_back(runs.size());
+  open_tile_rows_ = 0;
 }
 
 int64_t RowRanges::present_entries(const KernelMap& map, int32_t* scratch) const {

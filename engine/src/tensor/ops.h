@@ -30,6 +30,14 @@ struct RowRanges {
   static std::shared_ptr<const RowRanges> from_mask(GridDims dims, const uint8_t* mask, int64_t block = 8);
   // Entries >= 0 of `map` over the runs (profiling: the taps a conv executes).
   int64_t present_entries(const KernelMap& map, int32_t* scratch) const;
+
+  // Building, in row order: append rows [b, e) of one x-line (cut into runs
+  // of at most kOpTileRows), then finish() closes the last tile.
+  void append(int64_t b, int64_t e);
+  void finish();
+
+ private:
+  int64_t open_tile_rows_ = 0;
 };
 
 // Profiling (RunOptions::profile): thread seconds per part, one slot per
