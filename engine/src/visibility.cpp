@@ -328,6 +328,52 @@ DepthMesh triangulate(const DepthImage& depth, const Intrinsics& in, const MaskO
   return mesh;
 }
 
+// A voxel (or block) whose code needs a ray: its index and the camera-frame
+// direction of the ray through it.
+struct PendingRay {
+  uint32_t index;
+  float dir[3];
+};
+
+// Casts the pending rays, in list order, against a mesh of just the pixel
+// quads they can meet: afterwards rays[j], which[j] (the index) and hits[j]
+// hold ray j. The buffers keep their storage from call to call.
+void cast_pending(const std::vector<std::vector<PendingRay>>& pending, size_t total, const DepthImage& depth,
+                  const Intrinsics& in, const MaskOptions& o, const VoxelGeometry& geo, std::vector<uint8_t>& quads,
+                  std::vector<Ray>& rays, std::vector<uint32_t>& which, std::vector<RayHit>& hits, Laps& laps) {
+  quads.assign(size_t(depth.width) * size_t(depth.height), 0);
+  rays.assign(total, Ray{});
+  which.resize(total);
+  hits.resize(total);
+  size_t k = 0;
+  for (const auto& list : pending)
+    for (const PendingRay& p : list) {
+      rays[k].dir[0] = p.dir[0];
+      rays[k].dir[1] = p.dir[1];
+      rays[k].dir[2] = p.dir[2];
+      rays[k].tnear = 0.0f;
+      which[k] = p.index;
+      geo.flag_quads(p.dir, quads.data());
+      ++k;
+    }
+  int64_t triangles = 0;
+  if (total > 0) {
+    const DepthMesh mesh = triangulate(depth, in, o, quads);
+    triangles = int64_t(mesh.triangles.size() / 3);
+    laps.lap(&MaskTimings::mesh);
+    RayScene scene(BuildQuality::medium);
+    scene.add_mesh(mesh.vertices, mesh.triangles, 0);
+    scene.commit();
+    laps.lap(&MaskTimings::bvh);
+    scene.intersect(rays, hits);
+    laps.lap(&MaskTimings::rays);
+  }
+  if (o.timings) {
+    o.timings->rays_cast += int64_t(total);
+    o.timings->triangles += triangles;
+  }
+}
+
 }  // namespace
 
 DepthMesh build_depth_mesh(const DepthImage& depth, const Intrinsics& in, const MaskOptions& o) {
@@ -391,7 +437,6 @@ FloatVolume compute_mask_codes(const DepthImage& depth, const Intrinsics& in, co
   laps.lap(&MaskTimings::room);
   FloatVolume codes(g, mask_code::free_space);
   laps.lap(&MaskTimings::buffers);
-  const int w = depth.width, h = depth.height;
 
   // Pass 1, one z slice per iteration (static split; every voxel's code depends
   // on that voxel alone, so nothing depends on the thread count). A ray from the
@@ -404,15 +449,11 @@ FloatVolume compute_mask_codes(const DepthImage& depth, const Intrinsics& in, co
   // between (near the observed surface or a depth edge) and those whose nearest
   // pixel has no depth need the ray itself; they are cast in pass 2 against a
   // mesh of just the quads they need.
-  struct Pending {
-    uint32_t voxel;
-    float dir[3];
-  };
   const VoxelGeometry geo(depth, in, pose, origin, unit);
-  std::vector<std::vector<Pending>> pending(size_t(g.z));
+  std::vector<std::vector<PendingRay>> pending(size_t(g.z));
 #pragma omp parallel for schedule(static)
   for (int z = 0; z < g.z; ++z) {
-    std::vector<Pending>& mine = pending[size_t(z)];
+    std::vector<PendingRay>& mine = pending[size_t(z)];
     for (int y = 0; y < g.y; ++y)
       for (int x = 0; x < g.x; ++x) {
         const size_t i = size_t(g.index(x, y, z));
@@ -430,7 +471,7 @@ FloatVolume compute_mask_codes(const DepthImage& depth, const Intrinsics& in, co
           code = mask_code::surface;
           continue;
         }
-        Pending p{uint32_t(i), {0, 0, 0}};
+        PendingRay p{uint32_t(i), {0, 0, 0}};
         bool dn_valid = false;
         const float c = geo.code(x, y, z, p.dir, dn_valid);
         if (c == VoxelGeometry::kPending) mine.push_back(p);
@@ -443,35 +484,13 @@ FloatVolume compute_mask_codes(const DepthImage& depth, const Intrinsics& in, co
   size_t total = 0;
   for (const auto& p : pending) total += p.size();
   if (total == 0) return codes;
-  std::vector<Ray> rays(total);
-  std::vector<uint32_t> which(total);
-  std::vector<uint8_t> quads(size_t(w) * size_t(h), 0);
-  size_t k = 0;
-  for (const auto& list : pending)
-    for (const Pending& p : list) {
-      rays[k].dir[0] = p.dir[0];
-      rays[k].dir[1] = p.dir[1];
-      rays[k].dir[2] = p.dir[2];
-      rays[k].tnear = 0.0f;
-      which[k] = p.voxel;
-      geo.flag_quads(p.dir, quads.data());
-      ++k;
-    }
+  std::vector<Ray> rays;
+  std::vector<uint32_t> which;
+  std::vector<uint8_t> quads;
+  std::vector<RayHit> hits;
+  cast_pending(pending, total, depth, in, o, geo, quads, rays, which, hits, laps);
   pending.clear();
   pending.shrink_to_fit();
-  const DepthMesh mesh = triangulate(depth, in, o, quads);
-  laps.lap(&MaskTimings::mesh);
-  RayScene scene(BuildQuality::medium);
-  scene.add_mesh(mesh.vertices, mesh.triangles, 0);
-  scene.commit();
-  laps.lap(&MaskTimings::bvh);
-  std::vector<RayHit> hits(total);
-  scene.intersect(rays, hits);
-  laps.lap(&MaskTimings::rays);
-  if (o.timings) {
-    o.timings->rays_cast += int64_t(total);
-    o.timings->triangles += int64_t(mesh.triangles.size() / 3);
-  }
 #pragma omp parallel for schedule(static)
   for (int64_t j = 0; j < int64_t(total); ++j)
     codes.data[which[size_t(j)]] = geo.resolve(rays[size_t(j)].dir, hits[size_t(j)]);
@@ -827,14 +846,10 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
     uint32_t block;
     int32_t known;  // sum of the codes decided so far
   };
-  struct Pending {
-    uint32_t block;
-    float dir[3];
-  };
   thread_local std::vector<std::vector<Open>> open_storage;
-  thread_local std::vector<std::vector<Pending>> pending_storage;
+  thread_local std::vector<std::vector<PendingRay>> pending_storage;
   std::vector<std::vector<Open>>& open_by_slab = open_storage;
-  std::vector<std::vector<Pending>>& pending_by_slab = pending_storage;
+  std::vector<std::vector<PendingRay>>& pending_by_slab = pending_storage;
   open_by_slab.resize(size_t(bg.z));
   pending_by_slab.resize(size_t(bg.z));
   LabelVolume mask(bg, 0);
@@ -898,13 +913,13 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
   };
 #pragma omp parallel
   {
-    std::vector<Pending> mine;
+    std::vector<PendingRay> mine;
     // Slabs dealt round-robin (the near-surface work clusters in depth); each
     // block's result depends on that block alone, so on no schedule.
 #pragma omp for schedule(static, 1)
     for (int bz = 0; bz < bg.z; ++bz) {
       std::vector<Open>& opens = open_by_slab[size_t(bz)];
-      std::vector<Pending>& pend = pending_by_slab[size_t(bz)];
+      std::vector<PendingRay>& pend = pending_by_slab[size_t(bz)];
       opens.clear();
       pend.clear();
       for (int by = 0; by < bg.y; ++by)
@@ -977,7 +992,7 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
                     seen = true;
                     continue;
                   }
-                  Pending p{uint32_t(bi), {0, 0, 0}};
+                  PendingRay p{uint32_t(bi), {0, 0, 0}};
                   bool dn_valid = false;
                   float code = geo.code_from(rx[dx], ry[dx], rz[dx], ru[dx], rv[dx], p.dir, dn_valid);
                   if (code == VoxelGeometry::kPending) code = geo.analytic(p.dir, o.edge_relative, o.edge_absolute);
@@ -1017,41 +1032,10 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
     laps.lap(&MaskTimings::resolve);
     return mask;
   }
-  std::vector<uint8_t>& quads = buffers.quads;
-  quads.assign(size_t(w) * size_t(h), 0);
   std::vector<Ray>& rays = buffers.rays;
   std::vector<uint32_t>& which = buffers.which;
   std::vector<RayHit>& hits = buffers.hits;
-  rays.assign(total, Ray{});
-  which.resize(total);
-  hits.resize(total);
-  size_t k = 0;
-  for (const auto& list : pending_by_slab)
-    for (const Pending& p : list) {
-      rays[k].dir[0] = p.dir[0];
-      rays[k].dir[1] = p.dir[1];
-      rays[k].dir[2] = p.dir[2];
-      rays[k].tnear = 0.0f;
-      which[k] = p.block;
-      geo.flag_quads(p.dir, quads.data());
-      ++k;
-    }
-  int64_t triangles = 0;
-  if (total > 0) {
-    const DepthMesh mesh = triangulate(depth, in, o, quads);
-    triangles = int64_t(mesh.triangles.size() / 3);
-    laps.lap(&MaskTimings::mesh);
-    RayScene scene(BuildQuality::medium);
-    scene.add_mesh(mesh.vertices, mesh.triangles, 0);
-    scene.commit();
-    laps.lap(&MaskTimings::bvh);
-    scene.intersect(rays, hits);
-    laps.lap(&MaskTimings::rays);
-  }
-  if (o.timings) {
-    o.timings->rays_cast += int64_t(total);
-    o.timings->triangles += triangles;
-  }
+  cast_pending(pending_by_slab, total, depth, in, o, geo, buffers.quads, rays, which, hits, laps);
   // Sums of the open blocks (observed: whether a ray gave 1 or -1).
   std::vector<int32_t>& block_sum = buffers.block_sum;
   for (const auto& list : open_by_slab)
