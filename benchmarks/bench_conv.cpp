@@ -350,6 +350,11 @@ int run_main(int argc, char** argv) {
   }
   if (want("conv1_1_full")) layers.push_back(dense_layer("conv1_1_full", 240, 144, 240, 7, 2, 3, 1, 16, 0, 120));
   if (want("e_conv1_dense")) layers.push_back(dense_layer("e_conv1_dense", 240, 144, 240, 3, 1, 1, 1, 8, 112, 8));
+  // EdgeNet-D's 240-grid 8 -> 8 layers and CGS's 256 -> 16 reshape (few output
+  // channels: the x-vectorised path)
+  if (want("e_c8_dense")) layers.push_back(dense_layer("e_c8_dense", 240, 144, 240, 3, 1, 1, 8, 8, 112, 8));
+  if (want("cgs_reshape_dense"))
+    layers.push_back(dense_layer("cgs_reshape_dense", 60, 36, 60, 3, 1, 1, 256, 16, 0, 60));
 
   std::string csv_text =
       "layer,isa,threads,rows,gflop,median_ms,min_ms,max_ms,gflops,fraction_of_peak,cpu_median_ms,cpu_gflops,"

@@ -2,6 +2,7 @@
 // hand, thread-count independence, the frustum policy, bad graphs and inputs.
 #include <doctest/doctest.h>
 
+#include <algorithm>
 #include <thread>
 
 #include "engine_test_util.h"
@@ -324,4 +325,52 @@ TEST_CASE("batchnorm_nodes_run_as_their_inference_affine") {
           b.w["bn.bias"].values[size_t(ch)];
     }
   CHECK(test::rel_diff(out_values(ws, "fine"), expect) < 1e-5f);
+}
+
+// A ReLU of values that are nonnegative already (fused ReLU outputs, a max
+// pool and a concat of them) is dropped at compile time, as SSCNet's ReLU
+// after its concat; a ReLU of a conv without one stays (fused into it).
+TEST_CASE("relu_of_relu_outputs_is_dropped_and_changes_no_bits") {
+  test::GraphBuilder b;
+  b.g.inputs = {"tsdf"};
+  b.conv("a", "tsdf", 1, 8, 3, 1, 1, true);
+  b.conv("c", "a", 8, 8, 3, 1, 1, false);
+  b.op("r", "add", {"a", "c"}, {{"relu", int64_t(1)}});
+  b.op("cat", "concat", {"a", "r"});
+  b.op("cat_relu", "relu", {"cat"});
+  b.op("p", "maxpool3d", {"cat_relu"}, {{"kernel", int64_t(2)}, {"stride", int64_t(2)}});
+  b.op("p_relu", "relu", {"p"});
+  b.conv("h", "p_relu", 16, 4, 1);
+  b.op("h_relu", "relu", {"h"});
+  b.conv("fine", "h_relu", 4, 12, 1);
+  b.g.outputs = {{"fine", "fine"}};
+  Model m = Model::compile(b.g, b.w, ModelInfo{});
+  const GridDims d{18, 10, 14};
+  auto x = test::random_values(size_t(d.count()), 5);
+  Workspace ws;
+  RunProfile prof;
+  RunOptions o;
+  o.profile = &prof;
+  m.run(x, {1, d.z, d.y, d.x}, ws, o);
+  std::vector<std::string> names;
+  for (const auto& l : prof.layers) names.push_back(l.name);
+  CHECK(std::find(names.begin(), names.end(), "cat_relu") == names.end());
+  CHECK(std::find(names.begin(), names.end(), "p_relu") == names.end());
+  bool h_relu = false;
+  for (const auto& l : prof.layers) h_relu |= l.name == "h" && l.op == "conv3d+relu";
+  CHECK(h_relu);
+
+  // The reference composition, every ReLU applied.
+  auto full = [](GridDims g) { return CoordSet::full(g); };
+  SparseTensor in(full(d), 1);
+  in.features = x;
+  auto a = reference::conv3d(in, full(d), wp(b.w, "a.weight"), wp(b.w, "a.bias"), 8, 3, 1, 1, 1, true);
+  auto c = reference::conv3d(a, full(d), wp(b.w, "c.weight"), wp(b.w, "c.bias"), 8, 3, 1, 1, 1, false);
+  auto r = reference::add(a, c, true);
+  auto cat = reference::relu(reference::concat({&a, &r}));
+  const GridDims pd{d.x / 2, d.y / 2, d.z / 2};
+  auto p = reference::relu(reference::maxpool3d(cat, full(pd), 2, 2));
+  auto h = reference::relu(reference::conv3d(p, full(pd), wp(b.w, "h.weight"), wp(b.w, "h.bias"), 4, 1, 1, 1, 0, false));
+  auto fine = reference::conv3d(h, full(pd), wp(b.w, "fine.weight"), wp(b.w, "fine.bias"), 12, 1, 1, 1, 0, false);
+  CHECK(test::rel_diff(out_values(ws, "fine"), to_dense(fine)) < 1e-5f);
 }

@@ -288,6 +288,60 @@ TEST_CASE("fast_kernels_match_reference_on_the_first_layer_shape_7x7x7_stride_2_
   check_layer(L);
 }
 
+// Dense calls with cout <= 8 (or <= 16 over input channel counts the
+// channel-vector paths do not serve) take the x-vectorised path on AVX-512
+// (conv_avx512_xvec.cpp): transposed stages (16-position blocks for 8 and
+// multiples of 16 channels, one channel, element by element otherwise or for
+// slices), even/odd stages for stride 2 (odd padding: blocks start on odd
+// positions), channel passes of 8, 7, 6 and less, tails of 1-3 vectors, and
+// lines longer than one stage segment. Same bits as through the table.
+TEST_CASE("x_vectorised_dense_path_for_few_output_channels_matches_the_table_path") {
+  uint64_t seed = 700;
+  struct Case {
+    Grid in;
+    Geometry g;
+    int cin, cout, in_pad;
+  };
+  const Case cases[] = {
+      {{45, 4, 3}, {3, 1, 1, 1}, 8, 8, 0},   {{45, 4, 3}, {3, 1, 1, 1}, 8, 16, 0},
+      {{45, 5, 4}, {3, 2, 1, 1}, 8, 7, 0},   {{45, 4, 3}, {3, 1, 2, 2}, 8, 12, 3},
+      {{40, 4, 3}, {3, 1, 1, 1}, 16, 5, 0},  {{37, 5, 5}, {3, 2, 1, 1}, 16, 8, 0},
+      {{33, 4, 4}, {3, 1, 3, 3}, 32, 7, 0},  {{21, 3, 3}, {5, 1, 1, 2}, 3, 16, 0},
+      {{70, 9, 9}, {7, 2, 1, 3}, 1, 8, 0},   {{70, 9, 9}, {7, 2, 1, 3}, 1, 1, 2},
+      {{50, 3, 3}, {3, 1, 1, 1}, 24, 2, 0},  {{200, 3, 2}, {3, 1, 1, 1}, 256, 6, 0},
+      {{29, 4, 3}, {3, 1, 1, 1}, 17, 13, 0},
+      {{66, 3, 3}, {4, 2, 1, 1}, 16, 6, 16}, {{19, 4, 4}, {2, 2, 1, 0}, 8, 8, 0},
+  };
+  for (const Case& c : cases) {
+    Layer L;
+    L.in = c.in;
+    L.g = c.g;
+    L.cin = c.cin;
+    L.cout = c.cout;
+    L.in_pad = c.in_pad;
+    L.residual = (++seed) % 2;
+    L.relu = seed % 3 != 0;
+    L.bias = seed % 4 != 1;
+    L.seed = seed;
+    if (isa_supported(Isa::avx512)) {  // the path under test is the one these calls take
+      const Grid out = output_grid(c.in, c.g);
+      DenseConvGeometry dg{c.in.x, c.in.y, c.in.z, out.x, out.y, out.z, c.g.kernel, c.g.stride, c.g.dilation,
+                           c.g.padding, 0};
+      ConvKernelArgs a;
+      a.cin = c.cin;
+      a.in_stride = c.cin + c.in_pad;
+      a.cout = c.cout;
+      a.K = c.g.kernel * c.g.kernel * c.g.kernel;
+      a.dense = &dg;
+      AlignedFloats scratch(conv_kernel_scratch_floats(a.cin, a.K, a.cout));
+      a.scratch = scratch.get();
+      INFO(describe(L));
+      CHECK(conv_avx512_has_xvec_path(a));
+    }
+    check_layer(L);
+  }
+}
+
 // The engine splits rows into fixed tiles and hands them to OpenMP threads
 // statically: 1 and 2 threads must give the same bits, through a table and
 // through a dense geometry.

@@ -288,6 +288,25 @@ std::shared_ptr<CompiledModel> compile_graph(const GraphDef& graph, const Weight
     removed[size_t(i)] = true;
     alias[size_t(i)] = src;
   }
+  // relu(x) -> x when x is a ReLU's output already: a fused or standalone
+  // ReLU, or a max pool or concat of such (SSCNet's ReLU after its concat of
+  // ReLU outputs, a 256-channel copy). Those hold v > 0, +0, or (standalone
+  // relu: max(v, 0)) -0 and NaN, all of which relu returns unchanged: the same
+  // bits.
+  std::vector<char> nonneg(static_cast<size_t>(nv), 0);
+  for (int i = m->num_inputs; i < nv; ++i) {
+    if (removed[size_t(i)]) continue;
+    CNode& n = v[size_t(i)];
+    if (n.op == OpKind::relu && nonneg[size_t(resolve(n.inputs[0]))]) {
+      removed[size_t(i)] = true;
+      alias[size_t(i)] = resolve(n.inputs[0]);
+      continue;
+    }
+    bool all = !n.inputs.empty();
+    for (int in : n.inputs) all = all && nonneg[size_t(resolve(in))];
+    nonneg[size_t(i)] = n.op == OpKind::relu || n.relu ||
+                        ((n.op == OpKind::maxpool || n.op == OpKind::concat) && all);
+  }
   // Compact.
   std::vector<int> remap(static_cast<size_t>(nv), -1);
   for (int i = 0; i < nv; ++i)

@@ -48,6 +48,7 @@ namespace ssc::engine {
 namespace {
 
 #include "kernels/rows_gather.h"
+#include "kernels/dense_lines.h"
 
 constexpr int kChunk = 16;            // panel row width in floats (one zmm)
 constexpr int kPanelFloats = 6144;    // 24 KiB on the stack: fits L1 beside the weight stream
@@ -415,29 +416,6 @@ void run_rows_for_cout(const ConvKernelArgs& a) {
 // time over their valid kx range. Every row sums its valid taps in increasing
 // k with one FMA chain, as the table kernels do (which add 0 for a -1), so the
 // result does not depend on how rows are grouped.
-struct DenseLine {
-  int64_t off;  // input element offset of (iz, iy, x = 0)
-  int k0;       // offset index of (kz, ky, kx = 0)
-};
-constexpr int kMaxDenseKernel = 11;
-
-// The input lines (kz, ky) that output line (oy, oz) reads inside the grid:
-// their element offsets at x = 0 and offset indices at kx = 0; returns the count.
-inline int valid_lines(const DenseConvGeometry& g, int s, int64_t oy, int64_t oz, int64_t in_stride,
-                       DenseLine* lines) {
-  const int ks = g.kernel, d = g.dilation, pad = g.padding;
-  int n = 0;
-  for (int kz = 0; kz < ks; ++kz) {
-    const int64_t iz = oz * s - pad + int64_t(kz) * d;
-    if (iz < 0 || iz >= g.in_z) continue;
-    for (int ky = 0; ky < ks; ++ky) {
-      const int64_t iy = oy * s - pad + int64_t(ky) * d;
-      if (iy < 0 || iy >= g.in_y) continue;
-      lines[n++] = DenseLine{(iz * g.in_y + iy) * g.in_x * in_stride, (kz * ks + ky) * ks};
-    }
-  }
-  return n;
-}
 constexpr int64_t kStageFloats = 16384;  // 64 KiB: conv1_1's 49 lines x 246 floats fit
 
 template <int MR, int NV, int STEP>
@@ -750,6 +728,8 @@ void dense_packed_any(const ConvKernelArgs& a, bool bf16) {
 void conv_kernel_avx512(const ConvKernelArgs& a) {
   if (a.n_out <= 0 || a.cout <= 0) return;
   if (a.dense) {
+    const bool bf16_path = a.weights_bf16 && cpu_features().avx512_bf16 && conv_avx512_has_dense_path(a);
+    if (!bf16_path && conv_avx512_has_xvec_path(a)) return conv_avx512_xvec(a);
     if (a.cin == 1 && a.dense->kernel <= kMaxDenseKernel) {
       if (a.cout <= 16 && try_dense_cin1<24, 1>(a)) return;
       if (a.cout > 16 && try_dense_cin1<12, 2>(a)) return;

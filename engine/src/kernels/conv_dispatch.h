@@ -20,6 +20,13 @@ void conv_kernel_avx2(const ConvKernelArgs& a);    // requires isa_supported(Isa
 // (geometry, 16/32/64 input channels, stride 1 or 2, scratch given): the path
 // that also has the bf16 variant.
 bool conv_avx512_has_dense_path(const ConvKernelArgs& a);
+// Whether conv_kernel_avx512 runs a float32 call through the x-vectorised
+// dense path for few output channels (conv_avx512_xvec.cpp: geometry,
+// cout <= 8, or cout <= 16 over input channels the channel-vector dense paths
+// do not serve; K > 1, scratch given; bf16 calls keep their path), and that
+// path itself.
+bool conv_avx512_has_xvec_path(const ConvKernelArgs& a);
+void conv_avx512_xvec(const ConvKernelArgs& a);  // requires conv_avx512_has_xvec_path(a)
 
 // The kernel for one ISA: conv_kernel_avx512, conv_kernel_avx2, or
 // conv_kernel for Isa::portable. Throws ssc::Error when the CPU lacks that ISA.

@@ -95,6 +95,18 @@ inline constexpr bool conv_dense_staged_cin(int cin) {
   return cin == 16 || cin == 32 || cin == 64 || cin == 128 || cin == 256;
 }
 inline constexpr int64_t conv_dense_stage_floats(int cin) { return int64_t(9 * 64) * (cin < 64 ? 64 : cin); }
+// The x-vectorised path for dense calls with cout <= 16 (conv_avx512_xvec.cpp)
+// stages its input lines transposed: at most kXvecMaxCin input channels, and
+// this many scratch floats for a kernel of K offsets (a whole 64-voxel line of
+// every (kz, ky) input line, both x parities, plus the taps' reach; longer
+// lines are cut into segments).
+inline constexpr int kXvecMaxCin = 256;
+inline constexpr int64_t conv_xvec_stage_floats(int cin, int K) {
+  int ks = 1;
+  while (ks * ks * ks < K) ++ks;
+  const int64_t own = int64_t(ks) * ks * 2 * cin * 96;
+  return own > conv_dense_stage_floats(cin) ? own : conv_dense_stage_floats(cin);
+}
 // Rows per call for a dense geometry: whole output lines, about `target` rows
 // (the kernels cut calls at line ends, so line-aligned calls keep whole tiles).
 inline int64_t dense_call_rows(const DenseConvGeometry& g, int64_t target) {
