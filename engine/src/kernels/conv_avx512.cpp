@@ -549,6 +549,16 @@ bool try_dense_cin1(const ConvKernelArgs& a) {
 // bits as through the table (tested), whatever the grouping of rows.
 // The stage is the call's scratch (conv_kernel_scratch_floats reserves
 // conv_dense_stage_floats(cin) for it).
+//
+// One exception to the table's order: with 16 or fewer output channels (one
+// vector, so one broadcast per FMA), stride 1 and a 3-wide kernel, the three
+// kx taps of an input line share their broadcasts: input row r's channel i
+// feeds output rows r, r - d and r - 2d (weights of kx = 0, 1, 2), 3 FMAs per
+// broadcast instead of 1 (bench_conv k3_c16_dense 70% -> 82% of the peak,
+// cgs_reshape_dense 68% -> 78%). Each row then sums a line's terms in the
+// order (i, kx) instead of (kx, i): still one chain in a fixed order per row,
+// so independent of the grouping of rows, but not the table path's bits
+// (conv_avx512_shares_kx_taps; tests compare within float rounding there).
 
 // bf16 mode (ConvKernelArgs::weights_bf16): the stage holds the inputs
 // rounded to bfloat16, a row = CIN/2 32-bit words of channel pairs, and one
@@ -561,6 +571,28 @@ struct StageRow {
   using T = std::conditional_t<B, uint32_t, float>;
   static constexpr int kWidth = B ? CIN / 2 : CIN;  // elements per staged row
 };
+
+// acc[t] += the three kx taps of one staged input line, broadcasts shared
+// (see above): row t reads rows t, t + D, t + 2D of p (CIN floats each).
+template <int MR, int CIN, int D>
+inline __attribute__((always_inline)) void line_shared_kx(const float* p, const float* w, int64_t cout,
+                                                          __mmask16 m, __m512 (&acc)[MR][1]) {
+  static_assert(MR + 3 + 1 <= 32, "registers");
+  for (int i = 0; i < CIN; ++i) {
+    __m512 wv[3];
+#pragma GCC unroll 3
+    for (int kx = 0; kx < 3; ++kx) wv[kx] = _mm512_maskz_loadu_ps(m, w + (int64_t(kx) * CIN + i) * cout);
+#pragma GCC unroll 32
+    for (int r = 0; r < MR + 2 * D; ++r) {
+      const __m512 x = _mm512_set1_ps(p[r * CIN + i]);
+#pragma GCC unroll 3
+      for (int kx = 0; kx < 3; ++kx) {
+        const int t = r - kx * D;
+        if (t >= 0 && t < MR) acc[t][0] = _mm512_fmadd_ps(wv[kx], x, acc[t][0]);
+      }
+    }
+  }
+}
 
 template <int MR, int NV, int CIN, int S, bool B>
 void dense_tile(const ConvKernelArgs& a, const typename StageRow<B, CIN>::T* stage, const DenseLine* lines,
@@ -592,6 +624,16 @@ void dense_tile(const ConvKernelArgs& a, const typename StageRow<B, CIN>::T* sta
       }
     } else {
       const float* w = a.weights + int64_t(lines[l].k0) * CIN * cout + c0;
+      if constexpr (NV == 1 && S == 1) {  // (a 16-channel remainder block of a wider cout keeps the order)
+        if (ks == 3 && d == 1 && cout <= 16) {
+          line_shared_kx<MR, CIN, 1>(p, w, cout, m, acc);
+          continue;
+        }
+        if (ks == 3 && d == 2 && cout <= 16) {
+          line_shared_kx<MR, CIN, 2>(p, w, cout, m, acc);
+          continue;
+        }
+      }
       for (int kx = 0; kx < ks; ++kx, p += int64_t(d) * CIN, w += CIN * cout)
         fma_terms<MR, NV, S * CIN>(p, w, CIN, cout, m, acc);
     }
@@ -773,6 +815,13 @@ void conv_kernel_avx512(const ConvKernelArgs& a) {
 namespace ssc::engine {
 
 // Outside the target region: plain checks, callable on any CPU.
+bool conv_avx512_shares_kx_taps(const ConvKernelArgs& a) {
+  if (!conv_avx512_has_dense_path(a) || conv_avx512_has_xvec_path(a) || a.cout > 16) return false;
+  if (a.weights_bf16 && cpu_features().avx512_bf16) return false;  // the bf16 path keeps the table's order
+  const DenseConvGeometry& g = *a.dense;
+  return g.stride == 1 && g.kernel == 3 && (g.dilation == 1 || g.dilation == 2);
+}
+
 bool conv_avx512_has_dense_path(const ConvKernelArgs& a) {
   if (!a.dense || !a.scratch || a.in_stride < a.cin) return false;
   if (!conv_dense_staged_cin(a.cin)) return false;

@@ -20,6 +20,11 @@ void conv_kernel_avx2(const ConvKernelArgs& a);    // requires isa_supported(Isa
 // (geometry, 16/32/64 input channels, stride 1 or 2, scratch given): the path
 // that also has the bf16 variant.
 bool conv_avx512_has_dense_path(const ConvKernelArgs& a);
+// Whether conv_kernel_avx512's staged dense path sums this call's rows with
+// the kx taps of a line inside the channel loop (16 or fewer output channels,
+// stride 1, 3-wide kernel, float32; conv_avx512.cpp): bits that differ from
+// the table path's within float rounding.
+bool conv_avx512_shares_kx_taps(const ConvKernelArgs& a);
 // Whether conv_kernel_avx512 runs a float32 call through the x-vectorised
 // dense path for few output channels (conv_avx512_xvec.cpp: geometry,
 // cout <= 8, or cout <= 16 over input channels the channel-vector dense paths
