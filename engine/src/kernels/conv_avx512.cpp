@@ -418,6 +418,27 @@ void run_rows_for_cout(const ConvKernelArgs& a) {
 // result does not depend on how rows are grouped.
 constexpr int64_t kStageFloats = 16384;  // 64 KiB: conv1_1's 49 lines x 246 floats fit
 
+// acc[t] += the KS taps of one input line for one input channel, broadcasts
+// shared across taps: input x = r feeds output rows t with t*STEP + kx = r
+// (KS - 1 + STEP of them per broadcast over a tile) instead of one. Row t
+// still adds its taps in increasing kx: the same bits as the loop over kx.
+template <int MR, int STEP, int KS>
+inline __attribute__((always_inline)) void line_shared_taps(const float* p, const float* w, int64_t cout,
+                                                            __mmask16 m, __m512 (&acc)[MR][1]) {
+  __m512 wv[KS];
+#pragma GCC unroll 11
+  for (int kx = 0; kx < KS; ++kx) wv[kx] = _mm512_maskz_loadu_ps(m, w + int64_t(kx) * cout);
+#pragma GCC unroll 64
+  for (int r = 0; r < (MR - 1) * STEP + KS; ++r) {
+    const __m512 x = _mm512_set1_ps(p[r]);
+#pragma GCC unroll 11
+    for (int kx = 0; kx < KS; ++kx) {
+      const int t = (r - kx) / STEP;
+      if (r >= kx && (r - kx) % STEP == 0 && t < MR) acc[t][0] = _mm512_fmadd_ps(wv[kx], x, acc[t][0]);
+    }
+  }
+}
+
 template <int MR, int NV, int STEP>
 void dense_rows(const ConvKernelArgs& a, const float* src, const DenseLine* lines, int nlines, int kx_lo, int kx_hi,
                 int64_t xoff, int64_t kxstep, int64_t o, int c0, int width) {
@@ -425,9 +446,18 @@ void dense_rows(const ConvKernelArgs& a, const float* src, const DenseLine* line
   __m512 acc[MR][NV];
   init_acc<MR, NV>(a, c0, m, acc);
   const int64_t cout = a.cout;
+  // SSCNet's conv1_1 (7 taps along x, one output vector): one broadcast per
+  // FMA in the loop below, a seventh of that shared.
+  const bool shared = NV == 1 && MR + 7 + 1 <= 32 && kxstep == 1 && kx_lo == 0 && kx_hi == 6;
   for (int l = 0; l < nlines; ++l) {
     const float* p = src + (lines[l].off + xoff + int64_t(kx_lo) * kxstep);
     const float* w = a.weights + int64_t(lines[l].k0 + kx_lo) * cout + c0;
+    if constexpr (NV == 1 && MR + 7 + 1 <= 32) {
+      if (shared) {
+        line_shared_taps<MR, STEP, 7>(p, w, cout, m, acc);
+        continue;
+      }
+    }
     for (int kx = kx_lo; kx <= kx_hi; ++kx, p += kxstep, w += cout) fma_terms<MR, NV, STEP>(p, w, 1, cout, m, acc);
   }
   store_acc<MR, NV>(a, o, MR, c0, m, acc);
