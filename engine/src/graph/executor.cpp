@@ -118,8 +118,9 @@ struct WorkspaceState {
   int plans_built = 0;
   std::vector<OpTimes> times;  // profiling, one per thread
   MaskScratch masks;           // frustum planning, reused from region to region
-  // The F-TSDF's far field of the last run (graph/far_field.h): per value the
-  // rows computed (nullptr = the plan's) and the constant rows written.
+  // The F-TSDF's far field of the last run (graph/far_field.h): per value,
+  // while it runs, the rows computed (nullptr = the plan's) and the constant
+  // rows written.
   FarField far_field;
   std::vector<std::shared_ptr<const RowRanges>> ff_compute;
   std::vector<std::array<std::shared_ptr<const RowRanges>, 3>> ff_fill;
@@ -505,12 +506,14 @@ void execute(const CompiledModel& m, std::span<const float> input, const std::ve
     return FeatureView{ws.arena.get() + b.offset + vp.col, vp.set->size(), m.values[size_t(v)].channels, vp.stride};
   };
 
-  // The F-TSDF's far field (graph/far_field.h): which rows to compute and
-  // which to write as constants, for this input.
+  // The F-TSDF's far field (graph/far_field.h): the phases of this input
+  // here; each value's rows to compute and to write as constants just before
+  // it runs, valid until the next value's (every value's runs at once would
+  // outweigh the phases' bits).
   const size_t nv = m.values.size();
   const bool far = opt.skip_far_field && m.num_inputs == 1 && m.values[0].channels == 1;
-  ws.ff_compute.clear();
-  ws.ff_fill.clear();
+  ws.ff_compute.assign(far ? nv : 0, nullptr);
+  ws.ff_fill.assign(far ? nv : 0, {});
   if (far) {
     Clock::time_point t_ff;
     if (prof) t_ff = Clock::now();
@@ -528,27 +531,19 @@ void execute(const CompiledModel& m, std::span<const float> input, const std::ve
       }
     }
     analyse_far_field(m, calls, input.data(), ws.far_field, threads);
-    ws.ff_compute.assign(nv, nullptr);
-    ws.ff_fill.assign(nv, {});
-    // Per value, independently (the result does not depend on the split);
-    // threads only when there is enough to scan.
-    int64_t scan = 0;
-    for (size_t i = 0; i < nv; ++i)
-      if (ws.far_field.active[i]) scan += p.values[i].dims.count();
-#pragma omp parallel for schedule(dynamic) num_threads(threads) if (threads > 1 && scan >= (int64_t(1) << 22))
-    for (size_t i = 0; i < nv; ++i) {
-      if (!ws.far_field.active[i] || m.values[i].op == OpKind::input) continue;
-      // Frustum: only where the value is needed at all.
-      const uint8_t* needed = p.values[i].ranges ? ws.masks.req[i].data() : nullptr;
-      phase_ranges(p.values[i].dims, ws.far_field.phase[i].data(), needed, 8, ws.ff_compute[i], ws.ff_fill[i]);
-      for (int q = 1; q <= 2; ++q)
-        if (ws.far_field.constant[i][size_t(q)].empty()) ws.ff_fill[i][size_t(q)] = nullptr;
-    }
     if (prof) prof->far_field_s = seconds(t_ff, Clock::now());
   }
 
   for (size_t i = 0; i < m.values.size(); ++i) {
     const CNode& n = m.values[i];
+    if (far && ws.far_field.active[i] && n.op != OpKind::input) {
+      Clock::time_point t_ff;
+      if (prof) t_ff = Clock::now();
+      // Frustum: only where the value is needed at all.
+      const uint8_t* needed = p.values[i].ranges ? ws.masks.req[i].data() : nullptr;
+      phase_ranges(ws.far_field, i, needed, 8, ws.ff_compute[i], ws.ff_fill[i]);
+      if (prof) prof->far_field_s += seconds(t_ff, Clock::now());
+    }
     const FeatureView out = view(int(i));
     Clock::time_point t_layer;
     double c_layer = 0;
@@ -598,6 +593,10 @@ void execute(const CompiledModel& m, std::span<const float> input, const std::ve
     }
     if (prof) prof->layers.push_back(layer_profile(m, p, int(i), ws, threads, seconds(t_layer, Clock::now()),
                                                    cpu_seconds() - c_layer, built));
+    if (far) {
+      ws.ff_compute[i].reset();
+      ws.ff_fill[i] = {};
+    }
   }
   Clock::time_point t_out;
   if (prof) t_out = Clock::now();

@@ -1,9 +1,9 @@
 #include "graph/far_field.h"
 
-#include <omp.h>
-
 #include <algorithm>
-#include <type_traits>
+#include <bit>
+#include <cassert>
+#include <cstring>
 
 #include "kernels/conv_kernel.h"
 #include "tensor/ops.h"
@@ -12,108 +12,211 @@ namespace ssc::engine {
 
 namespace {
 
-// out[o] = p when every tap of o (forward geometry, inside the grid) has phase
-// p, else 0; separable (x, then y, then z), one pass per axis over fixed z
-// slices, so the result does not depend on the thread count.
-void erode(const uint8_t* in, GridDims id, const MapGeometry& g, GridDims od, uint8_t* out, std::vector<uint8_t>& t1,
-           std::vector<uint8_t>& t2, int threads) {
-  const int s = g.stride, d = g.dilation, p = g.padding, ks = g.kernel;
-  auto tap = [&](int o, int k, int extent) {
-    const int i = o * s - p + k * d;
-    return (i >= 0 && i < extent) ? i : -1;
-  };
-  t1.resize(size_t(id.z) * id.y * od.x);
-  t2.resize(size_t(id.z) * od.y * od.x);
-  // Threads only for big grids: a parallel region per pass costs more than a
-  // 60x36x60 pass, and far more when the cores are shared.
-  if (int64_t(id.count()) * ks < (int64_t(1) << 22)) threads = 1;
-  // x: output x whose taps are all inside the line are [x_lo, x_hi); the
-  // others see padding and are 0. Tap k of x reads src[x*s + k*d - p].
-  int x_lo = 0, x_hi = od.x;
-  while (x_lo < od.x && (tap(x_lo, 0, id.x) < 0 || tap(x_lo, ks - 1, id.x) < 0)) ++x_lo;
-  while (x_hi > x_lo && (tap(x_hi - 1, 0, id.x) < 0 || tap(x_hi - 1, ks - 1, id.x) < 0)) --x_hi;
-  auto x_pass = [&](auto stride) {
-    constexpr int S = decltype(stride)::value;
-#pragma omp parallel for schedule(static) num_threads(threads) if (threads > 1)
-    for (int z = 0; z < id.z; ++z)
-      for (int y = 0; y < id.y; ++y) {
-        const uint8_t* src = in + (size_t(z) * id.y + y) * id.x;
-        uint8_t* dst = t1.data() + (size_t(z) * id.y + y) * od.x;
-        std::fill(dst, dst + od.x, uint8_t(0));
-        if (x_lo >= x_hi) continue;
-        const uint8_t* s0 = src - p;
-        for (int x = x_lo; x < x_hi; ++x) dst[x] = s0[x * S];
-        for (int k = 1; k < ks; ++k) {
-          const uint8_t* sk = src + k * d - p;
-          for (int x = x_lo; x < x_hi; ++x) dst[x] = sk[x * S] == dst[x] ? dst[x] : 0;
-        }
-      }
-  };
-  if (s == 1) x_pass(std::integral_constant<int, 1>{});
-  else if (s == 2) x_pass(std::integral_constant<int, 2>{});
-  else {
-#pragma omp parallel for schedule(static) num_threads(threads) if (threads > 1)
-    for (int z = 0; z < id.z; ++z)
-      for (int y = 0; y < id.y; ++y) {
-        const uint8_t* src = in + (size_t(z) * id.y + y) * id.x;
-        uint8_t* dst = t1.data() + (size_t(z) * id.y + y) * od.x;
-        for (int x = 0; x < od.x; ++x) {
-          int i = tap(x, 0, id.x);
-          uint8_t r = i < 0 ? 0 : src[i];
-          for (int k = 1; k < ks && r; ++k) {
-            i = tap(x, k, id.x);
-            const uint8_t v = i < 0 ? 0 : src[i];
-            r = v == r ? r : 0;
-          }
-          dst[x] = r;
-        }
-      }
+constexpr uint64_t kAll = ~uint64_t(0);
+
+// A parallel region costs about as much as a pass over a 120x72x120 value's
+// bits (10^5 word operations, ~0.1 ms), and far more when the cores are
+// shared: passes with less work than this (words times taps) run on one
+// thread, which leaves the 240x144x240 inputs and their first layers.
+constexpr int64_t kParallelWork = int64_t(1) << 20;
+
+int threads_for(int64_t work, int threads) { return work >= kParallelWork ? threads : 1; }
+
+int64_t words_for(int64_t voxels) { return (voxels + 63) / 64; }
+
+// The bits of a line's last word that lie inside a line of n voxels.
+uint64_t tail_mask(int64_t n) { return n % 64 ? (uint64_t(1) << (n % 64)) - 1 : kAll; }
+
+constexpr uint64_t kByteOnes = 0x0101010101010101ull;
+
+// Bit k = bit 0 of byte k, for 8 bytes that are 0 or 1 (SWAR: no byte loop;
+// the product gathers the 8 bits into its top byte).
+uint64_t gather_byte_bits(uint64_t v) { return (v * 0x0102040810204080ull) >> 56; }
+
+// Bit k set when byte k of the 8 at b is non-zero.
+uint64_t nonzero_bytes_to_bits(const uint8_t* b) {
+  constexpr uint64_t low7 = 0x7F7F7F7F7F7F7F7Full;
+  uint64_t v;
+  std::memcpy(&v, b, 8);
+  return gather_byte_bits((((v & low7) + low7) | v) >> 7 & kByteOnes);  // bit 0 of each byte: byte != 0
+}
+
+// n bytes (non-zero = set) as bits, ceil(n / 64) words, bits past n 0.
+void pack_bytes(const uint8_t* bytes, int64_t n, uint64_t* words) {
+  for (int64_t w = 0; 64 * w < n; ++w) {
+    const uint8_t* b = bytes + 64 * w;
+    const int64_t m = std::min<int64_t>(64, n - 64 * w);
+    uint64_t v = 0;
+    int64_t k = 0;
+    for (; k + 8 <= m; k += 8) v |= nonzero_bytes_to_bits(b + k) << k;
+    for (; k < m; ++k) v |= uint64_t(b[k] != 0) << k;
+    words[w] = v;
   }
-#pragma omp parallel for schedule(static) num_threads(threads) if (threads > 1)
-  for (int z = 0; z < id.z; ++z)
-    for (int y = 0; y < od.y; ++y) {
-      uint8_t* dst = t2.data() + (size_t(z) * od.y + y) * od.x;
-      const int i0 = tap(y, 0, id.y);
-      if (i0 < 0) {
-        std::fill(dst, dst + od.x, uint8_t(0));
-      } else {
-        std::copy_n(t1.data() + (size_t(z) * id.y + i0) * od.x, od.x, dst);
-      }
-      for (int k = 1; k < ks; ++k) {
-        const int i = tap(y, k, id.y);
-        if (i < 0) {
-          std::fill(dst, dst + od.x, uint8_t(0));
-          break;
+}
+
+// Bits 0, 2, ..., 62 of v in bits 0..31: stride-2 decimation of a bit row.
+uint64_t even_bits(uint64_t v) {
+  v &= 0x5555555555555555ull;
+  v = (v | v >> 1) & 0x3333333333333333ull;
+  v = (v | v >> 2) & 0x0F0F0F0F0F0F0F0Full;
+  v = (v | v >> 4) & 0x00FF00FF00FF00FFull;
+  v = (v | v >> 8) & 0x0000FFFF0000FFFFull;
+  return (v | v >> 16) & 0x00000000FFFFFFFFull;
+}
+
+// SWAR popcount: this file is built for the x86-64 baseline, where
+// std::popcount is a library call per word.
+int64_t popcount(uint64_t v) {
+  v -= v >> 1 & 0x5555555555555555ull;
+  v = (v & 0x3333333333333333ull) + (v >> 2 & 0x3333333333333333ull);
+  v = (v + (v >> 4)) & 0x0F0F0F0F0F0F0F0Full;
+  return int64_t((v * 0x0101010101010101ull) >> 56);
+}
+
+// ph.voxels from the planes.
+void count_voxels(PhaseBits& ph, int threads) {
+  const int64_t rows = int64_t(ph.dims.y) * ph.dims.z * 2, W = ph.words;
+  threads = threads_for(rows * W, threads);
+  int64_t c1 = 0, c2 = 0;
+#pragma omp parallel for schedule(static) num_threads(threads) reduction(+ : c1, c2) if (threads > 1)
+  for (int64_t r = 0; r < rows; r += 2) {
+    for (int64_t w = 0; w < W; ++w) c1 += popcount(ph.bits[size_t(r * W + w)]);
+    for (int64_t w = 0; w < W; ++w) c2 += popcount(ph.bits[size_t((r + 1) * W + w)]);
+  }
+  ph.voxels = {0, c1, c2};
+}
+
+// Sizes ph's planes for grid d (the storage stays when the size does).
+void shape(PhaseBits& ph, GridDims d) {
+  ph.dims = d;
+  ph.words = words_for(d.x);
+  ph.bits.resize(size_t(int64_t(d.y) * d.z * 2 * ph.words));
+}
+
+// The input's phases: +0.001 is phase 1, -0.001 phase 2.
+void classify_input(const float* input, GridDims d, PhaseBits& ph, int threads) {
+  shape(ph, d);
+  const int64_t lines = int64_t(d.y) * d.z, W = ph.words, X = d.x;
+  threads = threads_for(lines * W * 16, threads);  // a float read per voxel: ~16x a bit pass
+#pragma omp parallel num_threads(threads) if (threads > 1)
+  {
+    // The line's phases as bytes (a vectorised compare), padded to whole
+    // words, then 8 bytes at a time into each plane's bits.
+    std::vector<uint8_t> bytes(size_t(64 * W), 0);
+#pragma omp for schedule(static)
+    for (int64_t l = 0; l < lines; ++l) {
+      const float* src = input + l * X;
+      for (int64_t x = 0; x < X; ++x) bytes[size_t(x)] = uint8_t(src[x] == 0.001f) | uint8_t(src[x] == -0.001f) << 1;
+      uint64_t* plus = ph.bits.data() + 2 * l * W;
+      uint64_t* minus = plus + W;
+      for (int64_t w = 0; w < W; ++w) {
+        uint64_t p1 = 0, p2 = 0;
+        for (int k = 0; k < 64; k += 8) {
+          uint64_t v;
+          std::memcpy(&v, bytes.data() + 64 * w + k, 8);
+          p1 |= gather_byte_bits(v & kByteOnes) << k;
+          p2 |= gather_byte_bits(v >> 1 & kByteOnes) << k;
         }
-        const uint8_t* src = t1.data() + (size_t(z) * id.y + i) * od.x;
-        for (int x = 0; x < od.x; ++x) dst[x] = src[x] == dst[x] ? dst[x] : 0;
+        plus[w] = p1;
+        minus[w] = p2;
       }
-    }
-  const size_t plane = size_t(od.y) * od.x;
-#pragma omp parallel for schedule(static) num_threads(threads) if (threads > 1)
-  for (int z = 0; z < od.z; ++z) {
-    uint8_t* dst = out + size_t(z) * plane;
-    const int i0 = tap(z, 0, id.z);
-    if (i0 < 0) {
-      std::fill(dst, dst + plane, uint8_t(0));
-      continue;
-    }
-    std::copy_n(t2.data() + size_t(i0) * plane, plane, dst);
-    for (int k = 1; k < ks; ++k) {
-      const int i = tap(z, k, id.z);
-      if (i < 0) {
-        std::fill(dst, dst + plane, uint8_t(0));
-        break;
-      }
-      const uint8_t* src = t2.data() + size_t(i) * plane;
-      for (size_t e = 0; e < plane; ++e) dst[e] = src[e] == dst[e] ? dst[e] : 0;
     }
   }
 }
 
-// dst[e] = dst[e] when src[e] has the same phase, else 0.
-void keep_equal(uint8_t* dst, const uint8_t* src, size_t n) {
-  for (size_t e = 0; e < n; ++e) dst[e] = src[e] == dst[e] ? dst[e] : 0;
+// The taps of output o along one axis (o*s - p + k*d): their indices, or
+// empty when one lies outside the grid (the voxel then keeps phase 0).
+std::vector<int> axis_taps(int o, const MapGeometry& g, int extent) {
+  std::vector<int> taps(static_cast<size_t>(g.kernel));
+  for (int k = 0; k < g.kernel; ++k) {
+    taps[size_t(k)] = o * g.stride - g.padding + k * g.dilation;
+    if (taps[size_t(k)] < 0 || taps[size_t(k)] >= extent) return {};
+  }
+  return taps;
+}
+
+// out = the phases of g's output (forward geometry): bit o of phase p set
+// when every tap of o is inside the grid and has phase p. Separable, per
+// output z plane (thread-local buffers, no intermediate volume): z and y are
+// ANDs of whole rows, then x shifts and ANDs the bits of the few rows left
+// (after both strides: 1/4 of the input's rows for SSCNet's conv1_1).
+void erode(const PhaseBits& in, const MapGeometry& g, GridDims od, PhaseBits& out, int threads) {
+  const GridDims id = in.dims;
+  const int s = g.stride, ks = g.kernel;
+  shape(out, od);
+  const int64_t wi = in.words, wo = out.words;
+  const int64_t wa = words_for(int64_t(s) * od.x);  // an x-eroded row before decimation (input resolution)
+  const int64_t plane_in = int64_t(id.y) * 2 * wi, pair = 2 * wi;  // words of a z plane, of a line's two rows
+  // A row with `guard` zero words either side: every shifted read stays inside.
+  const int64_t guard = 2 + (g.padding + (ks - 1) * g.dilation) / 64, padded = 2 * guard + std::max(wi, wa);
+  // Tap k reads the row shifted by k*d - p bits: a word offset and a bit shift.
+  std::vector<int64_t> tap_word(static_cast<size_t>(ks));
+  std::vector<int> tap_shift(static_cast<size_t>(ks));
+  for (int k = 0; k < ks; ++k) {
+    tap_word[size_t(k)] = guard + ((k * g.dilation - g.padding) >> 6);
+    tap_shift[size_t(k)] = (k * g.dilation - g.padding) & 63;
+  }
+  std::vector<std::vector<int>> y_taps(size_t(od.y)), z_taps(size_t(od.z));
+  for (int y = 0; y < od.y; ++y) y_taps[size_t(y)] = axis_taps(y, g, id.y);
+  for (int z = 0; z < od.z; ++z) z_taps[size_t(z)] = axis_taps(z, g, id.z);
+  // AND of rows: dst = rows[0] & rows[1] & ... of n words (0 when no rows).
+  auto and_rows = [](uint64_t* dst, const uint64_t* base, const std::vector<int>& rows, int64_t row_words,
+                     int64_t n) {
+    if (rows.empty()) {
+      std::fill_n(dst, n, uint64_t(0));
+      return;
+    }
+    std::copy_n(base + rows[0] * row_words, n, dst);
+    for (size_t k = 1; k < rows.size(); ++k) {
+      const uint64_t* src = base + rows[k] * row_words;
+      for (int64_t e = 0; e < n; ++e) dst[e] &= src[e];
+    }
+  };
+  threads = threads_for(int64_t(od.z) * (plane_in + int64_t(od.y) * (pair + 2 * wa)) * ks, threads);
+#pragma omp parallel num_threads(threads) if (threads > 1)
+  {
+    std::vector<uint64_t> zplane(static_cast<size_t>(plane_in)), ypair(static_cast<size_t>(pair)),
+        row(static_cast<size_t>(padded), 0), a(static_cast<size_t>(wa));
+#pragma omp for schedule(static)
+    for (int z = 0; z < od.z; ++z) {
+      and_rows(zplane.data(), in.bits.data(), z_taps[size_t(z)], plane_in, plane_in);
+      uint64_t* dst_plane = out.bits.data() + int64_t(z) * od.y * 2 * wo;
+      for (int y = 0; y < od.y; ++y) {
+        and_rows(ypair.data(), zplane.data(), y_taps[size_t(y)], pair, pair);
+        for (int q = 0; q < 2; ++q) {
+          // x: bit j of `a` = AND over taps of bit j - p + k*d (0 outside the
+          // line). Bits of voxels past od.x come out 0: their last tap lies
+          // past the input line (PyTorch's output extent), where the bits are 0.
+          for (int64_t w = 0; w < wi; ++w) row[size_t(guard + w)] = ypair[size_t(q * wi + w)];
+          for (int64_t w = 0; w < wa; ++w) a[size_t(w)] = kAll;
+          for (int k = 0; k < ks; ++k) {
+            const uint64_t* src = row.data() + tap_word[size_t(k)];
+            const int sh = tap_shift[size_t(k)];
+            for (int64_t w = 0; w < wa; ++w) a[size_t(w)] &= src[w] >> sh | (src[w + 1] << 1) << (63 - sh);  // no shift by 64
+          }
+          uint64_t* dst = dst_plane + (int64_t(y) * 2 + q) * wo;
+          if (s == 1) {
+            for (int64_t w = 0; w < wo; ++w) dst[w] = a[size_t(w)];
+          } else if (s == 2) {
+            for (int64_t w = 0; w < wo; ++w)
+              dst[w] = even_bits(a[size_t(2 * w)]) | (2 * w + 1 < wa ? even_bits(a[size_t(2 * w + 1)]) << 32 : 0);
+          } else {
+            for (int64_t w = 0; w < wo; ++w) dst[w] = 0;
+            for (int64_t x = 0; x < od.x; ++x)
+              dst[x / 64] |= (a[size_t(s * x / 64)] >> (s * x % 64) & 1) << (x % 64);
+          }
+        }
+      }
+    }
+  }
+}
+
+// dst keeps phase p only where src has phase p too.
+void keep_equal(PhaseBits& dst, const PhaseBits& src, int threads) {
+  const int64_t n = int64_t(dst.bits.size());
+  threads = threads_for(n, threads);
+#pragma omp parallel for schedule(static) num_threads(threads) if (threads > 1)
+  for (int64_t e = 0; e < n; ++e) dst.bits[size_t(e)] &= src.bits[size_t(e)];
 }
 
 // The conv's output row for input rows that all equal `c` (and a residual row
@@ -159,142 +262,204 @@ std::vector<float> conv_constant(const CNode& n, int cin, int64_t in_stride, boo
 
 ConstFeatureView row(const std::vector<float>& v) { return {v.data(), 1, int(v.size()), int64_t(v.size())}; }
 
+// The two constant rows of value i from its inputs' (phases present only).
+void constant_rows(const CompiledModel& m, const FarFieldCalls& calls, size_t i, FarField& ff) {
+  const CNode& n = m.values[i];
+  const PhaseBits& ph = ff.phases(i);
+  for (int p = 1; p <= 2; ++p) {
+    auto& c = ff.constant[i][size_t(p)];
+    if (!ph.voxels[size_t(p)]) {
+      c.clear();
+      continue;
+    }
+    auto in_c = [&](size_t k) -> const std::vector<float>& { return ff.constant[size_t(n.inputs[k])][size_t(p)]; };
+    c.assign(size_t(n.channels), 0.f);
+    FeatureView out{c.data(), 1, n.channels, n.channels};
+    switch (n.op) {
+      case OpKind::conv:
+        c = conv_constant(n, m.values[size_t(n.inputs[0])].channels, calls.in_stride[i], calls.identity[i],
+                          calls.bf16, in_c(0),
+                          n.residual >= 0 ? ff.constant[size_t(n.residual)][size_t(p)].data() : nullptr, ff.tiny,
+                          ff.scratch);
+        break;
+      case OpKind::maxpool: c = in_c(0); break;
+      case OpKind::affine: run_affine(row(in_c(0)), n.scale.data(), n.shift.data(), n.relu, out, 1); break;
+      case OpKind::relu: run_relu(row(in_c(0)), out, 1); break;
+      case OpKind::softmax: run_softmax(row(in_c(0)), out, 1); break;
+      case OpKind::add: run_add(row(in_c(0)), row(in_c(1)), n.relu, out, 1); break;
+      case OpKind::concat: {
+        c.clear();
+        for (size_t k = 0; k < n.inputs.size(); ++k) c.insert(c.end(), in_c(k).begin(), in_c(k).end());
+        break;
+      }
+      default: break;
+    }
+  }
+}
+
+// The first set bit at or after `from` in a row of W words (64 * W if none).
+int64_t next_set(const uint64_t* row, int64_t W, int64_t from) {
+  int64_t w = from >> 6;
+  if (w >= W) return 64 * W;
+  uint64_t v = row[w] & (kAll << (from & 63));
+  while (!v && ++w < W) v = row[w];
+  return v ? 64 * w + std::countr_zero(v) : 64 * W;
+}
+
+// The last set bit before `end` (one is known to be there).
+int64_t last_set_before(const uint64_t* row, int64_t end) {
+  int64_t w = (end - 1) >> 6;
+  uint64_t v = row[w] & (kAll >> (63 - ((end - 1) & 63)));
+  while (!v) v = row[--w];
+  return 64 * w + 63 - std::countl_zero(v);
+}
+
+// f(begin, end) for each run of set bits in a row of W words, in order.
+template <class F>
+void for_each_run(const uint64_t* row, int64_t W, F&& f) {
+  const int64_t end = 64 * W;
+  for (int64_t x = 0; x < end;) {
+    int64_t w = x >> 6;
+    uint64_t v = row[w] & (kAll << (x & 63));
+    while (!v && ++w < W) v = row[w];
+    if (!v) return;
+    const int64_t b = 64 * w + std::countr_zero(v);
+    w = b >> 6;
+    v = ~row[w] & (kAll << (b & 63));
+    while (!v && ++w < W) v = ~row[w];
+    const int64_t e = v ? 64 * w + std::countr_zero(v) : end;
+    f(b, e);
+    x = e;
+  }
+}
+
 }  // namespace
 
 void analyse_far_field(const CompiledModel& m, const FarFieldCalls& calls, const float* input, FarField& ff,
                        int threads) {
   const size_t nv = m.values.size();
   ff.active.assign(nv, 0);
-  ff.phase.resize(nv);
+  ff.phase_owner.assign(nv, -1);
+  ff.owned.resize(nv);
   ff.constant.resize(nv);
-  ff.constant_voxels.assign(nv, 0);
-  std::vector<uint8_t>& t1 = ff.t1;
-  std::vector<uint8_t>& t2 = ff.t2;
   for (size_t i = 0; i < nv; ++i) {
     const CNode& n = m.values[i];
-    const GridDims od = calls.dims[i];
-    const size_t count = size_t(od.count());
-    auto& ph = ff.phase[i];
     auto inputs_active = [&] {
       for (int x : n.inputs)
         if (!ff.active[size_t(x)]) return false;
       return n.residual < 0 || bool(ff.active[size_t(n.residual)]);
     };
-    bool ok = false;
+    // The phases of value i are those of `owner`'s planes; a value mixing two
+    // sources (a residual, add or concat of differently eroded values) gets
+    // planes of its own.
+    int owner = -1;
+    auto mix_in = [&](int x) {
+      const int other = ff.phase_owner[size_t(x)];
+      if (other == owner) return;
+      PhaseBits& own = ff.owned[i];
+      if (owner != int(i)) {
+        const PhaseBits& from = ff.owned[size_t(owner)];
+        own.dims = from.dims;
+        own.words = from.words;
+        own.bits.assign(from.bits.begin(), from.bits.end());
+        owner = int(i);
+      }
+      keep_equal(own, ff.owned[size_t(other)], threads);
+    };
     switch (n.op) {
       case OpKind::input:
         if (n.channels != 1 || i != 0) break;
-        ph.resize(count);
-        for (size_t e = 0; e < count; ++e) ph[e] = input[e] == 0.001f ? 1 : input[e] == -0.001f ? 2 : 0;
+        classify_input(input, calls.dims[i], ff.owned[i], threads);
+        owner = int(i);
         ff.constant[i][1] = {0.001f};
         ff.constant[i][2] = {-0.001f};
-        ok = true;
         break;
       case OpKind::conv:
-      case OpKind::maxpool:
+      case OpKind::maxpool: {
         if (!inputs_active() || n.geom.transposed) break;
-        ph.resize(count);
-        erode(ff.phase[size_t(n.inputs[0])].data(), calls.dims[size_t(n.inputs[0])], n.geom, od, ph.data(), t1, t2,
-              threads);
-        if (n.residual >= 0) keep_equal(ph.data(), ff.phase[size_t(n.residual)].data(), count);
-        ok = true;
+        const MapGeometry& g = n.geom;
+        const int from = ff.phase_owner[size_t(n.inputs[0])];
+        if (g.kernel == 1 && g.stride == 1 && g.padding == 0) {  // pointwise: the input's phases
+          owner = from;
+        } else {
+          erode(ff.owned[size_t(from)], g, calls.dims[i], ff.owned[i], threads);
+          owner = int(i);
+        }
+        if (n.residual >= 0) mix_in(n.residual);
         break;
+      }
       case OpKind::affine:
       case OpKind::relu:
       case OpKind::softmax:
-        if (!inputs_active()) break;
-        ph = ff.phase[size_t(n.inputs[0])];
-        ok = true;
-        break;
       case OpKind::add:
       case OpKind::concat:
         if (!inputs_active()) break;
-        ph = ff.phase[size_t(n.inputs[0])];
-        for (size_t k = 1; k < n.inputs.size(); ++k) keep_equal(ph.data(), ff.phase[size_t(n.inputs[k])].data(), count);
-        ok = true;
+        owner = ff.phase_owner[size_t(n.inputs[0])];
+        for (size_t k = 1; k < n.inputs.size(); ++k) mix_in(n.inputs[k]);
         break;
       case OpKind::deconv: break;
     }
-    if (!ok) continue;
-    int64_t constant = 0;
-    bool has[3] = {false, false, false};
-    for (uint8_t v : ph) {
-      constant += v != 0;
-      has[v] = true;
-    }
-    if (double(constant) < kMinConstantFraction * double(count)) continue;  // not worth it: compute all
+    if (owner < 0) continue;
+    if (owner == int(i)) count_voxels(ff.owned[i], threads);
+    const PhaseBits& ph = ff.owned[size_t(owner)];
+    const double constant = double(ph.voxels[1] + ph.voxels[2]);
+    if (constant < kMinConstantFraction * double(calls.dims[i].count())) continue;  // not worth it: compute all
     ff.active[i] = 1;
-    ff.constant_voxels[i] = constant;
-    if (n.op == OpKind::input) continue;
-    for (int p = 1; p <= 2; ++p) {
-      auto& c = ff.constant[i][size_t(p)];
-      if (!has[p]) {
-        c.clear();
-        continue;
-      }
-      auto in_c = [&](size_t k) -> const std::vector<float>& { return ff.constant[size_t(n.inputs[k])][size_t(p)]; };
-      c.assign(size_t(n.channels), 0.f);
-      FeatureView out{c.data(), 1, n.channels, n.channels};
-      switch (n.op) {
-        case OpKind::conv:
-          c = conv_constant(n, m.values[size_t(n.inputs[0])].channels, calls.in_stride[i], calls.identity[i],
-                            calls.bf16, in_c(0),
-                            n.residual >= 0 ? ff.constant[size_t(n.residual)][size_t(p)].data() : nullptr, ff.tiny,
-                            ff.scratch);
-          break;
-        case OpKind::maxpool: c = in_c(0); break;
-        case OpKind::affine: run_affine(row(in_c(0)), n.scale.data(), n.shift.data(), n.relu, out, 1); break;
-        case OpKind::relu: run_relu(row(in_c(0)), out, 1); break;
-        case OpKind::softmax: run_softmax(row(in_c(0)), out, 1); break;
-        case OpKind::add: run_add(row(in_c(0)), row(in_c(1)), n.relu, out, 1); break;
-        case OpKind::concat: {
-          c.clear();
-          for (size_t k = 0; k < n.inputs.size(); ++k) c.insert(c.end(), in_c(k).begin(), in_c(k).end());
-          break;
-        }
-        default: break;
-      }
-    }
+    ff.phase_owner[i] = owner;
+    if (n.op != OpKind::input) constant_rows(m, calls, i, ff);
   }
 }
 
-void phase_ranges(GridDims dims, const uint8_t* phase, const uint8_t* needed, int64_t block,
-                  std::shared_ptr<const RowRanges>& compute, std::array<std::shared_ptr<const RowRanges>, 3>& fill) {
-  RowRanges c, f[3];
-  const int64_t lines = int64_t(dims.y) * dims.z, X = dims.x;
+void phase_ranges(FarField& ff, size_t v, const uint8_t* needed, int64_t block, std::shared_ptr<const RowRanges>& compute,
+                  std::array<std::shared_ptr<const RowRanges>, 3>& fill) {
+  assert(block >= 1 && block <= 64 && std::has_single_bit(uint64_t(block)));
+  const PhaseBits& phase = ff.phases(v);
+  const int64_t X = phase.dims.x, W = phase.words, lines = int64_t(phase.dims.y) * phase.dims.z;
+  const uint64_t tail = tail_mask(X);
+  // A block's bits all set when one is: fold each block onto its first bit,
+  // keep the first bits, multiply them back over their blocks.
+  const uint64_t block_bits = block == 64 ? kAll : (uint64_t(1) << block) - 1, block_first = kAll / block_bits;
+  auto whole_blocks = [&](uint64_t x) {
+    for (int64_t sh = 1; sh < block; sh <<= 1) x |= x >> sh;
+    return (x & block_first) * block_bits;
+  };
+  std::array<RowRanges*, 3> r;
+  for (size_t k = 0; k < 3; ++k) {
+    if (!ff.ranges[k]) ff.ranges[k] = std::make_shared<RowRanges>();
+    r[k] = ff.ranges[k].get();
+    RowRanges fresh;  // empty, with the last call's storage
+    fresh.runs = std::move(r[k]->runs);
+    fresh.tile_first = std::move(r[k]->tile_first);
+    fresh.runs.clear();
+    fresh.tile_first.clear();
+    *r[k] = std::move(fresh);
+  }
+  std::vector<uint64_t> nd(size_t(W), kAll), rows(static_cast<size_t>(5 * W));
+  uint64_t* runs[3] = {rows.data(), rows.data() + W, rows.data() + 2 * W};
+  uint64_t* must[3] = {nullptr, rows.data() + 3 * W, rows.data() + 4 * W};
   for (int64_t l = 0; l < lines; ++l) {
     const int64_t base = l * X;
-    const uint8_t* ph = phase + base;
-    const uint8_t* nd = needed ? needed + base : nullptr;
-    // Rows to compute: the blocks holding a needed phase-0 voxel.
-    int64_t open = -1;
-    for (int64_t b0 = 0; b0 < X; b0 += block) {
-      const int64_t b1 = std::min(X, b0 + block);
-      bool any = false;
-      for (int64_t x = b0; x < b1 && !any; ++x) any = ph[x] == 0 && (!nd || nd[x]);
-      if (any && open < 0) open = b0;
-      if (!any && open >= 0) {
-        c.append(base + open, base + b0);
-        open = -1;
-      }
+    if (needed) pack_bytes(needed + base, X, nd.data());
+    const uint64_t* p1 = phase.row(l, 1);
+    const uint64_t* p2 = phase.row(l, 2);
+    for (int64_t w = 0; w < W; ++w) {
+      const uint64_t line = w + 1 == W ? tail : kAll, inside = line & nd[size_t(w)];
+      runs[0][w] = whole_blocks(~(p1[w] | p2[w]) & inside) & line;
+      must[1][w] = p1[w] & inside & ~runs[0][w];
+      must[2][w] = p2[w] & inside & ~runs[0][w];
+      runs[1][w] = (p1[w] | ~nd[size_t(w)]) & line;
+      runs[2][w] = (p2[w] | ~nd[size_t(w)]) & line;
     }
-    if (open >= 0) c.append(base + open, base + X);
-    // Rows to fill: exact runs of each constant phase (where needed).
-    for (int64_t x = 0; x < X;) {
-      const uint8_t v = (nd && !nd[x]) ? 0 : ph[x];
-      if (!v) {
-        ++x;
-        continue;
-      }
-      int64_t e = x + 1;
-      while (e < X && ph[e] == v && (!nd || nd[e])) ++e;
-      f[v].append(base + x, base + e);
-      x = e;
-    }
+    for_each_run(runs[0], W, [&](int64_t b, int64_t e) { r[0]->append(base + b, base + e); });
+    for (size_t q = 1; q <= 2; ++q)
+      for_each_run(runs[q], W, [&](int64_t b, int64_t e) {
+        const int64_t first = next_set(must[q], W, b);
+        if (first < e) r[q]->append(base + first, base + last_set_before(must[q], e) + 1);
+      });
   }
-  for (auto* r : {&c, &f[1], &f[2]}) r->finish();
-  compute = std::make_shared<const RowRanges>(std::move(c));
-  for (int q = 1; q <= 2; ++q) fill[size_t(q)] = f[q].runs.empty() ? nullptr : std::make_shared<const RowRanges>(std::move(f[q]));
+  for (RowRanges* x : r) x->finish();
+  compute = ff.ranges[0];
+  for (size_t q = 1; q <= 2; ++q) fill[q] = r[q]->runs.empty() ? nullptr : ff.ranges[q];
 }
 
 }  // namespace ssc::engine
