@@ -499,10 +499,7 @@ void dense_cin1(const ConvKernelArgs& a) {
   DenseLine lines[kMaxDenseKernel * kMaxDenseKernel], staged[kMaxDenseKernel * kMaxDenseKernel];
   alignas(64) float stage[kStageFloats];
   for (int64_t o = 0; o < a.n_out;) {
-    const int64_t lin = g.row0 + o;
-    const int64_t ox0 = lin % g.out_x, q = lin / g.out_x, oy = q % g.out_y, oz = q / g.out_y;
-    const int64_t run = min64(a.n_out - o, g.out_x - ox0);
-    const int nlines = valid_lines(g, s, oy, oz, a.in_stride, lines);
+    const auto [ox0, nlines, run] = line_segment(a, s, o, lines);
     // Packed input (in_stride 1): copy the segment's x-range of every valid
     // input line into a zero-padded stage, so that every row of the segment,
     // border rows included, runs as an interior row of whole MR-row tiles
@@ -713,11 +710,11 @@ void dense_packed(const ConvKernelArgs& a, typename StageRow<B, CIN>::T* stage) 
   constexpr int block = 16 * NV;
   DenseLine lines[kMaxDenseKernel * kMaxDenseKernel];
   for (int64_t o = 0; o < a.n_out;) {
-    const int64_t lin = g.row0 + o;
-    const int64_t ox0 = lin % g.out_x, q = lin / g.out_x, oy = q % g.out_y, oz = q / g.out_y;
-    const int nlines = valid_lines(g, S, oy, oz, a.in_stride, lines);
+    const LineSegment seg = line_segment(a, S, o, lines);
+    const int64_t ox0 = seg.ox0;
+    const int nlines = seg.nlines;
     // As many rows of this line as the stage holds (whole MR tiles when cut).
-    int64_t run = min64(a.n_out - o, g.out_x - ox0);
+    int64_t run = seg.run;
     const int64_t reach = int64_t(ks - 1) * d + 1;
     constexpr int64_t kStage = conv_dense_stage_floats(CIN);  // floats, or bf16 words (half the bytes)
     const int64_t max_l = nlines ? kStage / (int64_t(nlines) * RW) : reach + int64_t(S) * run;

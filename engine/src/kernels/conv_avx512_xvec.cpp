@@ -306,12 +306,12 @@ void xvec_dense(const ConvKernelArgs& a) {
   const int64_t budget = conv_xvec_stage_floats(a.cin, a.K);
   DenseLine lines[kMaxDenseKernel * kMaxDenseKernel];
   for (int64_t o = 0; o < a.n_out;) {
-    const int64_t lin = g.row0 + o;
-    const int64_t ox0 = lin % g.out_x, q = lin / g.out_x, oy = q % g.out_y, oz = q / g.out_y;
-    const int nlines = valid_lines(g, S, oy, oz, a.in_stride, lines);
+    const LineSegment seg = line_segment(a, S, o, lines);
+    const int64_t ox0 = seg.ox0;
+    const int nlines = seg.nlines;
     // As many rows of this line as the stage holds (at least 16: the
     // eligibility check).
-    int64_t run = min64(a.n_out - o, g.out_x - ox0);
+    int64_t run = seg.run;
     const int64_t staged_rows = int64_t(nlines) * S * a.cin;
     if (staged_rows > 0) {
       const int64_t most = (((budget / staged_rows) & ~int64_t(15)) - qpos - 16) & ~int64_t(15);

@@ -29,3 +29,19 @@ inline int valid_lines(const DenseConvGeometry& g, int s, int64_t oy, int64_t oz
   }
   return n;
 }
+
+// The segment of a dense call that starts at its row o: the output line's
+// first x, its valid input lines (in `lines`) and the rows left on that line
+// within the call.
+struct LineSegment {
+  int64_t ox0;
+  int nlines;
+  int64_t run;
+};
+inline LineSegment line_segment(const ConvKernelArgs& a, int s, int64_t o, DenseLine* lines) {
+  const DenseConvGeometry& g = *a.dense;
+  const int64_t lin = g.row0 + o;
+  const int64_t ox0 = lin % g.out_x, q = lin / g.out_x, oy = q % g.out_y, oz = q / g.out_y;
+  const int64_t left = a.n_out - o, on_line = g.out_x - ox0;
+  return LineSegment{ox0, valid_lines(g, s, oy, oz, a.in_stride, lines), left < on_line ? left : on_line};
+}
