@@ -39,6 +39,11 @@ inline int64_t xvec_pitch(int64_t run, int64_t qpos) { return (run + qpos + 16 +
 
 #pragma GCC push_options
 #pragma GCC target("avx512f,avx512bw,avx512vl,avx512dq,fma")
+// g++ 12's _mm512_permutexvar_ps and _mm512_srli_epi32 pass an
+// _mm512_undefined_*() vector (`__Y = __Y`) as their unused merge source,
+// which -Wmaybe-uninitialized reports at every inlined call.
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
 
 namespace ssc::engine {
 namespace {
@@ -335,6 +340,7 @@ void conv_avx512_xvec(const ConvKernelArgs& a) {
 
 }  // namespace ssc::engine
 
+#pragma GCC diagnostic pop
 #pragma GCC pop_options
 
 namespace ssc::engine {
