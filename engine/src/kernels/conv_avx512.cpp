@@ -38,6 +38,17 @@
 
 #include "kernels/conv_dispatch.h"
 
+namespace ssc::engine {
+namespace {
+// Whether the staged dense path's one-vector (<= 16 output channels) tiles
+// share broadcasts across a line's kx taps (see the staged path's header):
+// the one rule the kernel and conv_avx512_shares_kx_taps follow.
+constexpr bool kx_taps_shared(int stride, int kernel, int dilation, int cout) {
+  return stride == 1 && kernel == 3 && (dilation == 1 || dilation == 2) && cout <= 16;
+}
+}  // namespace
+}  // namespace ssc::engine
+
 #pragma GCC push_options
 // avx512bf16: only the bf16 intrinsics of the dense path emit its instructions
 // (g++ 12 generates none from float code), and that path runs only on CPUs
@@ -652,12 +663,9 @@ void dense_tile(const ConvKernelArgs& a, const typename StageRow<B, CIN>::T* sta
     } else {
       const float* w = a.weights + int64_t(lines[l].k0) * CIN * cout + c0;
       if constexpr (NV == 1 && S == 1) {  // (a 16-channel remainder block of a wider cout keeps the order)
-        if (ks == 3 && d == 1 && cout <= 16) {
-          line_shared_kx<MR, CIN, 1>(p, w, cout, m, acc);
-          continue;
-        }
-        if (ks == 3 && d == 2 && cout <= 16) {
-          line_shared_kx<MR, CIN, 2>(p, w, cout, m, acc);
+        if (kx_taps_shared(S, ks, d, a.cout)) {
+          if (d == 1) line_shared_kx<MR, CIN, 1>(p, w, cout, m, acc);
+          else line_shared_kx<MR, CIN, 2>(p, w, cout, m, acc);
           continue;
         }
       }
@@ -843,10 +851,10 @@ namespace ssc::engine {
 
 // Outside the target region: plain checks, callable on any CPU.
 bool conv_avx512_shares_kx_taps(const ConvKernelArgs& a) {
-  if (!conv_avx512_has_dense_path(a) || conv_avx512_has_xvec_path(a) || a.cout > 16) return false;
+  if (!conv_avx512_has_dense_path(a) || conv_avx512_has_xvec_path(a)) return false;
   if (a.weights_bf16 && cpu_features().avx512_bf16) return false;  // the bf16 path keeps the table's order
   const DenseConvGeometry& g = *a.dense;
-  return g.stride == 1 && g.kernel == 3 && (g.dilation == 1 || g.dilation == 2);
+  return kx_taps_shared(g.stride, g.kernel, g.dilation, a.cout);
 }
 
 bool conv_avx512_has_dense_path(const ConvKernelArgs& a) {

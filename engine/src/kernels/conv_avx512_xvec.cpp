@@ -347,16 +347,7 @@ namespace ssc::engine {
 
 // Outside the target region: plain checks, callable on any CPU.
 bool conv_avx512_has_xvec_path(const ConvKernelArgs& a) {
-  if (!a.dense || !a.scratch || a.in_stride < a.cin || a.cout < 1 || a.cout > 16 || a.K <= 1) return false;
-  if (a.cin < 1 || a.cin > kXvecMaxCin) return false;
-  // Where the channel-vector paths leave half the lanes idle (cout <= 8) or
-  // have no direct dense path (other input channel counts). With 9-16 output
-  // channels over 1 or 16-256 input channels they are faster (bench_conv
-  // k3_c16_dense, cgs_reshape_dense, conv1_1_dense: 69/62/64% of the peak
-  // against 61/55/52% here; staging 256-channel lines transposed costs a
-  // third of the layer, the in-place channel-vector path overlaps those reads
-  // with its FMAs).
-  if (a.cout > 8 && (conv_dense_staged_cin(a.cin) || a.cin == 1)) return false;
+  if (!a.dense || !a.scratch || a.in_stride < a.cin || !conv_xvec_serves(a.cin, a.cout, a.K)) return false;
   const DenseConvGeometry& g = *a.dense;
   if (g.kernel > 11 || (g.stride != 1 && g.stride != 2)) return false;
   const int64_t qmax = int64_t(g.kernel - 1) * g.dilation;

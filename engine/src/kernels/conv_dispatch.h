@@ -27,9 +27,8 @@ bool conv_avx512_has_dense_path(const ConvKernelArgs& a);
 bool conv_avx512_shares_kx_taps(const ConvKernelArgs& a);
 // Whether conv_kernel_avx512 runs a float32 call through the x-vectorised
 // dense path for few output channels (conv_avx512_xvec.cpp: geometry,
-// cout <= 8, or cout <= 16 over input channels the channel-vector dense paths
-// do not serve; K > 1, scratch given; bf16 calls keep their path), and that
-// path itself.
+// conv_xvec_serves, scratch given; bf16 calls keep their path), and that path
+// itself.
 bool conv_avx512_has_xvec_path(const ConvKernelArgs& a);
 void conv_avx512_xvec(const ConvKernelArgs& a);  // requires conv_avx512_has_xvec_path(a)
 

@@ -80,12 +80,12 @@ void block(const ConvKernelArgs& a, int64_t o0, int rows, int c0, int width) {
 
 size_t conv_kernel_scratch_floats(int cin, int K, int cout) {
   // The AVX-512 kernel stages a dense call's input lines: for packed
-  // 16..256 channels (conv_avx512.cpp) and, transposed, for cout <= 16
-  // (conv_avx512_xvec.cpp); nothing else needs scratch (the panels are on the
-  // stack); a small positive size keeps callers' buffers valid.
+  // 16..256 channels (conv_avx512.cpp) and, transposed, for few output
+  // channels (conv_avx512_xvec.cpp); nothing else needs scratch (the panels
+  // are on the stack); a small positive size keeps callers' buffers valid.
   int64_t n = 64;
   if (conv_dense_staged_cin(cin)) n = conv_dense_stage_floats(cin);
-  if (cout <= 16 && K > 1 && cin <= kXvecMaxCin) n = std::max(n, conv_xvec_stage_floats(cin, K));
+  if (conv_xvec_serves(cin, cout, K)) n = std::max(n, conv_xvec_stage_floats(cin, K));
   return size_t(n);
 }
 

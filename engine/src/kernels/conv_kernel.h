@@ -95,12 +95,24 @@ inline constexpr bool conv_dense_staged_cin(int cin) {
   return cin == 16 || cin == 32 || cin == 64 || cin == 128 || cin == 256;
 }
 inline constexpr int64_t conv_dense_stage_floats(int cin) { return int64_t(9 * 64) * (cin < 64 ? 64 : cin); }
-// The x-vectorised path for dense calls with cout <= 16 (conv_avx512_xvec.cpp)
-// stages its input lines transposed: at most kXvecMaxCin input channels, and
-// this many scratch floats for a kernel of K offsets (a whole 64-voxel line of
-// every (kz, ky) input line, both x parities, plus the taps' reach; longer
-// lines are cut into segments).
+// The x-vectorised path for dense calls with few output channels
+// (conv_avx512_xvec.cpp) serves cin -> cout convolutions with K > 1 offsets
+// where the channel-vector paths leave half the lanes idle (cout <= 8) or
+// have no direct dense path (input channel counts other than 1 and 16-256).
+// With 9-16 output channels over 1 or 16-256 input channels those paths are
+// faster (bench_conv k3_c16_dense, cgs_reshape_dense, conv1_1_dense: 69/62/64%
+// of the peak against 61/55/52% here, 18:55 UTC session 4; staging 256-channel
+// lines transposed costs a third of the layer, the in-place channel-vector
+// path overlaps those reads with its FMAs). The kernel's choice and the
+// scratch size both follow this rule.
 inline constexpr int kXvecMaxCin = 256;
+inline constexpr bool conv_xvec_serves(int cin, int cout, int K) {
+  return K > 1 && cin >= 1 && cin <= kXvecMaxCin && cout >= 1 && cout <= 16 &&
+         (cout <= 8 || !(cin == 1 || conv_dense_staged_cin(cin)));
+}
+// Its stage holds this many scratch floats for a kernel of K offsets (a whole
+// 64-voxel line of every (kz, ky) input line, both x parities, plus the taps'
+// reach; longer lines are cut into segments).
 inline constexpr int64_t conv_xvec_stage_floats(int cin, int K) {
   int ks = 1;
   while (ks * ks * ks < K) ++ks;
