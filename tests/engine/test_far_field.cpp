@@ -12,6 +12,7 @@
 #include <cstring>
 #include <map>
 #include <random>
+#include <span>
 
 #include "engine_test_util.h"
 #include "graph/compiled.h"
@@ -24,6 +25,29 @@
 #include "test_support.h"
 
 using namespace ssc;
+
+namespace {
+
+// One run of m on x (grid d), the far field skipped or computed.
+void run_far_field(const Model& m, std::span<const float> x, GridDims d, Policy policy, const LabelVolume& region,
+                   Precision pr, int threads, bool skip, Workspace& ws, RunProfile& prof) {
+  RunOptions o;
+  o.policy = policy;
+  o.region = policy == Policy::frustum ? &region : nullptr;
+  o.precision = pr;
+  o.threads = threads;
+  o.skip_far_field = skip;
+  o.profile = &prof;
+  m.run(x, {d.z, d.y, d.x}, ws, o);
+}
+
+int64_t rows_computed(const RunProfile& p) {
+  int64_t rows = 0;
+  for (const auto& l : p.layers) rows += l.rows_active;
+  return rows;
+}
+
+}  // namespace
 
 TEST_CASE("skipping_the_far_field_changes_no_output_bit_on_any_architecture") {
   const auto dir = test::nyu_sample_dir();
@@ -60,16 +84,8 @@ TEST_CASE("skipping_the_far_field_changes_no_output_bit_on_any_architecture") {
         // Everything computed on 2 threads, then the far field skipped on 2 and on 1.
         RunProfile prof[3];
         Workspace ws[3];
-        for (int k = 0; k < 3; ++k) {
-          RunOptions o;
-          o.policy = policy;
-          o.region = policy == Policy::frustum ? &region : nullptr;
-          o.precision = pr;
-          o.threads = k < 2 ? 2 : 1;
-          o.skip_far_field = k > 0;
-          o.profile = &prof[k];
-          m.run(t.tsdf.data, {d.z, d.y, d.x}, ws[k], o);
-        }
+        for (int k = 0; k < 3; ++k)
+          run_far_field(m, t.tsdf.data, d, policy, region, pr, k < 2 ? 2 : 1, k > 0, ws[k], prof[k]);
         for (int k = 1; k < 3; ++k) {
           for (const std::string& role : m.output_roles()) {
             CAPTURE(role);
@@ -80,10 +96,7 @@ TEST_CASE("skipping_the_far_field_changes_no_output_bit_on_any_architecture") {
           }
           CHECK(ws[0].labels().data == ws[k].labels().data);
         }
-        int64_t rows[2] = {0, 0};
-        for (int k = 0; k < 2; ++k)
-          for (const auto& l : prof[k].layers) rows[k] += l.rows_active;
-        CHECK(rows[1] < rows[0]);
+        CHECK(rows_computed(prof[1]) < rows_computed(prof[0]));
       }
   }
 }
@@ -355,23 +368,12 @@ TEST_CASE("values_whose_phases_are_their_inputs_share_its_planes_and_outputs_sta
         CAPTURE(threads);
         RunProfile prof[2];
         Workspace ws[2];
-        for (int skip = 0; skip < 2; ++skip) {
-          RunOptions o;
-          o.policy = policy;
-          o.region = policy == Policy::frustum ? &region : nullptr;
-          o.precision = pr;
-          o.threads = threads;
-          o.skip_far_field = skip;
-          o.profile = &prof[skip];
-          m.run(in.values, {d.z, d.y, d.x}, ws[skip], o);
-        }
+        for (int skip = 0; skip < 2; ++skip)
+          run_far_field(m, in.values, d, policy, region, pr, threads, skip, ws[skip], prof[skip]);
         const auto a0 = ws[0].output("fine").values, a1 = ws[1].output("fine").values;
         REQUIRE(a0.size() == a1.size());
         CHECK(std::memcmp(a0.data(), a1.data(), a0.size() * sizeof(float)) == 0);
         CHECK(ws[0].labels().data == ws[1].labels().data);
-        int64_t rows[2] = {0, 0};
-        for (int k = 0; k < 2; ++k)
-          for (const auto& l : prof[k].layers) rows[k] += l.rows_active;
-        CHECK(rows[1] < rows[0]);
+        CHECK(rows_computed(prof[1]) < rows_computed(prof[0]));
       }
 }
