@@ -86,6 +86,7 @@ struct Layer {
   int cin = 0, cout = 0, K = 1;
   bool use_dense = false, fill_per_tile = false;  // give the geometry / build the table per tile
   bool bf16 = false;                               // pass bf16 weights (bf16 mode)
+  bool wino = false;                               // pass Winograd F(2,3) weights (weights_wino)
   DenseConvGeometry dense;
   int64_t n_out = 0, n_in = 0;
   std::vector<int32_t> nbr;  // empty = identity
@@ -154,23 +155,24 @@ Layer conv1_1(int X, int Y, int Z, int z0, int nz) {
 
 // A dense layer given by its geometry only (no table).
 Layer dense_layer(const std::string& name, int X, int Y, int Z, int kernel, int stride, int pad, int cin, int cout,
-                  int z0, int nz) {
+                  int z0, int nz, int dilation = 1) {
   Layer L;
   L.name = name;
   L.cin = cin;
   L.cout = cout;
   L.K = kernel * kernel * kernel;
-  const int OX = (X + 2 * pad - kernel) / stride + 1, OY = (Y + 2 * pad - kernel) / stride + 1,
-            OZ = (Z + 2 * pad - kernel) / stride + 1;
+  const int reach = (kernel - 1) * dilation + 1;
+  const int OX = (X + 2 * pad - reach) / stride + 1, OY = (Y + 2 * pad - reach) / stride + 1,
+            OZ = (Z + 2 * pad - reach) / stride + 1;
   L.n_in = int64_t(X) * Y * Z;
   L.n_out = int64_t(OX) * OY * std::min(nz, OZ - z0);
   L.use_dense = true;
-  L.dense = DenseConvGeometry{X, Y, Z, OX, OY, OZ, kernel, stride, 1, pad, int64_t(z0) * OX * OY};
+  L.dense = DenseConvGeometry{X, Y, Z, OX, OY, OZ, kernel, stride, dilation, pad, int64_t(z0) * OX * OY};
   return L;
 }
 
 struct Buffers {
-  std::vector<float> in, w, bias, out;
+  std::vector<float> in, w, bias, out, w_wino;
   std::vector<uint32_t> w_bf16;
   std::vector<std::vector<int32_t>> tables;  // per thread, for fill_per_tile
   std::vector<float*> scratch;
@@ -200,6 +202,7 @@ void run_layer(const Layer& L, Buffers& b, ConvKernelFn fn, int threads) {
     a.n_out = end - begin;
     a.weights = b.w.data();
     if (L.bf16) a.weights_bf16 = b.w_bf16.data();
+    if (L.wino) a.weights_wino = b.w_wino.data();
     a.bias = b.bias.data();
     a.out = b.out.data() + begin * L.cout;
     a.out_stride = L.cout;
@@ -326,6 +329,24 @@ int run_main(int argc, char** argv) {
         L.bf16 = true;
         layers.push_back(L);
       }
+  // Winograd F(2,3) along x (conv_avx512_wino.cpp), and the dilated 64-channel
+  // layers (SSCNet's conv3_5..conv3_8) both ways; FLOPs stay the direct count
+  for (int ch : {16, 32, 64})
+    if (want("k3_c" + std::to_string(ch) + "_wino")) {
+      Layer L = dense_layer("k3_c" + std::to_string(ch) + "_wino", 60, 36, 60, 3, 1, 1, ch, ch, 0, 60);
+      L.wino = true;
+      layers.push_back(L);
+    }
+  for (bool wino : {false, true}) {
+    Layer L = dense_layer(wino ? "k3_c64_d2_wino" : "k3_c64_d2_dense", 60, 36, 60, 3, 1, 2, 64, 64, 0, 60, 2);
+    L.wino = wino;
+    if (want(L.name)) layers.push_back(L);
+  }
+  for (bool wino : {false, true}) {  // SSCNet's conv2_2 on the 120 grid (a slab)
+    Layer L = dense_layer(wino ? "k3_c32_120_wino" : "k3_c32_120_dense", 120, 72, 120, 3, 1, 1, 32, 32, 56, 8);
+    L.wino = wino;
+    if (want(L.name)) layers.push_back(L);
+  }
   for (int ch : {16, 32, 64})
     if (want("k1_c" + std::to_string(ch))) layers.push_back(dense_k1(60, 36, 60, ch));
   // SSCNet's head: conv4_1 (256 -> 128), conv4_2 (128 -> 128), fc12 (128 -> 12)
@@ -355,6 +376,11 @@ int run_main(int argc, char** argv) {
   if (want("e_c8_dense")) layers.push_back(dense_layer("e_c8_dense", 240, 144, 240, 3, 1, 1, 8, 8, 112, 8));
   if (want("cgs_reshape_dense"))
     layers.push_back(dense_layer("cgs_reshape_dense", 60, 36, 60, 3, 1, 1, 256, 16, 0, 60));
+  if (want("cgs_reshape_wino")) {
+    Layer L = dense_layer("cgs_reshape_wino", 60, 36, 60, 3, 1, 1, 256, 16, 0, 60);
+    L.wino = true;
+    layers.push_back(L);
+  }
 
   std::string csv_text =
       "layer,isa,threads,rows,gflop,median_ms,min_ms,max_ms,gflops,fraction_of_peak,cpu_median_ms,cpu_gflops,"
@@ -370,6 +396,7 @@ int run_main(int argc, char** argv) {
     b.w.resize(size_t(L.K) * L.cin * L.cout);
     for (float& x : b.w) x = 0.1f * uni(rng);
     if (L.bf16) b.w_bf16 = pack_conv_weights_bf16(b.w.data(), L.K, L.cin, L.cout);
+    if (L.wino) b.w_wino = pack_conv_weights_wino(b.w.data(), L.cin, L.cout);
     b.bias.resize(size_t(L.cout));
     for (float& x : b.bias) x = uni(rng);
     b.out.assign(size_t(L.n_out) * L.cout, 0.f);

@@ -13,6 +13,7 @@
 #include <cmath>
 #include <cstdlib>
 #include <cstring>
+#include <limits>
 #include <memory>
 #include <random>
 #include <sstream>
@@ -79,6 +80,7 @@ struct Layer {
   double p_active = 1.0;  // fraction of active input voxels
   int in_pad = 0;         // extra input columns (a slice of a wider matrix)
   bool bias = true, residual = false, relu = true;
+  bool wino = false;  // the dense geometry also gets Winograd F(2,3) weights (weights_wino)
   uint64_t seed = 1;
 };
 
@@ -86,7 +88,8 @@ std::string describe(const Layer& L) {
   std::ostringstream s;
   s << "grid " << L.in.x << "x" << L.in.y << "x" << L.in.z << " k" << L.g.kernel << " s" << L.g.stride << " d"
     << L.g.dilation << " p" << L.g.padding << " cin=" << L.cin << " cout=" << L.cout << " active=" << L.p_active
-    << " in_pad=" << L.in_pad << " bias=" << L.bias << " residual=" << L.residual << " relu=" << L.relu;
+    << " in_pad=" << L.in_pad << " bias=" << L.bias << " residual=" << L.residual << " relu=" << L.relu
+    << " wino=" << L.wino;
   return s.str();
 }
 
@@ -185,13 +188,15 @@ void check_layer(const Layer& L) {
     ConvKernelArgs b = a;
     b.nbr = nullptr;
     b.dense = &dg;
+    const std::vector<float> w_wino = L.wino ? pack_conv_weights_wino(w.data(), L.cin, L.cout) : std::vector<float>();
+    if (L.wino) b.weights_wino = w_wino.data();
     std::vector<float> dense_whole(ref.size()), dense_split(ref.size());
     dg.row0 = 0;
     b.n_out = n_out;
     b.out = dense_whole.data();
     b.residual = L.residual ? res.data() : nullptr;
     fn(b);
-    if (isa == Isa::avx512 && conv_avx512_shares_kx_taps(b)) {
+    if (isa == Isa::avx512 && (conv_avx512_shares_kx_taps(b) || conv_avx512_has_wino_path(b))) {
       // Another summation order than the table's (conv_avx512.cpp): within
       // float rounding of the reference, and still bitwise the same in pieces.
       float worst_dense = 0.f;
@@ -347,6 +352,142 @@ TEST_CASE("x_vectorised_dense_path_for_few_output_channels_matches_the_table_pat
       CHECK(conv_avx512_has_xvec_path(a));
     }
     check_layer(L);
+  }
+}
+
+// Winograd F(2,3) along x (conv_avx512_wino.cpp): within float rounding of the
+// reference on awkward shapes (odd lines, borders, dilation 1-3, slices,
+// 16-256 input channels, channel tails), bitwise the same in odd pieces; an
+// output depends only on its own taps (NaN anywhere else changes no bit: what
+// the frustum's uncomputed voxels and the far field rely on), and a constant
+// window gives the same bits at either member of a tile and through the far
+// field's one-voxel geometry.
+TEST_CASE("winograd_dense_path_matches_reference_and_depends_only_on_each_outputs_own_taps") {
+  uint64_t seed = 900;
+  struct Case {
+    Grid in;
+    Geometry g;
+    int cin, cout, in_pad;
+  };
+  const Case cases[] = {
+      {{45, 4, 3}, {3, 1, 1, 1}, 16, 16, 0},  {{37, 5, 4}, {3, 1, 1, 1}, 32, 32, 0},
+      {{29, 4, 3}, {3, 1, 1, 1}, 64, 64, 0},  {{31, 4, 5}, {3, 1, 2, 2}, 64, 64, 0},
+      {{23, 5, 5}, {3, 1, 3, 3}, 32, 48, 0},  {{61, 3, 3}, {3, 1, 1, 1}, 16, 24, 16},
+      {{17, 3, 4}, {3, 1, 2, 2}, 64, 72, 64}, {{40, 3, 3}, {3, 1, 1, 1}, 256, 16, 0},
+      {{9, 3, 3}, {3, 1, 1, 1}, 128, 20, 0},  {{2, 3, 3}, {3, 1, 1, 1}, 16, 16, 0},
+      {{1, 4, 3}, {3, 1, 2, 2}, 32, 9, 0},    {{70, 4, 3}, {3, 1, 1, 0}, 16, 33, 0},
+  };
+  for (const Case& c : cases) {
+    Layer L;
+    L.in = c.in;
+    L.g = c.g;
+    L.cin = c.cin;
+    L.cout = c.cout;
+    L.in_pad = c.in_pad;
+    L.wino = true;
+    L.residual = (++seed) % 2;
+    L.relu = seed % 3 != 0;
+    L.bias = seed % 4 != 1;
+    L.seed = seed;
+    check_layer(L);
+  }
+  if (!isa_supported(Isa::avx512)) return;
+
+  // Own taps only: a call over one line segment, inputs outside the union of
+  // its outputs' taps set to NaN.
+  for (const Geometry g : {Geometry{3, 1, 1, 1}, Geometry{3, 1, 2, 2}, Geometry{3, 1, 3, 3}}) {
+    const Grid in{26, 7, 7};
+    const Grid out = output_grid(in, g);
+    const int cin = 32, cout = 32, K = 27;
+    INFO("dilation " << g.dilation);
+    std::mt19937_64 rng(uint64_t(77 + g.dilation));
+    std::uniform_real_distribution<float> uni(-1.f, 1.f);
+    std::vector<float> x(size_t(in.count()) * cin), w(size_t(K) * cin * cout), bias(static_cast<size_t>(cout));
+    for (float& v : x) v = uni(rng);
+    for (float& v : w) v = uni(rng);
+    for (float& v : bias) v = uni(rng);
+    const std::vector<float> ww = pack_conv_weights_wino(w.data(), cin, cout);
+    AlignedFloats scratch(conv_kernel_scratch_floats(cin, K, cout));
+    DenseConvGeometry dg{in.x, in.y, in.z, out.x, out.y, out.z, 3, 1, g.dilation, g.padding, 0};
+    const int oy = 3, oz = 3;
+    for (auto [x0, x1] : {std::pair{5, 6}, std::pair{6, 7}, std::pair{3, 12}, std::pair{0, 1}, std::pair{25, 26}}) {
+      INFO("x " << x0 << ".." << x1);
+      ConvKernelArgs a;
+      a.in_stride = a.cin = cin;
+      a.K = K;
+      a.weights = w.data();
+      a.weights_wino = ww.data();
+      a.bias = bias.data();
+      a.cout = cout;
+      a.out_stride = cout;
+      a.scratch = scratch.get();
+      a.relu = false;
+      dg.row0 = (int64_t(oz) * out.y + oy) * out.x + x0;
+      a.dense = &dg;
+      a.n_out = x1 - x0;
+      CHECK(conv_avx512_has_wino_path(a));
+      std::vector<float> clean(size_t(a.n_out) * cout), poisoned(clean.size());
+      a.in = x.data();
+      a.out = clean.data();
+      conv_kernel_for(Isa::avx512)(a);
+      std::vector<float> xp = x;
+      for (int z = 0; z < in.z; ++z)
+        for (int y = 0; y < in.y; ++y)
+          for (int xx = 0; xx < in.x; ++xx) {
+            bool read = false;
+            for (int ox = x0; ox < x1; ++ox)
+              for (int k = 0; k < 3; ++k)
+                for (int ky = 0; ky < 3; ++ky)
+                  for (int kz = 0; kz < 3; ++kz)
+                    read |= xx == ox - g.padding + k * g.dilation && y == oy - g.padding + ky * g.dilation &&
+                            z == oz - g.padding + kz * g.dilation;
+            if (!read)
+              std::fill_n(xp.begin() + ((int64_t(z) * in.y + y) * in.x + xx) * cin, cin,
+                          std::numeric_limits<float>::quiet_NaN());
+          }
+      a.in = xp.data();
+      a.out = poisoned.data();
+      conv_kernel_for(Isa::avx512)(a);
+      CHECK(std::memcmp(clean.data(), poisoned.data(), clean.size() * sizeof(float)) == 0);
+    }
+
+    // A constant input: every interior output (both members of a tile) and the
+    // far field's one-voxel geometry over a constant window give the same bits.
+    std::vector<float> xc(x.size());
+    for (int64_t r = 0; r < in.count(); ++r) std::copy_n(x.begin(), cin, xc.begin() + r * cin);
+    std::vector<float> all(size_t(out.count()) * cout);
+    ConvKernelArgs a;
+    a.in = xc.data();
+    a.in_stride = a.cin = cin;
+    a.K = K;
+    a.weights = w.data();
+    a.weights_wino = ww.data();
+    a.bias = bias.data();
+    a.cout = a.out_stride = cout;
+    a.scratch = scratch.get();
+    dg.row0 = 0;
+    a.dense = &dg;
+    a.n_out = out.count();
+    a.out = all.data();
+    conv_kernel_for(Isa::avx512)(a);
+    const int ext = 2 * g.dilation + 1;
+    std::vector<float> window(size_t(ext) * ext * ext * cin), one(static_cast<size_t>(cout));
+    for (int64_t r = 0; r < int64_t(ext) * ext * ext; ++r) std::copy_n(x.begin(), cin, window.begin() + r * cin);
+    DenseConvGeometry wg{ext, ext, ext, 1, 1, 1, 3, 1, g.dilation, 0, 0};
+    a.in = window.data();
+    a.dense = &wg;
+    a.n_out = 1;
+    a.out = one.data();
+    conv_kernel_for(Isa::avx512)(a);
+    int64_t differ = 0, interior = 0;
+    const int lo = g.dilation, hi_x = out.x - g.dilation, hi_y = out.y - g.dilation, hi_z = out.z - g.dilation;
+    for (int z = lo; z < hi_z; ++z)
+      for (int y = lo; y < hi_y; ++y)
+        for (int xx = lo; xx < hi_x; ++xx, ++interior)
+          differ += std::memcmp(all.data() + ((int64_t(z) * out.y + y) * out.x + xx) * cout, one.data(),
+                                sizeof(float) * cout) != 0;
+    CHECK(interior > 0);
+    CHECK(differ == 0);
   }
 }
 

@@ -29,6 +29,7 @@ struct CNode {
   int residual = -1;        // conv: value added before the ReLU (fused add)
   std::vector<float> weights;  // conv/deconv: packed [K][cin][cout]
   std::vector<uint32_t> weights_bf16;  // conv with 16/32/64 input channels: bf16 pairs (Precision::bf16)
+  std::vector<float> weights_wino;     // 3x3x3 stride-1 conv_wino_serves layers on AVX-512: F(2,3) weights (fp32)
   std::vector<float> bias;     // conv/deconv (empty = none)
   std::vector<float> scale, shift;  // affine
 };

@@ -564,7 +564,8 @@ void execute(const CompiledModel& m, std::span<const float> input, const std::ve
         if (n.residual >= 0) res = view(n.residual);
         const bool bf16 = opt.precision == Precision::bf16 && !n.weights_bf16.empty();
         run_conv(*p.maps[i], in(0), n.weights.data(), n.bias.empty() ? nullptr : n.bias.data(),
-                 n.residual >= 0 ? &res : nullptr, out, n.relu, sc, bf16 ? n.weights_bf16.data() : nullptr);
+                 n.residual >= 0 ? &res : nullptr, out, n.relu, sc, bf16 ? n.weights_bf16.data() : nullptr,
+                 !bf16 && !n.weights_wino.empty() ? n.weights_wino.data() : nullptr);
         break;
       }
       case OpKind::maxpool: run_maxpool(*p.maps[i], in(0), out, sc); break;

@@ -60,6 +60,7 @@ namespace {
 
 #include "kernels/rows_gather.h"
 #include "kernels/dense_lines.h"
+#include "kernels/avx512_fma.h"
 
 constexpr int kChunk = 16;            // panel row width in floats (one zmm)
 constexpr int kPanelFloats = 6144;    // 24 KiB on the stack: fits L1 beside the weight stream
@@ -71,7 +72,6 @@ struct Pair {
 };
 
 inline int64_t min64(int64_t x, int64_t y) { return x < y ? x : y; }
-inline __mmask16 low_mask(int n) { return n >= 16 ? __mmask16(0xffff) : __mmask16((1u << n) - 1u); }
 
 // Fills the panel from reduction position (k, c) onwards; returns the number of
 // pairs and advances (k, c). c counts 16-channel chunks (or, when cin == 1,
@@ -227,27 +227,6 @@ inline __attribute__((always_inline)) void store_acc(const ConvKernelArgs& a, in
       if (relu) x = _mm512_maskz_mov_ps(_mm512_cmp_ps_mask(x, _mm512_setzero_ps(), _CMP_GT_OQ), x);  // NaN -> 0, as v > 0 ? v : 0
       _mm512_mask_storeu_ps(o + 16 * v, mv, x);
     }
-  }
-}
-
-// acc[t][v] += sum_{i < n} b[t*RS + i] * w[i*cout + 16v ..]: the FMA core every
-// path shares (RS: the row stride of the broadcast source, in floats).
-template <int MR, int NV, int RS>
-inline __attribute__((always_inline)) void fma_terms(const float* b, const float* w, int n, int64_t cout,
-                                                     __mmask16 m, __m512 (&acc)[MR][NV]) {
-#pragma GCC unroll 2
-  for (int i = 0; i < n; ++i) {
-    __m512 wv[NV];
-#pragma GCC unroll 8
-    for (int v = 0; v < NV - 1; ++v) wv[v] = _mm512_loadu_ps(w + 16 * v);
-    wv[NV - 1] = _mm512_maskz_loadu_ps(m, w + 16 * (NV - 1));
-#pragma GCC unroll 32
-    for (int t = 0; t < MR; ++t) {
-      const __m512 x = _mm512_set1_ps(b[t * RS + i]);
-#pragma GCC unroll 8
-      for (int v = 0; v < NV; ++v) acc[t][v] = _mm512_fmadd_ps(wv[v], x, acc[t][v]);
-    }
-    w += cout;
   }
 }
 
@@ -806,6 +785,7 @@ void conv_kernel_avx512(const ConvKernelArgs& a) {
   if (a.n_out <= 0 || a.cout <= 0) return;
   if (a.dense) {
     const bool bf16_path = a.weights_bf16 && cpu_features().avx512_bf16 && conv_avx512_has_dense_path(a);
+    if (!bf16_path && conv_avx512_has_wino_path(a)) return conv_avx512_wino(a);
     if (!bf16_path && conv_avx512_has_xvec_path(a)) return conv_avx512_xvec(a);
     if (a.cin == 1 && a.dense->kernel <= kMaxDenseKernel) {
       if (a.cout <= 16 && try_dense_cin1<24, 1>(a)) return;

@@ -32,6 +32,12 @@ bool conv_avx512_shares_kx_taps(const ConvKernelArgs& a);
 bool conv_avx512_has_xvec_path(const ConvKernelArgs& a);
 void conv_avx512_xvec(const ConvKernelArgs& a);  // requires conv_avx512_has_xvec_path(a)
 
+// Whether conv_kernel_avx512 runs a float32 call through the Winograd F(2,3)
+// path (conv_avx512_wino.cpp: geometry, weights_wino, conv_wino_serves,
+// scratch given; bf16 calls keep their path), and that path itself.
+bool conv_avx512_has_wino_path(const ConvKernelArgs& a);
+void conv_avx512_wino(const ConvKernelArgs& a);  // requires conv_avx512_has_wino_path(a)
+
 // The kernel for one ISA: conv_kernel_avx512, conv_kernel_avx2, or
 // conv_kernel for Isa::portable. Throws ssc::Error when the CPU lacks that ISA.
 // Note: conv_kernel() itself dispatches to conv_kernel_fast(), so it is the

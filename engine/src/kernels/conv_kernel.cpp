@@ -86,6 +86,7 @@ size_t conv_kernel_scratch_floats(int cin, int K, int cout) {
   int64_t n = 64;
   if (conv_dense_staged_cin(cin)) n = conv_dense_stage_floats(cin);
   if (conv_xvec_serves(cin, cout, K)) n = std::max(n, conv_xvec_stage_floats(cin, K));
+  if (K == 27 && conv_wino_serves(cin, cout, 3, 1, 1)) n = std::max(n, conv_wino_stage_floats(cin));
   return size_t(n);
 }
 
@@ -225,6 +226,22 @@ std::vector<uint32_t> pack_conv_weights_bf16(const float* packed, int K, int cin
         const uint32_t hi = to_bf16(packed[(size_t(k) * cin + i + 1) * cout + c]);
         p[(size_t(k) * (cin / 2) + i / 2) * cout + c] = lo | (hi << 16);
       }
+  return p;
+}
+
+std::vector<float> pack_conv_weights_wino(const float* packed, int cin, int cout) {
+  std::vector<float> p(size_t(9 * 4) * size_t(cin) * size_t(cout));
+  const size_t plane = size_t(cin) * size_t(cout);
+  for (size_t line = 0; line < 9; ++line)
+    for (size_t e = 0; e < plane; ++e) {
+      const float g0 = packed[(line * 3) * plane + e], g1 = packed[(line * 3 + 1) * plane + e],
+                  g2 = packed[(line * 3 + 2) * plane + e];
+      float* dst = p.data() + line * 4 * plane + e;
+      dst[0] = g0;
+      dst[plane] = (g0 + g1 + g2) * 0.5f;
+      dst[2 * plane] = (g0 - g1 + g2) * 0.5f;
+      dst[3 * plane] = g2;
+    }
   return p;
 }
 

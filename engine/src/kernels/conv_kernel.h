@@ -79,6 +79,13 @@ struct ConvKernelArgs {
   // products in float32 (conv_kernel_reference_bf16 is its contract); any
   // other call ignores it and uses `weights`.
   const uint32_t* weights_bf16 = nullptr;
+  // Winograd F(2,3) along x (optional, float32): the 3x3x3 weights
+  // transformed per (kz, ky) line, [9][4][cin][cout] (pack_conv_weights_wino).
+  // When set, the AVX-512 kernel runs a dense call that conv_wino_serves
+  // through conv_avx512_wino.cpp (1.5x fewer FMAs; each output still depends
+  // on its own taps only, in a fixed order, but not with the table's bits);
+  // any other call, and every other kernel, ignores it.
+  const float* weights_wino = nullptr;
 };
 
 // Whether conv_kernel() takes the bf16 path for a call with these arguments
@@ -119,6 +126,20 @@ inline constexpr int64_t conv_xvec_stage_floats(int cin, int K) {
   const int64_t own = int64_t(ks) * ks * 2 * cin * 96;
   return own > conv_dense_stage_floats(cin) ? own : conv_dense_stage_floats(cin);
 }
+// Winograd F(2,3) along x (conv_avx512_wino.cpp): dense 3x3x3 convolutions,
+// stride 1, dilation 1-3, over the staged input channel counts, with more
+// output channels than the x-vectorised path takes. The engine packs the
+// transformed weights for such layers and the kernel takes the path on this
+// rule alone (never on the grid or the rows of a call), so every call of a
+// layer, the frustum's runs and the far field's constant rows, sums alike.
+inline constexpr bool conv_wino_serves(int cin, int cout, int kernel, int stride, int dilation) {
+  return kernel == 3 && stride == 1 && dilation >= 1 && dilation <= 3 && conv_dense_staged_cin(cin) && cout > 16;
+}
+// Its stage: the 4 transformed rows of every tile (2 outputs) of up to 9
+// input lines; tiles per chunk: 32 up to 64 channels (a 60-voxel line in one
+// chunk), 8 at 256.
+inline constexpr int64_t conv_wino_stage_tiles(int cin) { return cin <= 64 ? 32 : 2048 / cin; }
+inline constexpr int64_t conv_wino_stage_floats(int cin) { return int64_t(9 * 4) * cin * conv_wino_stage_tiles(cin); }
 // Rows per call for a dense geometry: whole output lines, about `target` rows
 // (the kernels cut calls at line ends, so line-aligned calls keep whole tiles).
 inline int64_t dense_call_rows(const DenseConvGeometry& g, int64_t target) {
@@ -134,6 +155,9 @@ void conv_kernel_reference(const ConvKernelArgs& a);  // the contract as plain l
 std::vector<float> pack_conv_weights(const float* w, int cout, int cin, int kernel);
 // PyTorch ConvTranspose3d [cin, cout, k, k, k] -> [K][cin][cout].
 std::vector<float> pack_deconv_weights(const float* w, int cin, int cout, int kernel);
+// Packed [K = 27][cin][cout] float32 -> [9][4][cin][cout] F(2,3) weights per
+// (kz, ky) line: g0, (g0 + g1 + g2) / 2, (g0 - g1 + g2) / 2, g2 over kx.
+std::vector<float> pack_conv_weights_wino(const float* packed, int cin, int cout);
 // float32 -> bfloat16 bits, round to nearest even (NaN stays NaN).
 uint16_t to_bf16(float x);
 float from_bf16(uint16_t h);

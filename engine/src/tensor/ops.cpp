@@ -106,7 +106,7 @@ int64_t RowRanges::present_entries(const KernelMap& map, int32_t* scratch) const
 
 void run_conv(const KernelMap& map, ConstFeatureView in, const float* packed_weights, const float* bias,
               const ConstFeatureView* residual, FeatureView out, bool relu, const OpScratch& sc,
-              const uint32_t* weights_bf16) {
+              const uint32_t* weights_bf16, const float* weights_wino) {
   const int K = map.volume();
   // A forward conv between full grids: the kernel derives its taps from the
   // geometry (ConvKernelArgs::dense), so no table is built or read.
@@ -141,6 +141,7 @@ void run_conv(const KernelMap& map, ConstFeatureView in, const float* packed_wei
     if (map.identity()) a.in = in.data + begin * in.stride;
     a.weights = packed_weights;
     a.weights_bf16 = weights_bf16;
+    a.weights_wino = weights_wino;
     a.bias = bias;
     if (residual) {
       a.residual = residual->data + begin * residual->stride;

@@ -62,10 +62,11 @@ size_t conv_scratch_floats(int cin, int K, int cout);
 size_t map_scratch_entries(int K);
 
 // conv3d / deconv3d: out = relu?(conv(in; map, packed weights) + bias + residual).
-// weights_bf16 (optional): the bf16 pairs, for Precision::bf16 (ConvKernelArgs::weights_bf16).
+// weights_bf16 (optional): the bf16 pairs, for Precision::bf16 (ConvKernelArgs::weights_bf16);
+// weights_wino (optional): the F(2,3) weights (ConvKernelArgs::weights_wino).
 void run_conv(const KernelMap& map, ConstFeatureView in, const float* packed_weights, const float* bias,
               const ConstFeatureView* residual, FeatureView out, bool relu, const OpScratch& scratch,
-              const uint32_t* weights_bf16 = nullptr);
+              const uint32_t* weights_bf16 = nullptr, const float* weights_wino = nullptr);
 // Max over the valid entries of each row (0 when none is valid).
 void run_maxpool(const KernelMap& map, ConstFeatureView in, FeatureView out, const OpScratch& scratch);
 void run_affine(ConstFeatureView in, const float* scale, const float* shift, bool relu, FeatureView out, int threads,
