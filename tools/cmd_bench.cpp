@@ -64,7 +64,7 @@ using Clock = std::chrono::steady_clock;
 
 struct Options {
   std::string model, arch, policy = "dense", precision = "fp32", input, region, depth, bin, json, csv, models_dir;
-  bool synthetic = false, table = false, compute_far_field = false;
+  bool synthetic = false, table = false, compute_far_field = false, direct = false;
   int threads = 2, runs = 20, warmup = 2, profile_runs = 5, scenes = 2;
   uint64_t seed = 1;
 };
@@ -250,10 +250,16 @@ struct LayerRow {
   double map_build_s = 0, build_s = 0, move_s = 0, arith_s = 0, wall_s = 0, cpu_s = 0;
   double flops_executed = 0, flops_dense = 0;
   double gflops = 0, gflops_cpu = 0;  // medians of the per-run rates
+  bool winograd = false;  // F(2,3): the FMA units ran fma_share of flops_executed
+  double fma_share = 1;
+  // The fraction of the FMA peak the layer's multiply-adds used, from a rate of
+  // flops_executed (GFLOP/s counts the direct convolution's work).
+  double of_peak(double gflops_rate, double peak) const { return peak > 0 ? gflops_rate * fma_share / peak : 0; }
 };
 
 struct Result {
   std::string name, policy, precision = "fp32", input_source;
+  bool winograd = true;  // RunOptions::winograd
   int threads = 0, runs = 0, profile_runs = 0, frames = 0, plans_built_timed = 0;
   int64_t params = 0, flops_dense = 0, peak_rss = 0, workspace = 0;
   double flops_executed = -1;  // median over profiled runs; -1 = not measured
@@ -295,7 +301,7 @@ std::string to_json(const Result& r) {
   const double gx = r.flops_executed >= 0 && r.median_s > 0 ? r.flops_executed * 1e-9 / r.median_s : 0;
   // Top-level keys first: run_table's reader takes the first match of a key.
   s << "{\"model\": " << json_str(r.name) << ", \"policy\": \"" << r.policy << "\", \"precision\": \"" << r.precision
-    << "\", \"threads\": " << r.threads
+    << "\", \"winograd\": " << (r.winograd ? "true" : "false") << ", \"threads\": " << r.threads
     << ", \"runs\": " << r.runs << ", \"params\": " << r.params << ", \"gflop_dense\": " << fmt(r.flops_dense * 1e-9, 3)
     << ", \"gflop_executed\": " << (r.flops_executed >= 0 ? fmt(r.flops_executed * 1e-9, 3) : "null")
     << ", \"median_s\": " << fmt(r.median_s, 6) << ", \"min_s\": " << fmt(r.min_s, 6)
@@ -328,9 +334,9 @@ std::string to_json(const Result& r) {
       << ", \"arith_ms\": " << fmt(l.arith_s * 1e3, 4) << ", \"wall_ms\": " << fmt(l.wall_s * 1e3, 4)
       << ", \"cpu_ms\": " << fmt(l.cpu_s * 1e3, 4) << ", \"layer_gflop_executed\": " << fmt(l.flops_executed * 1e-9, 6)
       << ", \"layer_gflop_dense\": " << fmt(l.flops_dense * 1e-9, 6) << ", \"gflops\": " << fmt(g, 3)
-      << ", \"of_peak\": " << fmt(r.peak.wall_gflops > 0 ? g / r.peak.wall_gflops : 0, 4)
-      << ", \"gflops_cpu\": " << fmt(gc, 3)
-      << ", \"of_peak_cpu\": " << fmt(r.peak.cpu_gflops > 0 ? gc / r.peak.cpu_gflops : 0, 4) << "}";
+      << ", \"of_peak\": " << fmt(l.of_peak(g, r.peak.wall_gflops), 4) << ", \"gflops_cpu\": " << fmt(gc, 3)
+      << ", \"of_peak_cpu\": " << fmt(l.of_peak(gc, r.peak.cpu_gflops), 4)
+      << ", \"algorithm\": \"" << (l.winograd ? "winograd-f23" : "direct") << "\"}";
   }
   s << "]}";
   return s.str();
@@ -338,7 +344,7 @@ std::string to_json(const Result& r) {
 
 std::string layers_csv(const Result& r) {
   std::string c = "layer,op,cin,cout,taps,rows_active,rows_dense,active_fraction,map_build_ms,table_ms,move_ms,arith_ms,"
-                  "wall_ms,cpu_ms,gflop_executed,gflop_dense,gflops,of_peak,gflops_cpu,of_peak_cpu\n";
+                  "wall_ms,cpu_ms,gflop_executed,gflop_dense,gflops,of_peak,gflops_cpu,of_peak_cpu,algorithm\n";
   for (const LayerRow& l : r.layers) {
     const double g = l.gflops, gc = l.gflops_cpu;
     c += l.name + "," + l.op + "," + std::to_string(l.cin) + "," + std::to_string(l.cout) + "," +
@@ -346,8 +352,8 @@ std::string layers_csv(const Result& r) {
          fmt(l.active_fraction, 6) + "," + fmt(l.map_build_s * 1e3, 4) + "," + fmt(l.build_s * 1e3, 4) + "," +
          fmt(l.move_s * 1e3, 4) + "," + fmt(l.arith_s * 1e3, 4) + "," + fmt(l.wall_s * 1e3, 4) + "," +
          fmt(l.cpu_s * 1e3, 4) + "," + fmt(l.flops_executed * 1e-9, 6) + "," + fmt(l.flops_dense * 1e-9, 6) + "," +
-         fmt(g, 3) + "," + fmt(r.peak.wall_gflops > 0 ? g / r.peak.wall_gflops : 0, 4) + "," + fmt(gc, 3) + "," +
-         fmt(r.peak.cpu_gflops > 0 ? gc / r.peak.cpu_gflops : 0, 4) + "\n";
+         fmt(g, 3) + "," + fmt(l.of_peak(g, r.peak.wall_gflops), 4) + "," + fmt(gc, 3) + "," +
+         fmt(l.of_peak(gc, r.peak.cpu_gflops), 4) + "," + (l.winograd ? "winograd-f23" : "direct") + "\n";
   }
   return c;
 }
@@ -389,6 +395,8 @@ void summarise_profiles(const std::vector<ssc::RunProfile>& profs, Result& r) {
     l.cpu_s = lm([](const ssc::LayerProfile& x) { return x.cpu_s; });
     l.flops_executed = lm([](const ssc::LayerProfile& x) { return x.flops_executed; });
     l.flops_dense = lm([](const ssc::LayerProfile& x) { return x.flops_dense; });
+    l.winograd = f.winograd;
+    if (f.flops_executed > 0) l.fma_share = double(f.flops_fma) / double(f.flops_executed);
     l.gflops = lm([](const ssc::LayerProfile& x) { return run_gflops(x); });
     l.gflops_cpu = lm([&](const ssc::LayerProfile& x) { return run_gflops_cpu(x, r.threads); });
     r.layers.push_back(std::move(l));
@@ -416,6 +424,7 @@ Result bench_one(const Options& o) {
   r.threads = o.threads;
   r.policy = o.policy;
   r.precision = ssc::precision_name(ssc::parse_precision(o.precision));
+  r.winograd = !o.direct;
   r.peak = ssc::measure_fma_peak(o.threads);
   Loaded L = load(o);
   r.name = L.name;
@@ -437,6 +446,7 @@ Result bench_one(const Options& o) {
   ro.threads = o.threads;
   ro.precision = ssc::parse_precision(o.precision);
   ro.skip_far_field = !o.compute_far_field;
+  ro.winograd = !o.direct;
   ssc::Workspace ws;
   auto run_frame = [&](int i, ssc::RunProfile* prof) {
     const Frame& f = frames[size_t(i) % frames.size()];
@@ -492,12 +502,13 @@ void print_result(const Result& r) {
               1.0 / r.min_s, r.median_s * 1e3, r.peak_rss / 1048576.0, r.workspace / 1048576.0);
   std::printf("FPS over %d runs after warm-up, profiling off. Peak memory: VmHWM after input preparation.\n", r.runs);
   if (!prof) return;
-  double build = 0, move = 0, arith = 0, flops = 0;
+  double build = 0, move = 0, arith = 0, flops = 0, fma = 0;
   for (const LayerRow& l : r.layers) {
     build += l.map_build_s + l.build_s;
     move += l.move_s;
     arith += l.arith_s;
     flops += l.flops_executed;
+    fma += l.flops_executed * l.fma_share;
   }
   std::printf("\n### Per layer (medians of %d profiled runs)\n\n", r.profile_runs);
   std::printf("plan: %.2f ms (masks %.2f, coordinate sets %.2f, kernel maps %.2f, arena %.2f); far field %.2f ms; "
@@ -510,20 +521,22 @@ void print_result(const Result& r) {
     const double g = l.gflops, gc = l.gflops_cpu;
     const bool arith_layer = l.flops_dense > 0;
     std::printf("| %s | %s | %d->%d | %d | %.1f%% | %.2f | %.2f | %.2f | %s | %s | %s | %s | %s |\n", l.name.c_str(),
-                l.op.c_str(), l.cin, l.cout, l.kernel_volume, 100 * l.active_fraction, (l.map_build_s + l.build_s) * 1e3,
+                (l.op + (l.winograd ? " F(2,3)" : "")).c_str(), l.cin, l.cout, l.kernel_volume, 100 * l.active_fraction, (l.map_build_s + l.build_s) * 1e3,
                 l.move_s * 1e3, l.arith_s * 1e3, arith_layer ? fmt(l.flops_executed * 1e-9, 3).c_str() : "-",
                 arith_layer ? fmt(g, 1).c_str() : "-",
-                arith_layer && r.peak.wall_gflops > 0 ? (fmt(100 * g / r.peak.wall_gflops, 0) + "%").c_str() : "-",
+                arith_layer && r.peak.wall_gflops > 0 ? (fmt(100 * l.of_peak(g, r.peak.wall_gflops), 0) + "%").c_str() : "-",
                 arith_layer ? fmt(gc, 1).c_str() : "-",
-                arith_layer && r.peak.cpu_gflops > 0 ? (fmt(100 * gc / r.peak.cpu_gflops, 0) + "%").c_str() : "-");
+                arith_layer && r.peak.cpu_gflops > 0 ? (fmt(100 * l.of_peak(gc, r.peak.cpu_gflops), 0) + "%").c_str() : "-");
   }
   std::printf("| **total** | | | | | %.2f | %.2f | %.2f | %.3f | %s | %s | | |\n", build * 1e3, move * 1e3, arith * 1e3,
               flops * 1e-9, arith > 0 ? fmt(flops * 1e-9 / arith, 1).c_str() : "-",
-              arith > 0 && r.peak.wall_gflops > 0 ? (fmt(100 * flops * 1e-9 / arith / r.peak.wall_gflops, 0) + "%").c_str()
+              arith > 0 && r.peak.wall_gflops > 0 ? (fmt(100 * fma * 1e-9 / arith / r.peak.wall_gflops, 0) + "%").c_str()
                                                   : "-");
   std::printf("\nbuild = kernel maps built with the plan + neighbour-table rows computed on the fly; move = data "
               "movement; arith = conv kernels (their panel fills included). \"of peak\" by wall time; the CPU columns "
-              "divide by the threads' CPU time instead (steadier on a loaded machine).\n");
+              "divide by the threads' CPU time instead (steadier on a loaded machine). GFLOP counts the direct "
+              "convolution's multiply-adds; F(2,3) layers (Winograd along x) issue 2/3 of them, and their \"of peak\" "
+              "is those FMAs' share of the peak.\n");
 }
 // Minimal reader for the one-line JSON this command writes (numbers and strings only).
 std::string json_field(const std::string& j, const std::string& key) {
@@ -556,6 +569,7 @@ void run_table(const Options& o) {
                                      "--precision", o.precision,
                                      "--profile-runs", std::to_string(o.profile_runs), "--scenes",
                                      std::to_string(o.scenes), "--seed", std::to_string(o.seed), "--json", out};
+    if (o.direct) args.push_back("--direct");
     if (!o.models_dir.empty()) {
       args.push_back("--model");
       args.push_back(o.models_dir + "/" + arch + ".sscm");
@@ -639,6 +653,7 @@ ssc::tools::Command reg("bench", "Measure a model's speed and memory on this mac
                           app.add_option("--seed", o->seed, "seed of --arch weights and --synthetic input");
                           app.add_option("--policy", o->policy, "dense | frustum");
                           app.add_option("--precision", o->precision, "fp32 (default) | bf16 (AVX512_BF16 convs, see docs/performance.md)");
+                          app.add_flag("--direct", o->direct, "fp32 3x3x3 convs summed directly, not as Winograd F(2,3) (RunOptions::winograd)");
                           app.add_option("--region", o->region, "frustum with --input: evaluated-region mask (uint8 .npy, output grid)");
                           app.add_option("--depth", o->depth, "a depth frame (e.g. the NYU sample's .png): F-TSDF and region as ssc infer");
                           app.add_option("--bin", o->bin, "the frame's .bin (pose, origin; the room for frustum)");

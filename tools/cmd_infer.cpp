@@ -34,7 +34,7 @@ using ssc::tools::parse_ranks;
 struct Options {
   std::string model, depth, bin, pose, origin, intrinsics, depth_format, policy = "dense", precision = "fp32", ranks, out, logits, render;
   int threads = 0;
-  bool include_free = false, no_match_check = false, quiet = false;
+  bool include_free = false, direct = false, no_match_check = false, quiet = false;
 };
 
 // One frame to infer: where its inputs are and where its outputs go.
@@ -84,6 +84,7 @@ class Inferer {
     topt_.variant = info.tsdf_variant;
     ro_.policy = ssc::parse_policy(o.policy);
     ro_.precision = ssc::parse_precision(o.precision);
+    ro_.winograd = !o.direct;
     ro_.ranks = parse_ranks(o.ranks);
     ro_.threads = o.threads;
     ro_.labels = true;
@@ -299,6 +300,7 @@ ssc::tools::Command reg(
       app.add_option("--depth-format", o->depth_format, "sscnet, mm or npy (default: npy for .npy files, else sscnet)");
       app.add_option("--policy", o->policy, "dense or frustum (only the voxels the evaluated region needs)")->default_val("dense");
       app.add_option("--precision", o->precision, "fp32 (default) or bf16: 16/32/64-channel convs in bfloat16 (AVX512_BF16)");
+      app.add_flag("--direct", o->direct, "fp32 3x3x3 convs summed directly, not as Winograd F(2,3) (labels may differ at ties)");
       app.add_flag("--include-free", o->include_free, "frustum with a .bin: also the all-free blocks eval does not score");
       app.add_option("--ranks", o->ranks, "coarse ranks used by the refinement, e.g. 1,2,3 or none (default: all the model has)");
       app.add_option("--threads", o->threads, "OpenMP threads (default: all); labels are the same for any value");

@@ -6,6 +6,7 @@
 #include <thread>
 
 #include "engine_test_util.h"
+#include "kernels/cpu_features.h"
 #include "kernels/reference.h"
 #include "ssc/engine.h"
 #include "ssc/formats/error.h"
@@ -373,4 +374,46 @@ TEST_CASE("relu_of_relu_outputs_is_dropped_and_changes_no_bits") {
   auto h = reference::relu(reference::conv3d(p, full(pd), wp(b.w, "h.weight"), wp(b.w, "h.bias"), 4, 1, 1, 1, 0, false));
   auto fine = reference::conv3d(h, full(pd), wp(b.w, "fine.weight"), wp(b.w, "fine.bias"), 12, 1, 1, 1, 0, false);
   CHECK(test::rel_diff(out_values(ws, "fine"), to_dense(fine)) < 1e-5f);
+}
+
+// RunOptions::winograd: the 3x3x3 stride-1 convs with more than 16 output
+// channels run as F(2,3) on AVX-512 (flagged in the profile, 2/3 of the
+// direct FMAs) and give the direct sums' outputs within float rounding;
+// winograd = false runs them direct.
+TEST_CASE("winograd_convs_match_the_direct_ones_and_the_profile_says_which_ran") {
+  test::GraphBuilder b;
+  b.g.inputs = {"tsdf"};
+  b.conv("a", "tsdf", 1, 16, 3, 1, 1, true);
+  b.conv("c", "a", 16, 32, 3, 1, 1, true);
+  b.conv("e", "c", 32, 32, 3, 1, 2, true);
+  b.conv("f", "e", 32, 16, 3, 1, 1, true);
+  b.conv("fine", "f", 16, 12, 1);
+  b.g.outputs = {{"fine", "fine"}};
+  Model m = Model::compile(b.g, b.w, ModelInfo{});
+  const GridDims d{23, 9, 11};
+  auto x = test::random_values(size_t(d.count()), 9);
+  std::vector<float> out[2];
+  for (int direct = 0; direct < 2; ++direct) {
+    Workspace ws;
+    RunProfile prof;
+    RunOptions o;
+    o.winograd = direct == 0;
+    o.profile = &prof;
+    m.run(x, {1, d.z, d.y, d.x}, ws, o);
+    const auto v = ws.output("fine").values;
+    out[direct].assign(v.begin(), v.end());
+    const bool avx512 = engine::selected_isa() == engine::Isa::avx512;
+    for (const auto& l : prof.layers) {
+      INFO(l.name);
+      const bool wino = direct == 0 && avx512 && (l.name == "c" || l.name == "e");
+      CHECK(l.winograd == wino);
+      CHECK(l.flops_fma == (wino ? l.flops_executed / 3 * 2 : l.flops_executed));
+    }
+  }
+  float scale = 1e-3f, worst = 0.f;
+  for (size_t i = 0; i < out[0].size(); ++i) {
+    scale = std::max(scale, std::fabs(out[1][i]));
+    worst = std::max(worst, std::fabs(out[0][i] - out[1][i]));
+  }
+  CHECK(worst <= 1e-5f * scale);
 }

@@ -37,9 +37,19 @@ TEST_CASE("ssc_bench_runs_a_model_and_writes_json_with_the_per_layer_table") {
                       "assert abs(sum(l['layer_gflop_dense'] for l in L)-d['gflop_dense'])<2e-3, d; "
                       "c=[l for l in L if l['layer_gflop_dense']>0]; "
                       "assert all(l['arith_ms']>0 and l['gflops']>0 and l['active_fraction']==1 for l in c), c; "
-                      "assert all(abs(l['table_ms']+l['move_ms']+l['arith_ms']-l['wall_ms'])<1e-2 for l in L), L");
+                      "assert all(abs(l['table_ms']+l['move_ms']+l['arith_ms']-l['wall_ms'])<1e-2 for l in L), L; "
+                      "assert d['winograd'] is True and all(l['algorithm'] in ('direct','winograd-f23') for l in L), L");
   INFO(p.out << p.err);
   CHECK(p.exit_code == 0);
+  // --direct: every conv summed directly (RunOptions::winograd = false).
+  auto rd = ssc::test::run_ssc({"bench", "--arch", "realtime", "--runs", "1", "--warmup", "0", "--threads", "1",
+                                "--profile-runs", "1", "--direct", "--json", json});
+  INFO(rd.out << rd.err);
+  REQUIRE(rd.exit_code == 0);
+  CHECK(rd.out.find(" F(2,3) |") == std::string::npos);
+  auto pd = check_json(json, "assert d['winograd'] is False and all(l['algorithm']=='direct' for l in d['per_layer']), d");
+  INFO(pd.out << pd.err);
+  CHECK(pd.exit_code == 0);
   auto c = ssc::test::run_shell("python3 -c \"import csv,sys; r=list(csv.DictReader(open(sys.argv[1]))); "
                                 "assert len(r)>10 and r[1]['layer']=='conv1' and float(r[1]['arith_ms'])>0, r\" '" +
                                 csv + "'");

@@ -128,7 +128,7 @@ struct WorkspaceState {
 
 // One layer's profile from its measured wall/CPU time and the threads' part times.
 static LayerProfile layer_profile(const CompiledModel& m, Plan& p, int i, const WorkspaceState& ws, int threads,
-                                  double wall, double cpu, bool plan_built) {
+                                  double wall, double cpu, bool plan_built, bool winograd) {
   const CNode& n = m.values[size_t(i)];
   const ValuePlan& vp = p.values[size_t(i)];
   LayerProfile L;
@@ -187,6 +187,8 @@ static LayerProfile layer_profile(const CompiledModel& m, Plan& p, int i, const 
       L.flops_dense = 2 * macs_per_tap * map.volume() * dense_rows;
     }
   }
+  L.winograd = winograd;
+  L.flops_fma = winograd ? L.flops_executed / 3 * 2 : L.flops_executed;
   return L;
 }
 
@@ -522,6 +524,7 @@ void execute(const CompiledModel& m, std::span<const float> input, const std::ve
     calls.in_stride.assign(nv, 0);
     calls.identity.assign(nv, 0);
     calls.bf16 = opt.precision == Precision::bf16;
+    calls.winograd = opt.winograd;
     for (size_t i = 0; i < nv; ++i) {
       calls.dims[i] = p.values[i].dims;
       const CNode& n = m.values[i];
@@ -556,6 +559,7 @@ void execute(const CompiledModel& m, std::span<const float> input, const std::ve
     const RowRanges* rr = p.values[i].ranges.get();
     if (far && ws.ff_compute[i]) rr = ws.ff_compute[i].get();
     sc.ranges = rr;
+    bool winograd = false;  // the conv ran as Winograd F(2,3) (profile: its FMA count)
     switch (n.op) {
       case OpKind::input: gather_dense(input.data(), n.channels, *p.values[i].set, out, threads); break;
       case OpKind::conv:
@@ -563,9 +567,10 @@ void execute(const CompiledModel& m, std::span<const float> input, const std::ve
         ConstFeatureView res;
         if (n.residual >= 0) res = view(n.residual);
         const bool bf16 = opt.precision == Precision::bf16 && !n.weights_bf16.empty();
+        winograd = opt.winograd && !bf16 && !n.weights_wino.empty();
         run_conv(*p.maps[i], in(0), n.weights.data(), n.bias.empty() ? nullptr : n.bias.data(),
                  n.residual >= 0 ? &res : nullptr, out, n.relu, sc, bf16 ? n.weights_bf16.data() : nullptr,
-                 !bf16 && !n.weights_wino.empty() ? n.weights_wino.data() : nullptr);
+                 winograd ? n.weights_wino.data() : nullptr);
         break;
       }
       case OpKind::maxpool: run_maxpool(*p.maps[i], in(0), out, sc); break;
@@ -593,7 +598,7 @@ void execute(const CompiledModel& m, std::span<const float> input, const std::ve
         if (ws.ff_fill[i][size_t(q)]) run_fill(ws.far_field.constant[i][size_t(q)].data(), out, *ws.ff_fill[i][size_t(q)], threads);
     }
     if (prof) prof->layers.push_back(layer_profile(m, p, int(i), ws, threads, seconds(t_layer, Clock::now()),
-                                                   cpu_seconds() - c_layer, built));
+                                                   cpu_seconds() - c_layer, built, winograd));
     if (far) {
       ws.ff_compute[i].reset();
       ws.ff_fill[i] = {};

@@ -224,7 +224,7 @@ void keep_equal(PhaseBits& dst, const PhaseBits& src, int threads) {
 // geometry whose only output voxel reads a whole window of constant rows (or
 // the identity table of a 1x1 conv), the same input row stride, the same
 // weights (bf16 or not).
-std::vector<float> conv_constant(const CNode& n, int cin, int64_t in_stride, bool identity, bool bf16,
+std::vector<float> conv_constant(const CNode& n, int cin, int64_t in_stride, bool identity, bool bf16, bool winograd,
                                  const std::vector<float>& c, const float* res, std::vector<float>& in,
                                  std::vector<float>& scratch) {
   const MapGeometry& g = n.geom;
@@ -247,7 +247,7 @@ std::vector<float> conv_constant(const CNode& n, int cin, int64_t in_stride, boo
   a.n_out = 1;
   a.weights = n.weights.data();
   a.weights_bf16 = bf16 && !n.weights_bf16.empty() ? n.weights_bf16.data() : nullptr;
-  a.weights_wino = !a.weights_bf16 && !n.weights_wino.empty() ? n.weights_wino.data() : nullptr;
+  a.weights_wino = winograd && !a.weights_bf16 && !n.weights_wino.empty() ? n.weights_wino.data() : nullptr;
   a.bias = n.bias.empty() ? nullptr : n.bias.data();
   a.residual = res;
   a.residual_stride = n.channels;
@@ -279,7 +279,7 @@ void constant_rows(const CompiledModel& m, const FarFieldCalls& calls, size_t i,
     switch (n.op) {
       case OpKind::conv:
         c = conv_constant(n, m.values[size_t(n.inputs[0])].channels, calls.in_stride[i], calls.identity[i],
-                          calls.bf16, in_c(0),
+                          calls.bf16, calls.winograd, in_c(0),
                           n.residual >= 0 ? ff.constant[size_t(n.residual)][size_t(p)].data() : nullptr, ff.tiny,
                           ff.scratch);
         break;

@@ -69,6 +69,7 @@ struct FarFieldCalls {
   std::vector<int64_t> in_stride;   // per conv value: its input's row stride (floats)
   std::vector<char> identity;       // per conv value: a 1x1 conv through the identity map
   bool bf16 = false;                // Precision::bf16 (convs with weights_bf16 take it)
+  bool winograd = true;             // RunOptions::winograd (fp32 convs with weights_wino take it)
 };
 
 // input: the graph input's values in row order (one channel), `threads` for
