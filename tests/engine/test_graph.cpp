@@ -3,6 +3,7 @@
 #include <doctest/doctest.h>
 
 #include <algorithm>
+#include <cstring>
 #include <thread>
 
 #include "engine_test_util.h"
@@ -416,4 +417,51 @@ TEST_CASE("winograd_convs_match_the_direct_ones_and_the_profile_says_which_ran")
     worst = std::max(worst, std::fabs(out[0][i] - out[1][i]));
   }
   CHECK(worst <= 1e-5f * scale);
+}
+
+// A conv that reads a residual last writes over the residual's rows (the
+// planner's overwrites_residual): the same bits as when the residual is kept
+// (made an output too, so it lives to the end), on 1 and 2 threads, dense and
+// frustum.
+TEST_CASE("a_conv_overwriting_the_residual_it_reads_last_changes_no_bits") {
+  auto build = [](bool keep) {
+    test::GraphBuilder b;
+    b.g.inputs = {"tsdf"};
+    b.conv("a", "tsdf", 1, 16, 3, 1, 1, true);
+    b.conv("red", "a", 16, 32, 1);
+    b.conv("c1", "a", 16, 32, 3, 1, 1, true);
+    b.conv("c2", "c1", 32, 32, 3, 1, 2, false);
+    b.op("s", "add", {"c2", "red"}, {{"relu", int64_t(1)}});
+    b.conv("fine", "s", 32, 12, 1);
+    b.g.outputs = {{"fine", "fine"}};
+    if (keep) b.g.outputs["red"] = "red";
+    return Model::compile(b.g, b.w, ModelInfo{});
+  };
+  Model fused = build(false), kept = build(true);
+  const GridDims d{21, 9, 13};
+  auto x = test::random_values(size_t(d.count()), 17);
+  LabelVolume region;
+  region.dims = d;
+  region.data.assign(size_t(d.count()), 0);
+  for (size_t e = 0; e < region.data.size(); e += 7) region.data[e] = 1;
+  for (int threads : {1, 2})
+    for (Policy policy : {Policy::dense, Policy::frustum}) {
+      INFO("threads " << threads << " policy " << policy_name(policy));
+      RunOptions o;
+      o.threads = threads;
+      o.policy = policy;
+      o.region = policy == Policy::frustum ? &region : nullptr;
+      Workspace wf, wk;
+      RunProfile prof;
+      o.profile = &prof;
+      fused.run(x, {1, d.z, d.y, d.x}, wf, o);
+      o.profile = nullptr;
+      kept.run(x, {1, d.z, d.y, d.x}, wk, o);
+      bool c2_fused = false;
+      for (const auto& l : prof.layers) c2_fused |= l.name == "c2" && l.op.rfind("conv3d+residual+relu", 0) == 0;
+      CHECK(c2_fused);
+      const auto a = wf.output("fine").values, b = wk.output("fine").values;
+      REQUIRE(a.size() == b.size());
+      CHECK(std::memcmp(a.data(), b.data(), a.size_bytes()) == 0);
+    }
 }

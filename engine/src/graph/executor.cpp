@@ -299,10 +299,31 @@ static std::unique_ptr<Plan> build_plan(const CompiledModel& m, GridDims input, 
     for (int x : n.inputs) concat_of[size_t(x)] = int(i);
   }
 
+  // A conv whose residual it reads last writes its output over the residual's
+  // rows (same grid, channels and row stride): every kernel reads a row's
+  // residual right before it stores that row (conv_kernel.h), and no other
+  // row reads it. SSCNet's conv2_2 over reduction2_1: 133 MB at the 120 grid.
+  auto overwrites_residual = [&](size_t i) {
+    const CNode& n = m.values[i];
+    if (n.op != OpKind::conv || n.residual < 0 || concat_of[i] >= 0) return false;
+    const size_t r = size_t(n.residual);
+    const CNode& rn = m.values[r];
+    return last[r] == int(i) && rn.op != OpKind::input && rn.op != OpKind::concat && concat_of[r] < 0 &&
+           rn.channels == n.channels && dims[r] == dims[i] && plan->values[r].buffer >= 0 &&
+           plan->values[r].stride == n.channels && !plan->values[r].in_concat;
+  };
   for (size_t i = 0; i < nv; ++i) {
     ValuePlan& vp = plan->values[i];
     const CNode& n = m.values[i];
     if (concat_of[i] >= 0) continue;  // placed with its concat
+    if (overwrites_residual(i)) {
+      const ValuePlan& rp = plan->values[size_t(n.residual)];
+      vp.buffer = rp.buffer;
+      vp.stride = rp.stride;
+      Buffer& rb = plan->buffers[size_t(rp.buffer)];
+      rb.last = std::max(rb.last, last[i]);
+      continue;
+    }
     Buffer b;
     vp.stride = n.channels;
     b.floats = vp.set->size() * vp.stride;

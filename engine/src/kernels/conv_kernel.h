@@ -26,7 +26,10 @@
 //     (pack_conv_weights / pack_deconv_weights).
 //   * out may be a channel slice of a wider matrix (out_stride >= cout), which
 //     is how concat is done without copies; in and residual may be slices too.
-//     out must not overlap in or residual.
+//     out must not overlap in; it may be exactly residual (the same rows and
+//     stride: a row's residual is read before that row is stored, and no
+//     other row's), which is how the engine lets a conv overwrite a residual
+//     it is the last to read.
 //   * Single-threaded; the caller splits rows into fixed tiles. The result for
 //     a row must not depend on which other rows share the call (so that results
 //     are identical whatever the thread count); summation order may differ from
