@@ -331,7 +331,8 @@ int run_main(int argc, char** argv) {
       }
   // Winograd F(2,3) along x (conv_avx512_wino.cpp), and the dilated 64-channel
   // layers (SSCNet's conv3_5..conv3_8) both ways; FLOPs stay the direct count
-  for (int ch : {16, 32, 64})
+  // (16 output channels keep the direct path: conv_wino_serves)
+  for (int ch : {32, 64})
     if (want("k3_c" + std::to_string(ch) + "_wino")) {
       Layer L = dense_layer("k3_c" + std::to_string(ch) + "_wino", 60, 36, 60, 3, 1, 1, ch, ch, 0, 60);
       L.wino = true;
@@ -376,11 +377,7 @@ int run_main(int argc, char** argv) {
   if (want("e_c8_dense")) layers.push_back(dense_layer("e_c8_dense", 240, 144, 240, 3, 1, 1, 8, 8, 112, 8));
   if (want("cgs_reshape_dense"))
     layers.push_back(dense_layer("cgs_reshape_dense", 60, 36, 60, 3, 1, 1, 256, 16, 0, 60));
-  if (want("cgs_reshape_wino")) {
-    Layer L = dense_layer("cgs_reshape_wino", 60, 36, 60, 3, 1, 1, 256, 16, 0, 60);
-    L.wino = true;
-    layers.push_back(L);
-  }
+
 
   std::string csv_text =
       "layer,isa,threads,rows,gflop,median_ms,min_ms,max_ms,gflops,fraction_of_peak,cpu_median_ms,cpu_gflops,"
