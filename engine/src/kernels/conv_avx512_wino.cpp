@@ -64,7 +64,7 @@ void stage_line(const float* line, int64_t in_stride, int64_t in_x, int d, int p
     for (int j = 0; j < 4; ++j) {
       const int64_t x = xs + int64_t(j) * d;
       in[j] = x >= 0 && x < in_x;
-      src[j] = line + x * in_stride;
+      src[j] = in[j] ? line + x * in_stride : line;  // no pointer outside the line is formed
     }
     float* u = U + t * CIN;
     const int64_t cs = nT * CIN;  // floats between components

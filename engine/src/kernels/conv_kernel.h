@@ -131,7 +131,8 @@ inline constexpr int64_t conv_xvec_stage_floats(int cin, int K) {
 }
 // Winograd F(2,3) along x (conv_avx512_wino.cpp): dense 3x3x3 convolutions,
 // stride 1, dilation 1-3, over the staged input channel counts, with more
-// output channels than the x-vectorised path takes. The engine packs the
+// than 16 output channels (with 16 or fewer, one broadcast per FMA, it measured
+// slower than the direct paths: docs/performance.md). The engine packs the
 // transformed weights for such layers and the kernel takes the path on this
 // rule alone (never on the grid or the rows of a call), so every call of a
 // layer, the frustum's runs and the far field's constant rows, sums alike.
