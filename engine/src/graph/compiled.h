@@ -34,6 +34,17 @@ struct CNode {
   std::vector<float> scale, shift;  // affine
 };
 
+// The optional weights a conv call passes to the kernel (ConvKernelArgs): bf16
+// pairs in bf16 mode where the layer has them, else the F(2,3) weights where
+// Winograd is on and the layer has them. The executor and the far field's
+// constant rows both ask here, so they take the same kernel path.
+inline const uint32_t* call_weights_bf16(const CNode& n, bool bf16) {
+  return bf16 && !n.weights_bf16.empty() ? n.weights_bf16.data() : nullptr;
+}
+inline const float* call_weights_wino(const CNode& n, bool bf16, bool winograd) {
+  return winograd && !call_weights_bf16(n, bf16) && !n.weights_wino.empty() ? n.weights_wino.data() : nullptr;
+}
+
 struct CompiledModel {
   uint64_t id = 0;
   ModelInfo info;

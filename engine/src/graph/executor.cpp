@@ -587,11 +587,11 @@ void execute(const CompiledModel& m, std::span<const float> input, const std::ve
       case OpKind::deconv: {
         ConstFeatureView res;
         if (n.residual >= 0) res = view(n.residual);
-        const bool bf16 = opt.precision == Precision::bf16 && !n.weights_bf16.empty();
-        winograd = opt.winograd && !bf16 && !n.weights_wino.empty();
+        const bool bf16 = opt.precision == Precision::bf16;
+        const float* wino = call_weights_wino(n, bf16, opt.winograd);
+        winograd = wino != nullptr;
         run_conv(*p.maps[i], in(0), n.weights.data(), n.bias.empty() ? nullptr : n.bias.data(),
-                 n.residual >= 0 ? &res : nullptr, out, n.relu, sc, bf16 ? n.weights_bf16.data() : nullptr,
-                 winograd ? n.weights_wino.data() : nullptr);
+                 n.residual >= 0 ? &res : nullptr, out, n.relu, sc, call_weights_bf16(n, bf16), wino);
         break;
       }
       case OpKind::maxpool: run_maxpool(*p.maps[i], in(0), out, sc); break;

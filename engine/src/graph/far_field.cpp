@@ -246,8 +246,8 @@ std::vector<float> conv_constant(const CNode& n, int cin, int64_t in_stride, boo
   a.K = K;
   a.n_out = 1;
   a.weights = n.weights.data();
-  a.weights_bf16 = bf16 && !n.weights_bf16.empty() ? n.weights_bf16.data() : nullptr;
-  a.weights_wino = winograd && !a.weights_bf16 && !n.weights_wino.empty() ? n.weights_wino.data() : nullptr;
+  a.weights_bf16 = call_weights_bf16(n, bf16);
+  a.weights_wino = call_weights_wino(n, bf16, winograd);
   a.bias = n.bias.empty() ? nullptr : n.bias.data();
   a.residual = res;
   a.residual_stride = n.channels;

@@ -1,5 +1,5 @@
-// The AVX-512 FMA core the channel-vector paths share (conv_avx512.cpp,
-// conv_avx512_wino.cpp). Included inside each file's anonymous namespace
+// The AVX-512 FMA core and micro-tile ladder the channel-vector paths share
+// (conv_avx512.cpp, conv_avx512_wino.cpp). Included inside each file's anonymous namespace
 // after its #pragma GCC target, like rows_gather.h; no standard headers here.
 
 // The low n lanes (all 16 for n >= 16).
@@ -25,4 +25,24 @@ inline __attribute__((always_inline)) void fma_terms(const float* b, const float
     }
     w += cout;
   }
+}
+
+// Rows [0, n) as micro-tiles of MR rows, then 16, 12, 8, 6, 4, 2, 1 (those
+// below MR): body(std::integral_constant<int, R>, first row) per tile.
+template <int MR, class F>
+inline __attribute__((always_inline)) void for_micro_tiles(int64_t n, F&& body) {
+  int64_t j = 0;
+  auto go = [&](auto r) {
+    constexpr int R = decltype(r)::value;
+    if constexpr (R > 0 && R <= MR)
+      for (; n - j >= R; j += R) body(r, j);
+  };
+  go(std::integral_constant<int, MR>{});
+  go(std::integral_constant<int, (MR > 16 ? 16 : 0)>{});
+  go(std::integral_constant<int, (MR > 12 ? 12 : 0)>{});
+  go(std::integral_constant<int, (MR > 8 ? 8 : 0)>{});
+  go(std::integral_constant<int, (MR > 6 ? 6 : 0)>{});
+  go(std::integral_constant<int, 4>{});
+  go(std::integral_constant<int, 2>{});
+  go(std::integral_constant<int, 1>{});
 }

@@ -659,20 +659,9 @@ void dense_tile(const ConvKernelArgs& a, const typename StageRow<B, CIN>::T* sta
 template <int MR, int NV, int CIN, int S, bool B>
 void dense_segment(const ConvKernelArgs& a, const typename StageRow<B, CIN>::T* stage, const DenseLine* lines,
                    int nlines, int ks, int d, int64_t o, int64_t n, int c0, int width) {
-  int64_t j = 0;
-  auto go = [&](auto mr) {
-    constexpr int R = decltype(mr)::value;
-    if constexpr (R <= MR)
-      for (; n - j >= R; j += R) dense_tile<R, NV, CIN, S, B>(a, stage, lines, nlines, ks, d, j, o + j, c0, width);
-  };
-  go(std::integral_constant<int, MR>{});
-  if constexpr (MR > 16) go(std::integral_constant<int, 16>{});
-  if constexpr (MR > 12) go(std::integral_constant<int, 12>{});
-  if constexpr (MR > 8) go(std::integral_constant<int, 8>{});
-  if constexpr (MR > 6) go(std::integral_constant<int, 6>{});
-  go(std::integral_constant<int, 4>{});
-  go(std::integral_constant<int, 2>{});
-  go(std::integral_constant<int, 1>{});
+  for_micro_tiles<MR>(n, [&](auto r, int64_t j) {
+    dense_tile<decltype(r)::value, NV, CIN, S, B>(a, stage, lines, nlines, ks, d, j, o + j, c0, width);
+  });
 }
 
 // Copies input row x (CIN values at src) into a staged row.

@@ -144,20 +144,9 @@ void wino_chunk(const ConvKernelArgs& a, const float* U, int64_t nT, const Dense
                 const Segment& seg, int c0, int width, float* M) {
   const __mmask16 m = low_mask(width - 16 * (NV - 1));
   for (int c = 0; c < 4; ++c) {
-    int64_t t = 0;
-    auto go = [&](auto mr) {
-      constexpr int R = decltype(mr)::value;
-      if constexpr (R <= MR)
-        for (; nT - t >= R; t += R) wino_component<R, NV, CIN>(a, U, nT, lines, nlines, c, t, c0, m, M);
-    };
-    go(std::integral_constant<int, MR>{});
-    if constexpr (MR > 16) go(std::integral_constant<int, 16>{});
-    if constexpr (MR > 12) go(std::integral_constant<int, 12>{});
-    if constexpr (MR > 8) go(std::integral_constant<int, 8>{});
-    if constexpr (MR > 6) go(std::integral_constant<int, 6>{});
-    go(std::integral_constant<int, 4>{});
-    go(std::integral_constant<int, 2>{});
-    go(std::integral_constant<int, 1>{});
+    for_micro_tiles<MR>(nT, [&](auto r, int64_t t) {
+      wino_component<decltype(r)::value, NV, CIN>(a, U, nT, lines, nlines, c, t, c0, m, M);
+    });
   }
   wino_store<NV>(a, M, nT, T0, seg, c0, m);
 }
