@@ -219,6 +219,46 @@ void check_layer(const Layer& L) {
   }
 }
 
+// One kernel test case: a layer shape and its input's extra columns.
+struct Case {
+  Grid in;
+  Geometry g;
+  int cin, cout, in_pad;
+};
+
+// The case as a Layer, residual / ReLU / bias varied by the seed.
+Layer case_layer(const Case& c, uint64_t seed, bool wino) {
+  Layer L;
+  L.in = c.in;
+  L.g = c.g;
+  L.cin = c.cin;
+  L.cout = c.cout;
+  L.in_pad = c.in_pad;
+  L.wino = wino;
+  L.residual = seed % 2;
+  L.relu = seed % 3 != 0;
+  L.bias = seed % 4 != 1;
+  L.seed = seed;
+  return L;
+}
+
+// Whether the case's dense call (weights_wino as given) satisfies `path`.
+bool takes_path(const Case& c, const float* weights_wino, bool (*path)(const ConvKernelArgs&)) {
+  const Grid out = output_grid(c.in, c.g);
+  DenseConvGeometry dg{c.in.x, c.in.y, c.in.z, out.x, out.y, out.z, c.g.kernel, c.g.stride, c.g.dilation,
+                       c.g.padding, 0};
+  ConvKernelArgs a;
+  a.cin = c.cin;
+  a.in_stride = c.cin + c.in_pad;
+  a.cout = c.cout;
+  a.K = c.g.kernel * c.g.kernel * c.g.kernel;
+  a.dense = &dg;
+  a.weights_wino = weights_wino;
+  AlignedFloats scratch(conv_kernel_scratch_floats(a.cin, a.K, a.cout));
+  a.scratch = scratch.get();
+  return path(a);
+}
+
 }  // namespace
 
 TEST_CASE("fast_kernels_match_reference_on_dense_3x3x3_grids_whose_lines_are_not_tile_multiples") {
@@ -310,11 +350,6 @@ TEST_CASE("fast_kernels_match_reference_on_the_first_layer_shape_7x7x7_stride_2_
 // lines longer than one stage segment. Same bits as through the table.
 TEST_CASE("x_vectorised_dense_path_for_few_output_channels_matches_the_table_path") {
   uint64_t seed = 700;
-  struct Case {
-    Grid in;
-    Geometry g;
-    int cin, cout, in_pad;
-  };
   const Case cases[] = {
       {{45, 4, 3}, {3, 1, 1, 1}, 8, 8, 0},   {{45, 4, 3}, {3, 1, 1, 1}, 8, 16, 0},
       {{45, 5, 4}, {3, 2, 1, 1}, 8, 7, 0},   {{45, 4, 3}, {3, 1, 2, 2}, 8, 12, 3},
@@ -326,30 +361,10 @@ TEST_CASE("x_vectorised_dense_path_for_few_output_channels_matches_the_table_pat
       {{66, 3, 3}, {4, 2, 1, 1}, 16, 6, 16}, {{19, 4, 4}, {2, 2, 1, 0}, 8, 8, 0},
   };
   for (const Case& c : cases) {
-    Layer L;
-    L.in = c.in;
-    L.g = c.g;
-    L.cin = c.cin;
-    L.cout = c.cout;
-    L.in_pad = c.in_pad;
-    L.residual = (++seed) % 2;
-    L.relu = seed % 3 != 0;
-    L.bias = seed % 4 != 1;
-    L.seed = seed;
+    const Layer L = case_layer(c, ++seed, false);
     if (isa_supported(Isa::avx512)) {  // the path under test is the one these calls take
-      const Grid out = output_grid(c.in, c.g);
-      DenseConvGeometry dg{c.in.x, c.in.y, c.in.z, out.x, out.y, out.z, c.g.kernel, c.g.stride, c.g.dilation,
-                           c.g.padding, 0};
-      ConvKernelArgs a;
-      a.cin = c.cin;
-      a.in_stride = c.cin + c.in_pad;
-      a.cout = c.cout;
-      a.K = c.g.kernel * c.g.kernel * c.g.kernel;
-      a.dense = &dg;
-      AlignedFloats scratch(conv_kernel_scratch_floats(a.cin, a.K, a.cout));
-      a.scratch = scratch.get();
       INFO(describe(L));
-      CHECK(conv_avx512_has_xvec_path(a));
+      CHECK(takes_path(c, nullptr, conv_avx512_has_xvec_path));
     }
     check_layer(L);
   }
@@ -364,11 +379,6 @@ TEST_CASE("x_vectorised_dense_path_for_few_output_channels_matches_the_table_pat
 // field's one-voxel geometry.
 TEST_CASE("winograd_dense_path_matches_reference_and_depends_only_on_each_outputs_own_taps") {
   uint64_t seed = 900;
-  struct Case {
-    Grid in;
-    Geometry g;
-    int cin, cout, in_pad;
-  };
   const Case cases[] = {
       {{45, 4, 3}, {3, 1, 1, 1}, 16, 16, 0},  {{37, 5, 4}, {3, 1, 1, 1}, 32, 32, 0},
       {{29, 4, 3}, {3, 1, 1, 1}, 64, 64, 0},  {{31, 4, 5}, {3, 1, 2, 2}, 64, 64, 0},
@@ -378,17 +388,12 @@ TEST_CASE("winograd_dense_path_matches_reference_and_depends_only_on_each_output
       {{1, 4, 3}, {3, 1, 2, 2}, 32, 9, 0},    {{70, 4, 3}, {3, 1, 1, 0}, 16, 33, 0},
   };
   for (const Case& c : cases) {
-    Layer L;
-    L.in = c.in;
-    L.g = c.g;
-    L.cin = c.cin;
-    L.cout = c.cout;
-    L.in_pad = c.in_pad;
-    L.wino = true;
-    L.residual = (++seed) % 2;
-    L.relu = seed % 3 != 0;
-    L.bias = seed % 4 != 1;
-    L.seed = seed;
+    const Layer L = case_layer(c, ++seed, true);
+    if (isa_supported(Isa::avx512)) {  // F(2,3) for more than 16 output channels, the direct paths below
+      INFO(describe(L));
+      const float any = 0.f;  // only whether weights_wino is set matters here
+      CHECK(takes_path(c, &any, conv_avx512_has_wino_path) == (c.cout > 16));
+    }
     check_layer(L);
   }
   if (!isa_supported(Isa::avx512)) return;
@@ -619,11 +624,6 @@ TEST_CASE("bf16_dense_path_matches_the_bf16_reference_and_does_not_depend_on_how
     MESSAGE("this CPU has no AVX512_BF16: the bf16 path is not tested here");
     return;
   }
-  struct Case {
-    Grid in;
-    Geometry g;
-    int cin, cout, in_pad;
-  };
   const Case cases[] = {
       {{13, 5, 4}, {3, 1, 1, 1}, 16, 16, 0}, {{13, 5, 4}, {3, 1, 1, 1}, 16, 13, 0},
       {{27, 6, 5}, {3, 1, 2, 2}, 32, 33, 0}, {{27, 6, 5}, {3, 2, 1, 1}, 64, 64, 0},
