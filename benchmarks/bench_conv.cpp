@@ -86,7 +86,7 @@ struct Layer {
   int cin = 0, cout = 0, K = 1;
   bool use_dense = false, fill_per_tile = false;  // give the geometry / build the table per tile
   bool bf16 = false;                               // pass bf16 weights (bf16 mode)
-  bool wino = false;                               // pass Winograd F(2,3) weights (weights_wino)
+  bool wino = false;                               // pass Winograd F(2x2, 3x3) weights (weights_wino)
   DenseConvGeometry dense;
   int64_t n_out = 0, n_in = 0;
   std::vector<int32_t> nbr;  // empty = identity
@@ -184,7 +184,7 @@ struct Buffers {
 constexpr int64_t kTile = 256;  // rows per call, as the engine's kOpTileRows
 
 void run_layer(const Layer& L, Buffers& b, ConvKernelFn fn, int threads) {
-  const int64_t tile = L.use_dense ? dense_call_rows(L.dense, kTile) : kTile;  // whole lines, as the engine
+  const int64_t tile = L.use_dense ? dense_call_rows(L.dense, kTile, L.wino ? 2 * L.dense.dilation : 0) : kTile;  // whole lines (pairs), as the engine
   const int64_t tiles = (L.n_out + tile - 1) / tile;
 #pragma omp parallel for schedule(static) num_threads(threads)
   for (int64_t t = 0; t < tiles; ++t) {
@@ -329,7 +329,7 @@ int run_main(int argc, char** argv) {
         L.bf16 = true;
         layers.push_back(L);
       }
-  // Winograd F(2,3) along x (conv_avx512_wino.cpp), and the dilated 64-channel
+  // Winograd F(2x2, 3x3) (conv_avx512_wino.cpp), and the dilated 64-channel
   // layers (SSCNet's conv3_5..conv3_8) both ways; FLOPs stay the direct count
   // (16 output channels keep the direct path: conv_wino_serves)
   for (int ch : {32, 64})

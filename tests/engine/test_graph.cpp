@@ -378,8 +378,8 @@ TEST_CASE("relu_of_relu_outputs_is_dropped_and_changes_no_bits") {
 }
 
 // RunOptions::winograd: the 3x3x3 stride-1 convs with more than 16 output
-// channels run as F(2,3) on AVX-512 (flagged in the profile, 2/3 of the
-// direct FMAs) and give the direct sums' outputs within float rounding;
+// channels run as F(2x2, 3x3) on AVX-512 (flagged in the profile, 4/9 of
+// the direct FMAs) and give the direct sums' outputs within float rounding;
 // winograd = false runs them direct.
 TEST_CASE("winograd_convs_match_the_direct_ones_and_the_profile_says_which_ran") {
   test::GraphBuilder b;
@@ -408,7 +408,7 @@ TEST_CASE("winograd_convs_match_the_direct_ones_and_the_profile_says_which_ran")
       INFO(l.name);
       const bool wino = direct == 0 && avx512 && (l.name == "c" || l.name == "e");
       CHECK(l.winograd == wino);
-      CHECK(l.flops_fma == (wino ? l.flops_executed / 3 * 2 : l.flops_executed));
+      CHECK(l.flops_fma == (wino ? l.flops_executed / 9 * 4 : l.flops_executed));
     }
   }
   float scale = 1e-3f, worst = 0.f;

@@ -50,3 +50,67 @@ TEST_CASE("row_ranges_cover_every_needed_voxel_once_in_whole_blocks_on_one_line"
     }
   }
 }
+
+// pair_lines: the runs as line pairs for the F(2x2, 3x3) path. Every row of
+// the input runs is covered exactly once (its own line's run, or its lower
+// line's paired run shifted by pair_offset); paired runs lie on lower lines
+// whose partner is inside the grid, unpaired runs on lower lines without
+// one; a paired run's rows are needed on one of the two lines (the union,
+// nothing more); the tiles partition the runs in order.
+TEST_CASE("pair_lines_covers_every_run_row_once_on_lower_lines_of_each_pair") {
+  RowRanges paired;  // reused across calls, as the executor does
+  for (GridDims d : {GridDims{60, 36, 5}, GridDims{120, 7, 3}, GridDims{9, 5, 2}, GridDims{13, 1, 2}}) {
+    for (int dil : {1, 2, 3}) {
+      CAPTURE(d.x);
+      CAPTURE(d.y);
+      CAPTURE(dil);
+      std::mt19937 rng(uint32_t(d.x * 7 + dil));
+      for (double p : {0.0, 0.05, 0.4, 1.0}) {
+        CAPTURE(p);
+        std::bernoulli_distribution on(p);
+        std::vector<uint8_t> mask(size_t(d.count()));
+        for (auto& m : mask) m = on(rng);
+        const auto r = RowRanges::from_mask(d, mask.data(), 4);
+        std::vector<uint8_t> want(mask.size(), 0);
+        for (const auto& [b, e] : r->runs)
+          for (int64_t v = b; v < e; ++v) want[size_t(v)] = 1;
+        pair_lines(*r, d, dil, paired);
+        CHECK(paired.pair_offset == int64_t(dil) * d.x);
+        REQUIRE((paired.paired.empty() || paired.paired.size() == paired.runs.size()));
+        std::vector<int> covered(mask.size(), 0);
+        int64_t extra = 0;
+        for (size_t k = 0; k < paired.runs.size(); ++k) {
+          const auto [b, e] = paired.runs[k];
+          const bool pr = !paired.paired.empty() && paired.paired[k];
+          REQUIRE(b < e);
+          CHECK(b / d.x == (e - 1) / d.x);
+          const int64_t y = (b / d.x) % d.y;
+          CHECK(y % (2 * dil) < dil);                // a lower line
+          CHECK(pr == (y + dil < d.y));              // paired exactly when the partner exists
+          for (int64_t v = b; v < e; ++v) {
+            ++covered[size_t(v)];
+            if (pr) {
+              ++covered[size_t(v + paired.pair_offset)];
+              CHECK((want[size_t(v)] || want[size_t(v + paired.pair_offset)]));  // the union only
+              extra += !want[size_t(v)] + !want[size_t(v + paired.pair_offset)];
+            } else {
+              CHECK(want[size_t(v)]);
+            }
+          }
+        }
+        int64_t missed = 0, twice = 0;
+        for (size_t v = 0; v < mask.size(); ++v) {
+          missed += want[v] && covered[v] == 0;
+          twice += covered[v] > 1;
+        }
+        CHECK(missed == 0);
+        CHECK(twice == 0);
+        if (p == 1.0) CHECK(extra == 0);
+        REQUIRE(!paired.tile_first.empty());
+        CHECK(paired.tile_first.front() == 0);
+        CHECK(paired.tile_first.back() == paired.runs.size());
+        for (size_t t = 0; t + 1 < paired.tile_first.size(); ++t) CHECK(paired.tile_first[t] < paired.tile_first[t + 1]);
+      }
+    }
+  }
+}

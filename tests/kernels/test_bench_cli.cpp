@@ -38,7 +38,7 @@ TEST_CASE("ssc_bench_runs_a_model_and_writes_json_with_the_per_layer_table") {
                       "c=[l for l in L if l['layer_gflop_dense']>0]; "
                       "assert all(l['arith_ms']>0 and l['gflops']>0 and l['active_fraction']==1 for l in c), c; "
                       "assert all(abs(l['table_ms']+l['move_ms']+l['arith_ms']-l['wall_ms'])<1e-2 for l in L), L; "
-                      "assert d['winograd'] is True and all(l['algorithm'] in ('direct','winograd-f23') for l in L), L");
+                      "assert d['winograd'] is True and all(l['algorithm'] in ('direct','winograd-f2x2') for l in L), L");
   INFO(p.out << p.err);
   CHECK(p.exit_code == 0);
   // --direct: every conv summed directly (RunOptions::winograd = false).
@@ -46,7 +46,7 @@ TEST_CASE("ssc_bench_runs_a_model_and_writes_json_with_the_per_layer_table") {
                                 "--profile-runs", "1", "--direct", "--json", json});
   INFO(rd.out << rd.err);
   REQUIRE(rd.exit_code == 0);
-  CHECK(rd.out.find(" F(2,3) |") == std::string::npos);
+  CHECK(rd.out.find(" F(2x2,3x3) |") == std::string::npos);
   auto pd = check_json(json, "assert d['winograd'] is False and all(l['algorithm']=='direct' for l in d['per_layer']), d");
   INFO(pd.out << pd.err);
   CHECK(pd.exit_code == 0);

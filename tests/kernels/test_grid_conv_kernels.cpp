@@ -80,7 +80,7 @@ struct Layer {
   double p_active = 1.0;  // fraction of active input voxels
   int in_pad = 0;         // extra input columns (a slice of a wider matrix)
   bool bias = true, residual = false, relu = true;
-  bool wino = false;  // the dense geometry also gets Winograd F(2,3) weights (weights_wino)
+  bool wino = false;  // the dense geometry also gets Winograd F(2x2, 3x3) weights (weights_wino)
   uint64_t seed = 1;
 };
 
@@ -370,13 +370,14 @@ TEST_CASE("x_vectorised_dense_path_for_few_output_channels_matches_the_table_pat
   }
 }
 
-// Winograd F(2,3) along x (conv_avx512_wino.cpp): within float rounding of the
+// Winograd F(2x2, 3x3) (conv_avx512_wino.cpp): within float rounding of the
 // reference on awkward shapes (odd lines, borders, dilation 1-3, slices,
-// 16-256 input channels, channel tails), bitwise the same in odd pieces; an
-// output depends only on its own taps (NaN anywhere else changes no bit: what
-// the frustum's uncomputed voxels and the far field rely on), and a constant
-// window gives the same bits at either member of a tile and through the far
-// field's one-voxel geometry.
+// 16-256 input channels, channel tails), bitwise the same in odd pieces (whole
+// line pairs, lone lines, partial lines); an output depends only on its own
+// taps (NaN anywhere else changes no bit: what the frustum's uncomputed voxels
+// and the far field rely on); a constant window gives the same bits at every
+// member of a tile and through the far field's one-voxel geometry; calls over
+// line pairs (wino_pair) give both lines the whole call's bits.
 TEST_CASE("winograd_dense_path_matches_reference_and_depends_only_on_each_outputs_own_taps") {
   uint64_t seed = 900;
   const Case cases[] = {
@@ -389,7 +390,7 @@ TEST_CASE("winograd_dense_path_matches_reference_and_depends_only_on_each_output
   };
   for (const Case& c : cases) {
     const Layer L = case_layer(c, ++seed, true);
-    if (isa_supported(Isa::avx512)) {  // F(2,3) for more than 16 output channels, the direct paths below
+    if (isa_supported(Isa::avx512)) {  // F(2x2, 3x3) for more than 16 output channels, the direct paths below
       INFO(describe(L));
       const float any = 0.f;  // only whether weights_wino is set matters here
       CHECK(takes_path(c, &any, conv_avx512_has_wino_path) == (c.cout > 16));
@@ -493,6 +494,42 @@ TEST_CASE("winograd_dense_path_matches_reference_and_depends_only_on_each_output
                                 sizeof(float) * cout) != 0;
     CHECK(interior > 0);
     CHECK(differ == 0);
+
+    // Line pairs (ConvKernelArgs::wino_pair): a call over x0..x1 of a lower
+    // line that also computes its partner line gives both lines the bits of
+    // the whole-grid call (which pairs whole lines itself); out.y = 5 leaves
+    // some lower lines without a partner (not paired).
+    const Grid pin{19, 2 * g.dilation + 5, 2 * g.dilation + 3};
+    const Grid pout = output_grid(pin, g);
+    std::vector<float> xq(size_t(pin.count()) * cin), whole(size_t(pout.count()) * cout);
+    for (float& v : xq) v = uni(rng);
+    DenseConvGeometry pg{pin.x, pin.y, pin.z, pout.x, pout.y, pout.z, 3, 1, g.dilation, g.padding, 0};
+    a.in = xq.data();
+    a.dense = &pg;
+    a.n_out = pout.count();
+    a.out = whole.data();
+    a.wino_pair = 0;
+    conv_kernel_for(Isa::avx512)(a);
+    int64_t calls = 0;
+    for (int z = 0; z < pout.z; ++z)
+      for (int y = 0; y < pout.y; ++y) {
+        if (y % (2 * g.dilation) >= g.dilation || y + g.dilation >= pout.y) continue;
+        for (auto [x0, x1] : {std::pair{0, 19}, std::pair{3, 4}, std::pair{5, 13}}) {
+          std::vector<float> got(whole.size(), -7.f);
+          pg.row0 = (int64_t(z) * pout.y + y) * pout.x + x0;
+          a.n_out = x1 - x0;
+          a.out = got.data() + pg.row0 * cout;
+          a.wino_pair = int64_t(g.dilation) * pout.x;
+          conv_kernel_for(Isa::avx512)(a);
+          ++calls;
+          for (int64_t r : {pg.row0, pg.row0 + a.wino_pair}) {
+            CHECK(std::memcmp(got.data() + r * cout, whole.data() + r * cout, sizeof(float) * size_t(a.n_out * cout)) == 0);
+            if (x1 < pout.x) CHECK(got[size_t((r + a.n_out) * cout)] == -7.f);  // nothing beyond the run
+          }
+        }
+      }
+    CHECK(calls > 0);
+    a.wino_pair = 0;
   }
 }
 

@@ -84,10 +84,11 @@ struct LayerProfile {
   // dense: the layer on full grids, zero padding counted (ssc::model_cost's count).
   int64_t flops_executed = 0;
   int64_t flops_dense = 0;
-  // The conv ran as Winograd F(2,3) along x (3x3x3, stride 1, float32, AVX-512):
-  // its kernel issues 4 multiply-adds per (line, tile of 2 outputs) instead of
-  // 6, so flops_fma, the FLOPs the FMA units executed, is 2/3 of
-  // flops_executed (tiles cut by a run's end cost a little more; not counted).
+  // The conv ran as Winograd F(2x2, 3x3) over (y, x) (3x3x3, stride 1, float32,
+  // AVX-512): its kernel issues 16 multiply-adds per (plane, tile of 2x2
+  // outputs) instead of 36, so flops_fma, the FLOPs the FMA units executed, is
+  // 4/9 of flops_executed (tiles cut by a run's end or a line without its
+  // pair's partner cost more; not counted).
   bool winograd = false;
   int64_t flops_fma = 0;  // = flops_executed for every other layer
 };
@@ -118,7 +119,7 @@ struct RunOptions {
   int threads = 0;     // OpenMP threads for this call; 0 = the OpenMP default
   Precision precision = Precision::fp32;
   // fp32 3x3x3 stride-1 convolutions with more than 16 output channels run as
-  // Winograd F(2,3) along x on AVX-512 (1.5x fewer multiply-adds; outputs
+  // Winograd F(2x2, 3x3) on AVX-512 (2.25x fewer multiply-adds; outputs
   // within float rounding of the direct sum, each output still a function of
   // its own taps only, the same bits for any thread count, policy or far
   // field). false runs them direct (for comparison; the table path's bits).

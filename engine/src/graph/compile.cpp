@@ -159,7 +159,7 @@ std::shared_ptr<CompiledModel> compile_graph(const GraphDef& graph, const Weight
       n.weights = de ? pack_deconv_weights(w.values.data(), cin, cout, k) : pack_conv_weights(w.values.data(), cout, cin, k);
       if (!de && k > 1 && conv_dense_staged_cin(cin))
         n.weights_bf16 = pack_conv_weights_bf16(n.weights.data(), k * k * k, cin, cout);
-      // Winograd F(2,3) along x (conv_avx512_wino.cpp), only where the kernel
+      // Winograd F(2x2, 3x3) (conv_avx512_wino.cpp), only where the kernel
       // that reads them runs: the rule alone decides, so every call of the
       // layer (frustum runs, far-field constants) takes the same path.
       if (!de && conv_wino_serves(cin, cout, k, s, d) && selected_isa() == Isa::avx512)

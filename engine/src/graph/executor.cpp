@@ -124,6 +124,7 @@ struct WorkspaceState {
   FarField far_field;
   std::vector<std::shared_ptr<const RowRanges>> ff_compute;
   std::vector<std::array<std::shared_ptr<const RowRanges>, 3>> ff_fill;
+  RowRanges wino_pairs;  // run_conv's line pairs (OpScratch::pairs), reused layer to layer
 };
 
 // One layer's profile from its measured wall/CPU time and the threads' part times.
@@ -188,7 +189,7 @@ static LayerProfile layer_profile(const CompiledModel& m, Plan& p, int i, const 
     }
   }
   L.winograd = winograd;
-  L.flops_fma = winograd ? L.flops_executed / 3 * 2 : L.flops_executed;
+  L.flops_fma = winograd ? L.flops_executed / 9 * 4 : L.flops_executed;
   return L;
 }
 
@@ -521,7 +522,7 @@ void execute(const CompiledModel& m, std::span<const float> input, const std::ve
   if (ws.scratch.size() < p.scratch_floats * size_t(threads)) ws.scratch.resize(p.scratch_floats * size_t(threads));
   if (ws.table.size() < p.scratch_table * size_t(threads)) ws.table.resize(p.scratch_table * size_t(threads));
   OpScratch sc{threads, ws.scratch.data(), p.scratch_floats, ws.table.data(), p.scratch_table,
-               prof ? ws.times.data() : nullptr, nullptr};
+               prof ? ws.times.data() : nullptr, nullptr, &ws.wino_pairs};
 
   auto view = [&](int v) {
     const ValuePlan& vp = p.values[size_t(v)];
@@ -580,7 +581,7 @@ void execute(const CompiledModel& m, std::span<const float> input, const std::ve
     const RowRanges* rr = p.values[i].ranges.get();
     if (far && ws.ff_compute[i]) rr = ws.ff_compute[i].get();
     sc.ranges = rr;
-    bool winograd = false;  // the conv ran as Winograd F(2,3) (profile: its FMA count)
+    bool winograd = false;  // the conv ran as Winograd F(2x2, 3x3) (profile: its FMA count)
     switch (n.op) {
       case OpKind::input: gather_dense(input.data(), n.channels, *p.values[i].set, out, threads); break;
       case OpKind::conv:

@@ -1,35 +1,49 @@
-// AVX-512 dense 3x3x3 convolutions, stride 1, float32, by Winograd F(2,3)
-// along x: 4 multiplications for 2 outputs of a 3-tap line instead of 6, so
-// 1.5x fewer FMAs for the same outputs.
+// AVX-512 dense 3x3x3 convolutions, stride 1, float32, by Winograd
+// F(2x2, 3x3) over (y, x) per kz plane: 16 multiplications for a 2x2 block of
+// outputs of a 3x3 window instead of 36, so 2.25x fewer FMAs for the same
+// outputs.
 //
-// Output x pairs with its neighbour into a tile of outputs (x0, x0 + d)
-// (d = dilation; tile T = (b, p) with x0 = 2d*b + p, so tiles are fixed by the
-// absolute x, never by a call's rows). Its four inputs along each (kz, ky)
-// input line are e_j = in[x0 - pad + j*d], j = 0..3, zero outside the grid, and
-//   U0 = e0 - e2, U1 = e1 + e2, U2 = e2 - e1, U3 = e1 - e3          (staged)
-//   G0 = g0, G1 = (g0 + g1 + g2)/2, G2 = (g0 - g1 + g2)/2, G3 = g2  (pack_conv_weights_wino)
-//   M_c = sum over valid lines l, input channels i of U_c * G_c      (4 GEMMs)
-//   y(x0) = (M0 + M1) + M2,   y(x0 + d) = (M1 - M2) - M3
-// then + bias, + residual, ReLU, as the other paths. y(x0) reads only U0..U2,
-// that is e0..e2: output x0's own taps; y(x0 + d) reads U1..U3, e1..e3: its
-// own taps. So an output depends only on its own receptive field (what the
-// frustum's required masks and the far field's erosion assume of every conv),
-// whatever the tile partner's input holds, and is computed by one fixed
-// sequence of operations (each M_c one FMA chain over (line, i) in increasing
-// order): independent of the call's rows and of the thread count. Over a
-// constant window (e0 = e1 = e2 = e3 = c) U0 = U2 = U3 = +0, so both
-// members give M1 exactly: the far field's constant row (one output over a
-// constant window) has the bits of every constant row of the layer. The bits
-// differ from the direct paths' within float rounding (tested against the
-// reference).
+// Tiles. Output x pairs with x + d (d = dilation) and output line y with
+// y + d: tile T = (b, p) along x with x0 = 2d*b + p (tile_x), and likewise the
+// lower line y0 = 2d*(y / 2d) + y % d of y's pair, so tiles are fixed by the
+// absolute position, never by a call's rows. Per valid kz plane a tile reads
+// the 4x4 inputs e[r][j] = in[z][y0 - pad + r*d][x0 - pad + j*d] (zero outside
+// the grid) and stages, with the 1-D transform
+//   t(e0, e1, e2, e3) = (e0 - e2, e1 + e2, e2 - e1, e1 - e3)
+// applied along x to every row r (X[r] = t(e[r][.])) and then along y to
+// every column (V[.][j] = t(X[.][j])), the 16 values V[i][j]. The weights of
+// plane kz, G[i][j] = sum over ky, kx of F[i][ky] F[j][kx] g[ky][kx] with
+// F = (1 0 0; 1/2 1/2 1/2; 1/2 -1/2 1/2; 0 0 1), are packed once
+// (pack_conv_weights_wino, [3][16][cin][cout]); 16 GEMMs over (plane, input
+// channel) give M[i][j] = sum V[i][j] G[i][j], and with
+//   o0(m0, m1, m2, m3) = (m0 + m1) + m2,   o1(m0, m1, m2, m3) = (m1 - m2) - m3
+// the output of member (a, k) (line y0 + a*d, x0 + k*d) is
+// o_a(Z[0..3]) with Z[i] = o_k(M[i][0..3]), + bias, + residual, ReLU.
+//
+// Own taps. o0 reads m0..m2 and o1 m1..m3, and t's first three values read
+// e0..e2, its last three e1..e3: so member (a, k) reads M[i][j] only for
+// i in a..a+2, j in k..k+2, which read the inputs of rows a..a+2 and columns
+// k..k+2 only, its own 3x3 window. An output depends on its own receptive
+// field alone (what the frustum's required masks and the far field's erosion
+// assume of every conv), whatever the rest of its tile holds, and is computed
+// by one fixed sequence of operations (each M[i][j] one FMA chain over
+// (plane, input channel) in increasing order): independent of the call's rows
+// and of the thread count. Over a constant window every V but V[1][1] is +0,
+// so every member gives M[1][1] exactly: the far field's constant row (one
+// output over a constant window) has the bits of every constant row.
+//
+// Lines together. A call's output line and its partner line (y0 and y0 + d)
+// share the tile; the kernel computes a pair once when the call holds both
+// whole lines, or when the call says so (ConvKernelArgs::wino_pair: its rows
+// lie on lower lines and the rows wino_pair further are the partner line's);
+// otherwise it computes the tile and keeps its own line's outputs.
 //
 // A call is cut into segments on one output line (line_segment); the tiles
-// covering a segment are staged, per valid (kz, ky) input line, as
-// [line][c][tile][cin] (packed or sliced inputs), in chunks that fit
-// conv_wino_stage_floats, and a micro-tile of MR tiles x NV vectors of output
-// channels runs each of the four GEMMs with the shared FMA core (fma_terms:
-// NV weight loads and MR broadcasts per MR*NV FMAs), keeps M_c on the stack,
-// and stores the outputs of its tiles that lie in the segment.
+// covering a segment are staged per valid kz plane as [plane][16][tile][cin]
+// in chunks that fit conv_wino_stage_floats; a micro-tile of MR tiles x NV
+// vectors of output channels runs each GEMM with the shared FMA core
+// (fma_terms), keeps M in scratch, and stores the outputs of its tiles that
+// the call owns.
 //
 // Same target pragma and internal linkage as conv_avx512.cpp.
 #include <immintrin.h>
@@ -53,43 +67,54 @@ inline int64_t min64(int64_t x, int64_t y) { return x < y ? x : y; }
 // Output x of tile T's member k (0 or 1), dilation d.
 inline int64_t tile_x(int64_t T, int k, int d) { return 2 * d * (T / d) + T % d + k * d; }
 
-// Stages tiles [T0, T0 + nT) of one input line (at `line`, x = 0): U[c][t][CIN].
+struct T4 {
+  __m512 v[4];
+};
+inline T4 transform(__m512 e0, __m512 e1, __m512 e2, __m512 e3) {
+  return T4{{_mm512_sub_ps(e0, e2), _mm512_add_ps(e1, e2), _mm512_sub_ps(e2, e1), _mm512_sub_ps(e1, e3)}};
+}
+
+// Stages tiles [T0, T0 + nT) of one kz plane (input rows `rows[r]`, x = 0,
+// null = outside the grid): U[i*4 + j][t][CIN].
 template <int CIN>
-void stage_line(const float* line, int64_t in_stride, int64_t in_x, int d, int pad, int64_t T0, int64_t nT,
-                float* U) {
+void stage_plane(const float* const rows[4], int64_t in_stride, int64_t in_x, int d, int pad, int64_t T0, int64_t nT,
+                 float* U) {
+  const int64_t cs = nT * CIN;  // floats between components
   for (int64_t t = 0; t < nT; ++t) {
     const int64_t xs = tile_x(T0 + t, 0, d) - pad;
-    const float* src[4];
+    int64_t off[4];
     bool in[4];
     for (int j = 0; j < 4; ++j) {
       const int64_t x = xs + int64_t(j) * d;
       in[j] = x >= 0 && x < in_x;
-      src[j] = in[j] ? line + x * in_stride : line;  // no pointer outside the line is formed
+      off[j] = in[j] ? x * in_stride : 0;  // no pointer outside a row is formed
     }
     float* u = U + t * CIN;
-    const int64_t cs = nT * CIN;  // floats between components
 #pragma GCC unroll 4
     for (int c = 0; c < CIN; c += 16) {
-      __m512 e[4];
+      T4 X[4];
 #pragma GCC unroll 4
-      for (int j = 0; j < 4; ++j) e[j] = in[j] ? _mm512_loadu_ps(src[j] + c) : _mm512_setzero_ps();
-      _mm512_storeu_ps(u + c, _mm512_sub_ps(e[0], e[2]));
-      _mm512_storeu_ps(u + cs + c, _mm512_add_ps(e[1], e[2]));
-      _mm512_storeu_ps(u + 2 * cs + c, _mm512_sub_ps(e[2], e[1]));
-      _mm512_storeu_ps(u + 3 * cs + c, _mm512_sub_ps(e[1], e[3]));
+      for (int r = 0; r < 4; ++r) {
+        __m512 e[4];
+#pragma GCC unroll 4
+        for (int j = 0; j < 4; ++j)
+          e[j] = rows[r] && in[j] ? _mm512_loadu_ps(rows[r] + off[j] + c) : _mm512_setzero_ps();
+        X[r] = transform(e[0], e[1], e[2], e[3]);
+      }
+#pragma GCC unroll 4
+      for (int j = 0; j < 4; ++j) {
+        const T4 V = transform(X[0].v[j], X[1].v[j], X[2].v[j], X[3].v[j]);
+#pragma GCC unroll 4
+        for (int i = 0; i < 4; ++i) _mm512_storeu_ps(u + (i * 4 + j) * cs + c, V.v[i]);
+      }
     }
   }
 }
 
-// The outputs of a segment: call rows [o, o + run) are output x [ox0, ox0 + run).
-struct Segment {
-  int64_t o, ox0, run;
-};
-
-// Component c of MR tiles (chunk tiles t0..) x one channel block (c0, width),
-// into M[(c*nT + t)*64 + channel].
+// M[(c*nT + t)*64 + channel] for component c of MR tiles (chunk tiles t0..)
+// x one channel block (c0, width): one chain over the valid planes.
 template <int MR, int NV, int CIN>
-void wino_component(const ConvKernelArgs& a, const float* U, int64_t nT, const DenseLine* lines, int nlines, int c,
+void wino_component(const ConvKernelArgs& a, const float* U, int64_t nT, const int* kz, int nplanes, int c,
                     int64_t t0, int c0, __mmask16 m, float* M) {
   const int64_t cout = a.cout;
   float* dst = M + (int64_t(c) * nT + t0) * 64;
@@ -98,54 +123,76 @@ void wino_component(const ConvKernelArgs& a, const float* U, int64_t nT, const D
   for (int t = 0; t < MR; ++t)
 #pragma GCC unroll 8
     for (int v = 0; v < NV; ++v) acc[t][v] = _mm512_setzero_ps();
-  for (int l = 0; l < nlines; ++l)
-    fma_terms<MR, NV, CIN>(U + ((int64_t(l) * 4 + c) * nT + t0) * CIN,
-                           a.weights_wino + ((int64_t(lines[l].k0 / 3) * 4 + c) * CIN) * cout + c0, CIN, cout, m, acc);
+  for (int p = 0; p < nplanes; ++p)
+    fma_terms<MR, NV, CIN>(U + ((int64_t(p) * 16 + c) * nT + t0) * CIN,
+                           a.weights_wino + ((int64_t(kz[p]) * 16 + c) * CIN) * cout + c0, CIN, cout, m, acc);
 #pragma GCC unroll 32
   for (int t = 0; t < MR; ++t)
 #pragma GCC unroll 8
-    for (int v = 0; v < NV; ++v) _mm512_store_ps(dst + t * 64 + 16 * v, acc[t][v]);
+    for (int v = 0; v < NV; ++v) _mm512_storeu_ps(dst + t * 64 + 16 * v, acc[t][v]);
 }
 
-// The outputs of chunk tiles [0, nT) (absolute T0..) that lie in the segment,
+inline __m512 out_member(int k, __m512 m0, __m512 m1, __m512 m2, __m512 m3) {
+  return k == 0 ? _mm512_add_ps(_mm512_add_ps(m0, m1), m2) : _mm512_sub_ps(_mm512_sub_ps(m1, m2), m3);
+}
+
+// The outputs one segment stores: call rows [o, o + run) are output x
+// [ox0, ox0 + run) of member line `a` (0 lower, 1 upper) of the pair; with
+// `both`, rows [o + partner, ...) are the upper line's.
+struct Segment {
+  int64_t o, ox0, run;
+  int member;
+  bool both;
+  int64_t partner;
+};
+
+// The outputs of chunk tiles [0, nT) (absolute T0..) that the segment stores,
 // from their components in M, + bias, + residual, ReLU.
 template <int NV>
 void wino_store(const ConvKernelArgs& a, const float* M, int64_t nT, int64_t T0, const Segment& seg, int c0,
                 __mmask16 m) {
   const int d = a.dense->dilation;
   const bool relu = a.relu;
+  const int64_t cs = nT * 64;
   for (int64_t t = 0; t < nT; ++t)
     for (int k = 0; k < 2; ++k) {
       const int64_t x = tile_x(T0 + t, k, d);
       if (x < seg.ox0 || x >= seg.ox0 + seg.run) continue;
-      const int64_t row = seg.o + (x - seg.ox0);
-      float* out = a.out + row * a.out_stride + c0;
-      const float* res = a.residual ? a.residual + row * a.residual_stride + c0 : nullptr;
       const float* mt = M + t * 64;
+      for (int am = 0; am < 2; ++am) {
+        if (seg.both ? false : am != seg.member) continue;
+        const int64_t row = seg.o + (x - seg.ox0) + (seg.both && am == 1 ? seg.partner : 0);
+        float* out = a.out + row * a.out_stride + c0;
+        const float* res = a.residual ? a.residual + row * a.residual_stride + c0 : nullptr;
 #pragma GCC unroll 4
-      for (int v = 0; v < NV; ++v) {
-        const __mmask16 mv = v == NV - 1 ? m : __mmask16(0xffff);
-        const __m512 m0 = _mm512_load_ps(mt + 16 * v), m1 = _mm512_load_ps(mt + nT * 64 + 16 * v),
-                     m2 = _mm512_load_ps(mt + 2 * nT * 64 + 16 * v), m3 = _mm512_load_ps(mt + 3 * nT * 64 + 16 * v);
-        __m512 y = k == 0 ? _mm512_add_ps(_mm512_add_ps(m0, m1), m2) : _mm512_sub_ps(_mm512_sub_ps(m1, m2), m3);
-        if (a.bias) y = _mm512_add_ps(y, _mm512_maskz_loadu_ps(mv, a.bias + c0 + 16 * v));
-        if (res) y = _mm512_add_ps(y, _mm512_maskz_loadu_ps(mv, res + 16 * v));
-        if (relu) y = _mm512_maskz_mov_ps(_mm512_cmp_ps_mask(y, _mm512_setzero_ps(), _CMP_GT_OQ), y);  // NaN -> 0
-        _mm512_mask_storeu_ps(out + 16 * v, mv, y);
+        for (int v = 0; v < NV; ++v) {
+          const __mmask16 mv = v == NV - 1 ? m : __mmask16(0xffff);
+          __m512 z[4];
+          for (int i = 0; i < 4; ++i) {
+            const float* mi = mt + (i * 4) * cs + 16 * v;
+            z[i] = out_member(k, _mm512_loadu_ps(mi), _mm512_loadu_ps(mi + cs), _mm512_loadu_ps(mi + 2 * cs),
+                              _mm512_loadu_ps(mi + 3 * cs));
+          }
+          __m512 y = out_member(am, z[0], z[1], z[2], z[3]);
+          if (a.bias) y = _mm512_add_ps(y, _mm512_maskz_loadu_ps(mv, a.bias + c0 + 16 * v));
+          if (res) y = _mm512_add_ps(y, _mm512_maskz_loadu_ps(mv, res + 16 * v));
+          if (relu) y = _mm512_maskz_mov_ps(_mm512_cmp_ps_mask(y, _mm512_setzero_ps(), _CMP_GT_OQ), y);  // NaN -> 0
+          _mm512_mask_storeu_ps(out + 16 * v, mv, y);
+        }
       }
     }
 }
 
 // Chunk tiles [0, nT) (absolute T0..) x one channel block: each component
-// over every tile (its weights, a quarter of the layer's, stay in cache across
-// the tiles) as micro-tiles of MR tiles, then smaller; then the outputs.
+// over every tile (its weights, 1/16 of the layer's, stay in cache across the
+// tiles) as micro-tiles of MR tiles, then smaller; then the outputs.
 template <int MR, int NV, int CIN>
-void wino_chunk(const ConvKernelArgs& a, const float* U, int64_t nT, const DenseLine* lines, int nlines, int64_t T0,
+void wino_chunk(const ConvKernelArgs& a, const float* U, int64_t nT, const int* kz, int nplanes, int64_t T0,
                 const Segment& seg, int c0, int width, float* M) {
   const __mmask16 m = low_mask(width - 16 * (NV - 1));
-  for (int c = 0; c < 4; ++c) {
+  for (int c = 0; c < 16; ++c) {
     for_micro_tiles<MR>(nT, [&](auto r, int64_t t) {
-      wino_component<decltype(r)::value, NV, CIN>(a, U, nT, lines, nlines, c, t, c0, m, M);
+      wino_component<decltype(r)::value, NV, CIN>(a, U, nT, kz, nplanes, c, t, c0, m, M);
     });
   }
   wino_store<NV>(a, M, nT, T0, seg, c0, m);
@@ -155,34 +202,62 @@ template <int CIN>
 void wino_call(const ConvKernelArgs& a) {
   const DenseConvGeometry& g = *a.dense;
   const int d = g.dilation, pad = g.padding;
-  float* const stage = a.scratch;
   constexpr int64_t kTiles = conv_wino_stage_tiles(CIN);
-  alignas(64) float M[4 * kTiles * 64];
-  DenseLine lines[kMaxDenseKernel * kMaxDenseKernel];
+  float* const stage = a.scratch;
+  float* const M = a.scratch + conv_wino_stage_floats(CIN) - 16 * kTiles * 64;
+  const int64_t X = g.out_x;
+  // Whether output line L (linear, z*out_y + y) lies whole in the call.
+  auto whole = [&](int64_t L) { return L * X >= g.row0 && (L + 1) * X <= g.row0 + a.n_out; };
   for (int64_t o = 0; o < a.n_out;) {
-    const LineSegment ls = line_segment(a, 1, o, lines);
-    const Segment seg{o, ls.ox0, ls.run};
-    const int nlines = ls.nlines;
+    const int64_t lin = g.row0 + o;
+    const int64_t ox0 = lin % X, L = lin / X, oy = L % g.out_y, oz = L / g.out_y;
+    const int64_t run = min64(a.n_out - o, X - ox0);
+    const int member = int(oy % (2 * d) / d);
+    const int64_t y0 = oy - int64_t(member) * d;
+    Segment seg{o, ox0, run, member, false, 0};
+    if (a.wino_pair) {
+      seg.both = true;
+      seg.partner = a.wino_pair;
+    } else if (y0 + d < g.out_y && whole(L - member * d) && whole(L - member * d + d)) {
+      if (member == 1) {  // the lower line's segment stored this line
+        o += run;
+        continue;
+      }
+      seg.both = true;
+      seg.partner = int64_t(d) * X;
+    }
+    int kz[3];
+    const float* rows[3][4];
+    int nplanes = 0;
+    for (int k = 0; k < 3; ++k) {
+      const int64_t iz = oz - pad + int64_t(k) * d;
+      if (iz < 0 || iz >= g.in_z) continue;
+      kz[nplanes] = k;
+      for (int r = 0; r < 4; ++r) {
+        const int64_t iy = y0 - pad + int64_t(r) * d;
+        rows[nplanes][r] = iy >= 0 && iy < g.in_y ? a.in + (iz * g.in_y + iy) * g.in_x * a.in_stride : nullptr;
+      }
+      ++nplanes;
+    }
     // The tiles covering the segment: whole blocks of d tiles (2d outputs),
-    // in chunks of whole blocks that the stage holds for 9 lines (>= 8 tiles:
-    // at least one block).
-    const int64_t T_lo = ls.ox0 / (2 * d) * d, T_hi = (ls.ox0 + ls.run - 1) / (2 * d) * d + d;
+    // in chunks of whole blocks that the stage holds for 3 planes.
+    const int64_t T_lo = ox0 / (2 * d) * d, T_hi = (ox0 + run - 1) / (2 * d) * d + d;
     const int64_t chunk = kTiles / d * d;
     for (int64_t Tc = T_lo; Tc < T_hi; Tc += chunk) {
       const int64_t nT = min64(chunk, T_hi - Tc);
-      for (int l = 0; l < nlines; ++l)
-        stage_line<CIN>(a.in + lines[l].off, a.in_stride, g.in_x, d, pad, Tc, nT, stage + int64_t(l) * 4 * nT * CIN);
+      for (int p = 0; p < nplanes; ++p)
+        stage_plane<CIN>(rows[p], a.in_stride, g.in_x, d, pad, Tc, nT, stage + int64_t(p) * 16 * nT * CIN);
       for (int c0 = 0; c0 < a.cout; c0 += 64) {
         const int width = int(min64(64, a.cout - c0));
         switch ((width + 15) / 16) {
-          case 1: wino_chunk<24, 1, CIN>(a, stage, nT, lines, nlines, Tc, seg, c0, width, M); break;
-          case 2: wino_chunk<12, 2, CIN>(a, stage, nT, lines, nlines, Tc, seg, c0, width, M); break;
-          case 3: wino_chunk<8, 3, CIN>(a, stage, nT, lines, nlines, Tc, seg, c0, width, M); break;
-          default: wino_chunk<6, 4, CIN>(a, stage, nT, lines, nlines, Tc, seg, c0, width, M); break;
+          case 1: wino_chunk<24, 1, CIN>(a, stage, nT, kz, nplanes, Tc, seg, c0, width, M); break;
+          case 2: wino_chunk<12, 2, CIN>(a, stage, nT, kz, nplanes, Tc, seg, c0, width, M); break;
+          case 3: wino_chunk<8, 3, CIN>(a, stage, nT, kz, nplanes, Tc, seg, c0, width, M); break;
+          default: wino_chunk<6, 4, CIN>(a, stage, nT, kz, nplanes, Tc, seg, c0, width, M); break;
         }
       }
     }
-    o += ls.run;
+    o += run;
   }
 }
 

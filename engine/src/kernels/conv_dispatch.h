@@ -32,7 +32,7 @@ bool conv_avx512_shares_kx_taps(const ConvKernelArgs& a);
 bool conv_avx512_has_xvec_path(const ConvKernelArgs& a);
 void conv_avx512_xvec(const ConvKernelArgs& a);  // requires conv_avx512_has_xvec_path(a)
 
-// Whether conv_kernel_avx512 runs a float32 call through the Winograd F(2,3)
+// Whether conv_kernel_avx512 runs a float32 call through the Winograd F(2x2, 3x3)
 // path (conv_avx512_wino.cpp: geometry, weights_wino, conv_wino_serves,
 // scratch given; bf16 calls keep their path), and that path itself.
 bool conv_avx512_has_wino_path(const ConvKernelArgs& a);

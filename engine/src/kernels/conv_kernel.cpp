@@ -230,18 +230,18 @@ std::vector<uint32_t> pack_conv_weights_bf16(const float* packed, int K, int cin
 }
 
 std::vector<float> pack_conv_weights_wino(const float* packed, int cin, int cout) {
-  std::vector<float> p(size_t(9 * 4) * size_t(cin) * size_t(cout));
+  static constexpr double F[4][3] = {{1, 0, 0}, {0.5, 0.5, 0.5}, {0.5, -0.5, 0.5}, {0, 0, 1}};
   const size_t plane = size_t(cin) * size_t(cout);
-  for (size_t line = 0; line < 9; ++line)
-    for (size_t e = 0; e < plane; ++e) {
-      const float g0 = packed[(line * 3) * plane + e], g1 = packed[(line * 3 + 1) * plane + e],
-                  g2 = packed[(line * 3 + 2) * plane + e];
-      float* dst = p.data() + line * 4 * plane + e;
-      dst[0] = g0;
-      dst[plane] = (g0 + g1 + g2) * 0.5f;
-      dst[2 * plane] = (g0 - g1 + g2) * 0.5f;
-      dst[3 * plane] = g2;
-    }
+  std::vector<float> p(size_t(3 * 16) * plane);
+  for (size_t kz = 0; kz < 3; ++kz)
+    for (size_t e = 0; e < plane; ++e)
+      for (int i = 0; i < 4; ++i)
+        for (int j = 0; j < 4; ++j) {
+          double s = 0;
+          for (int ky = 0; ky < 3; ++ky)
+            for (int kx = 0; kx < 3; ++kx) s += F[i][ky] * F[j][kx] * packed[((kz * 3 + size_t(ky)) * 3 + size_t(kx)) * plane + e];
+          p[(kz * 16 + size_t(i * 4 + j)) * plane + e] = float(s);
+        }
   return p;
 }
 

@@ -82,13 +82,19 @@ struct ConvKernelArgs {
   // products in float32 (conv_kernel_reference_bf16 is its contract); any
   // other call ignores it and uses `weights`.
   const uint32_t* weights_bf16 = nullptr;
-  // Winograd F(2,3) along x (optional, float32): the 3x3x3 weights
-  // transformed per (kz, ky) line, [9][4][cin][cout] (pack_conv_weights_wino).
-  // When set, the AVX-512 kernel runs a dense call that conv_wino_serves
-  // through conv_avx512_wino.cpp (1.5x fewer FMAs; each output still depends
-  // on its own taps only, in a fixed order, but not with the table's bits);
-  // any other call, and every other kernel, ignores it.
+  // Winograd F(2x2, 3x3) (optional, float32): the 3x3x3 weights transformed
+  // per kz plane, [3][16][cin][cout] (pack_conv_weights_wino). When set, the
+  // AVX-512 kernel runs a dense call that conv_wino_serves through
+  // conv_avx512_wino.cpp (2.25x fewer FMAs; each output still depends on its
+  // own taps only, in a fixed order, but not with the table's bits); any
+  // other call, and every other kernel, ignores it.
   const float* weights_wino = nullptr;
+  // With weights_wino: 0, or dilation * out_x when every row of the call lies
+  // on the lower line y of a line pair (y % (2 * dilation) < dilation, with
+  // y + dilation inside the grid) and the call also computes the rows that
+  // far after each of its rows (the pair's upper line, same x): out and
+  // residual rows [wino_pair, wino_pair + n_out).
+  int64_t wino_pair = 0;
 };
 
 // Whether conv_kernel() takes the bf16 path for a call with these arguments
@@ -129,25 +135,32 @@ inline constexpr int64_t conv_xvec_stage_floats(int cin, int K) {
   const int64_t own = int64_t(ks) * ks * 2 * cin * 96;
   return own > conv_dense_stage_floats(cin) ? own : conv_dense_stage_floats(cin);
 }
-// Winograd F(2,3) along x (conv_avx512_wino.cpp): dense 3x3x3 convolutions,
+// Winograd F(2x2, 3x3) (conv_avx512_wino.cpp): dense 3x3x3 convolutions,
 // stride 1, dilation 1-3, over the staged input channel counts, with more
-// than 16 output channels (with 16 or fewer, one broadcast per FMA, it measured
-// slower than the direct paths: docs/performance.md). The engine packs the
-// transformed weights for such layers and the kernel takes the path on this
-// rule alone (never on the grid or the rows of a call), so every call of a
-// layer, the frustum's runs and the far field's constant rows, sums alike.
+// than 16 output channels (with 16 or fewer, one broadcast per FMA, F(2,3)
+// along x measured slower than the direct paths: docs/performance.md). The
+// engine packs the transformed weights for such layers and the kernel takes
+// the path on this rule alone (never on the grid or the rows of a call), so
+// every call of a layer, the frustum's runs and the far field's constant
+// rows, sums alike.
 inline constexpr bool conv_wino_serves(int cin, int cout, int kernel, int stride, int dilation) {
   return kernel == 3 && stride == 1 && dilation >= 1 && dilation <= 3 && conv_dense_staged_cin(cin) && cout > 16;
 }
-// Its stage: the 4 transformed rows of every tile (2 outputs) of up to 9
-// input lines; tiles per chunk: 32 up to 64 channels (a 60-voxel line in one
-// chunk), 8 at 256.
-inline constexpr int64_t conv_wino_stage_tiles(int cin) { return cin <= 64 ? 32 : 2048 / cin; }
-inline constexpr int64_t conv_wino_stage_floats(int cin) { return int64_t(9 * 4) * cin * conv_wino_stage_tiles(cin); }
+// Its scratch: the 16 transformed values of every tile (2x2 outputs) of up to
+// 3 planes, then the 16 sums of a tile's 64-channel block; tiles per chunk:
+// 16 up to 64 channels, 4 at 256.
+inline constexpr int64_t conv_wino_stage_tiles(int cin) { return cin <= 32 ? 64 : cin <= 64 ? 32 : 2048 / cin; }
+inline constexpr int64_t conv_wino_stage_floats(int cin) {
+  return int64_t(3 * 16) * cin * conv_wino_stage_tiles(cin) + int64_t(16 * 64) * conv_wino_stage_tiles(cin);
+}
 // Rows per call for a dense geometry: whole output lines, about `target` rows
-// (the kernels cut calls at line ends, so line-aligned calls keep whole tiles).
-inline int64_t dense_call_rows(const DenseConvGeometry& g, int64_t target) {
+// (the kernels cut calls at line ends, so line-aligned calls keep whole
+// tiles). With `pair_lines` (2 * dilation for a layer the F(2x2, 3x3) path
+// serves): a multiple of that many whole lines, at least one, so that calls
+// hold whole line pairs and the kernel computes each tile once.
+inline int64_t dense_call_rows(const DenseConvGeometry& g, int64_t target, int pair_lines = 0) {
   const int64_t lines = target / g.out_x;
+  if (pair_lines > 0) return (lines / pair_lines > 1 ? lines / pair_lines : 1) * pair_lines * g.out_x;
   return lines >= 1 ? lines * g.out_x : target;
 }
 
@@ -159,8 +172,9 @@ void conv_kernel_reference(const ConvKernelArgs& a);  // the contract as plain l
 std::vector<float> pack_conv_weights(const float* w, int cout, int cin, int kernel);
 // PyTorch ConvTranspose3d [cin, cout, k, k, k] -> [K][cin][cout].
 std::vector<float> pack_deconv_weights(const float* w, int cin, int cout, int kernel);
-// Packed [K = 27][cin][cout] float32 -> [9][4][cin][cout] F(2,3) weights per
-// (kz, ky) line: g0, (g0 + g1 + g2) / 2, (g0 - g1 + g2) / 2, g2 over kx.
+// Packed [K = 27][cin][cout] float32 -> [3][16][cin][cout] F(2x2, 3x3)
+// weights per kz plane: G[i][j] = sum over ky, kx of F[i][ky] F[j][kx] g[ky][kx]
+// with F = (1 0 0; 1/2 1/2 1/2; 1/2 -1/2 1/2; 0 0 1) (conv_avx512_wino.cpp).
 std::vector<float> pack_conv_weights_wino(const float* packed, int cin, int cout);
 // float32 -> bfloat16 bits, round to nearest even (NaN stays NaN).
 uint16_t to_bf16(float x);

@@ -6,6 +6,7 @@
 #include <chrono>
 #include <cmath>
 #include <cstring>
+#include <type_traits>
 
 namespace ssc::engine {
 
@@ -22,7 +23,10 @@ static void for_tiles(int64_t rows, int threads, F&& body, int64_t tile_rows = k
 #pragma omp parallel for schedule(static) num_threads(threads) if (threads > 1 && tiles > 1)
   for (int64_t t = 0; t < tiles; ++t) {
     const int64_t begin = t * tile_rows;
-    body(omp_get_thread_num(), begin, std::min(rows, begin + tile_rows));
+    if constexpr (std::is_invocable_v<F, int, int64_t, int64_t, bool>)
+      body(omp_get_thread_num(), begin, std::min(rows, begin + tile_rows), false);
+    else
+      body(omp_get_thread_num(), begin, std::min(rows, begin + tile_rows));
   }
 }
 
@@ -34,8 +38,12 @@ static void for_rows(const RowRanges* rr, int64_t rows, int threads, F&& body, i
   const int64_t tiles = int64_t(rr->tile_first.size()) - 1;
 #pragma omp parallel for schedule(static) num_threads(threads) if (threads > 1 && tiles > 1)
   for (int64_t t = 0; t < tiles; ++t)
-    for (size_t k = rr->tile_first[size_t(t)]; k < rr->tile_first[size_t(t) + 1]; ++k)
-      body(omp_get_thread_num(), rr->runs[k].first, rr->runs[k].second);
+    for (size_t k = rr->tile_first[size_t(t)]; k < rr->tile_first[size_t(t) + 1]; ++k) {
+      if constexpr (std::is_invocable_v<F, int, int64_t, int64_t, bool>)
+        body(omp_get_thread_num(), rr->runs[k].first, rr->runs[k].second, !rr->paired.empty() && rr->paired[k]);
+      else
+        body(omp_get_thread_num(), rr->runs[k].first, rr->runs[k].second);
+    }
 }
 
 std::shared_ptr<const RowRanges> RowRanges::from_mask(GridDims dims, const uint8_t* mask, int64_t block) {
@@ -72,15 +80,20 @@ std::shared_ptr<const RowRanges> RowRanges::from_mask(GridDims dims, const uint8
   return r;
 }
 
-void RowRanges::append(int64_t b, int64_t e) {
+void RowRanges::append(int64_t b, int64_t e, bool pair) {
   if (tile_first.empty()) tile_first.push_back(0);
   // At most kOpTileRows rows a run: the ops' per-thread table scratch holds
   // that many rows (lines longer than 256 voxels).
   for (int64_t s = b; s < e; s += kOpTileRows) {
     const int64_t u = std::min(e, s + kOpTileRows);
     runs.emplace_back(s, u);
-    rows += u - s;
-    open_tile_rows_ += u - s;
+    if (pair || !paired.empty()) {
+      paired.resize(runs.size() - 1, 0);
+      paired.push_back(pair);
+    }
+    const int64_t n = (u - s) * (pair ? 2 : 1);
+    rows += n;
+    open_tile_rows_ += n;
     if (open_tile_rows_ >= kOpTileRows) {
       tile_first.push_back(runs.size());
       open_tile_rows_ = 0;
@@ -92,6 +105,54 @@ void RowRanges::finish() {
   if (tile_first.empty()) tile_first.push_back(0);
   if (tile_first.back() != runs.size()) tile_first.push_back(runs.size());
   open_tile_rows_ = 0;
+}
+
+void pair_lines(const RowRanges& rr, GridDims dims, int d, RowRanges& out) {
+  out.runs.clear();
+  out.tile_first.clear();
+  out.paired.clear();
+  out.rows = 0;
+  out.open_tile_rows_ = 0;
+  out.pair_offset = int64_t(d) * dims.x;
+  const int64_t X = dims.x, lines = int64_t(dims.y) * dims.z;
+  const size_t n = rr.runs.size();
+  // first[L] .. first[L + 1]: the runs on line L (runs are in row order and never cross a line).
+  std::vector<size_t>& first = out.line_first_;
+  first.assign(size_t(lines + 1), n);
+  for (size_t k = n; k-- > 0;) first[size_t(rr.runs[k].first / X)] = k;
+  for (int64_t L = lines; L-- > 0;) first[size_t(L)] = std::min(first[size_t(L)], first[size_t(L + 1)]);
+  for (int64_t L = 0; L < lines; ++L) {
+    const int64_t y = L % dims.y;
+    if (y % (2 * d) >= d) continue;  // an upper line: its lower line's pairs hold it
+    size_t i = first[size_t(L)], ie = first[size_t(L + 1)];
+    if (y + d >= dims.y) {
+      for (; i < ie; ++i) out.append(rr.runs[i].first, rr.runs[i].second);
+      continue;
+    }
+    size_t j = first[size_t(L + d)], je = first[size_t(L + d + 1)];
+    const int64_t base = L * X, up = (L + d) * X;
+    // The union of both lines' x-intervals, in increasing x.
+    while (i < ie || j < je) {
+      int64_t b, e;
+      auto take = [&](size_t& k, int64_t line) {
+        b = rr.runs[k].first - line, e = rr.runs[k].second - line;
+        ++k;
+      };
+      if (j >= je || (i < ie && rr.runs[i].first - base <= rr.runs[j].first - up)) take(i, base);
+      else take(j, up);
+      for (bool grew = true; grew;) {
+        grew = false;
+        if (i < ie && rr.runs[i].first - base <= e) {
+          e = std::max(e, rr.runs[i].second - base), ++i, grew = true;
+        }
+        if (j < je && rr.runs[j].first - up <= e) {
+          e = std::max(e, rr.runs[j].second - up), ++j, grew = true;
+        }
+      }
+      out.append(base + b, base + e, true);
+    }
+  }
+  out.finish();
 }
 
 int64_t RowRanges::present_entries(const KernelMap& map, int32_t* scratch) const {
@@ -113,14 +174,22 @@ void run_conv(const KernelMap& map, ConstFeatureView in, const float* packed_wei
   const MapGeometry& g = map.geometry();
   const bool implied = map.input().is_full() && map.output().is_full() && !g.transposed && !map.identity();
   DenseConvGeometry geom;
+  // F(2x2, 3x3): dense calls of whole line pairs (dense_call_rows).
+  const bool wino_pairs = implied && weights_wino;
   if (implied) {
     const GridDims id = map.input().dims(), od = map.output().dims();
     geom.in_x = id.x, geom.in_y = id.y, geom.in_z = id.z;
     geom.out_x = od.x, geom.out_y = od.y, geom.out_z = od.z;
     geom.kernel = g.kernel, geom.stride = g.stride, geom.dilation = g.dilation, geom.padding = g.padding;
   }
-  for_rows(sc.ranges, out.rows, sc.threads, [&](int thread, int64_t begin, int64_t end) {
+  const RowRanges* ranges = sc.ranges;
+  if (wino_pairs && ranges && sc.pairs) {
+    pair_lines(*ranges, map.output().dims(), g.dilation, *sc.pairs);
+    ranges = sc.pairs;
+  }
+  for_rows(ranges, out.rows, sc.threads, [&](int thread, int64_t begin, int64_t end, bool pair) {
     ConvKernelArgs a;
+    a.wino_pair = pair ? ranges->pair_offset : 0;
     DenseConvGeometry tile_geom = geom;
     tile_geom.row0 = begin;
     a.in = in.data;
@@ -158,7 +227,7 @@ void run_conv(const KernelMap& map, ConstFeatureView in, const float* packed_wei
       sc.times[thread].build += since(t0, t1);
       sc.times[thread].arith += since(t1, t2);
     }
-  }, implied ? dense_call_rows(geom, kOpTileRows) : kOpTileRows);
+  }, implied ? dense_call_rows(geom, kOpTileRows, wino_pairs ? 2 * g.dilation : 0) : kOpTileRows);
 }
 
 void run_maxpool(const KernelMap& map, ConstFeatureView in, FeatureView out, const OpScratch& sc) {
