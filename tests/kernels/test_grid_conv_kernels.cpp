@@ -390,10 +390,10 @@ TEST_CASE("winograd_dense_path_matches_reference_and_depends_only_on_each_output
   };
   for (const Case& c : cases) {
     const Layer L = case_layer(c, ++seed, true);
-    if (isa_supported(Isa::avx512)) {  // F(2x2, 3x3) for more than 16 output channels, the direct paths below
+    if (isa_supported(Isa::avx512)) {  // F(2x2, 3x3) for more than 16 output channels (16 up to 64 inputs), the direct paths below
       INFO(describe(L));
       const float any = 0.f;  // only whether weights_wino is set matters here
-      CHECK(takes_path(c, &any, conv_avx512_has_wino_path) == (c.cout > 16));
+      CHECK(takes_path(c, &any, conv_avx512_has_wino_path) == (c.cout > 16 || (c.cout == 16 && c.cin <= 64)));
     }
     check_layer(L);
   }

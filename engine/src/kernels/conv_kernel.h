@@ -137,14 +137,16 @@ inline constexpr int64_t conv_xvec_stage_floats(int cin, int K) {
 }
 // Winograd F(2x2, 3x3) (conv_avx512_wino.cpp): dense 3x3x3 convolutions,
 // stride 1, dilation 1-3, over the staged input channel counts, with more
-// than 16 output channels (with 16 or fewer, one broadcast per FMA, F(2,3)
-// along x measured slower than the direct paths: docs/performance.md). The
-// engine packs the transformed weights for such layers and the kernel takes
-// the path on this rule alone (never on the grid or the rows of a call), so
-// every call of a layer, the frustum's runs and the far field's constant
-// rows, sums alike.
+// than 16 output channels, or 16 over up to 64 input channels (the CGS
+// decoder's 16->16 layers: 1.3x faster than the direct path; 256->16 measured
+// no faster, its 8-tile chunks leave the micro-tiles short, and fewer than 16,
+// half the lanes idle, stay direct: docs/performance.md). The engine packs
+// the transformed weights for such layers and the kernel takes the path on
+// this rule alone (never on the grid or the rows of a call), so every call of
+// a layer, the frustum's runs and the far field's constant rows, sums alike.
 inline constexpr bool conv_wino_serves(int cin, int cout, int kernel, int stride, int dilation) {
-  return kernel == 3 && stride == 1 && dilation >= 1 && dilation <= 3 && conv_dense_staged_cin(cin) && cout > 16;
+  return kernel == 3 && stride == 1 && dilation >= 1 && dilation <= 3 && conv_dense_staged_cin(cin) &&
+         (cout > 16 || (cout == 16 && cin <= 64));
 }
 // Its scratch: the 16 transformed values of every tile (2x2 outputs) of up to
 // 3 planes, then the 16 sums of a tile's 64-channel block; tiles per chunk:
