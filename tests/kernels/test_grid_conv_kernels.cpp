@@ -529,6 +529,31 @@ TEST_CASE("winograd_dense_path_matches_reference_and_depends_only_on_each_output
         }
       }
     CHECK(calls > 0);
+    // Every other kernel serves a paired call as two (conv_unpair): the
+    // reference and AVX2 over one pair equal their calls line by line.
+    {
+      const int z = pout.z - 1, y = 0;
+      pg.row0 = (int64_t(z) * pout.y + y) * pout.x + 2;
+      a.n_out = 9;
+      std::vector<ConvKernelFn> fns{&conv_kernel_reference};
+      if (isa_supported(Isa::avx2)) fns.push_back(conv_kernel_for(Isa::avx2));
+      for (ConvKernelFn fn : fns) {
+        std::vector<float> paired_out(whole.size(), -7.f), single(whole.size(), -7.f);
+        a.wino_pair = int64_t(g.dilation) * pout.x;
+        a.out = paired_out.data() + pg.row0 * cout;
+        fn(a);
+        a.wino_pair = 0;
+        a.out = single.data() + pg.row0 * cout;
+        fn(a);
+        const int64_t lower = pg.row0;
+        pg.row0 += int64_t(g.dilation) * pout.x;
+        a.out = single.data() + pg.row0 * cout;
+        fn(a);
+        pg.row0 = lower;
+        CHECK(std::memcmp(paired_out.data(), single.data(), sizeof(float) * single.size()) == 0);
+        CHECK(paired_out[size_t((lower + int64_t(g.dilation) * pout.x) * cout)] != -7.f);
+      }
+    }
     a.wino_pair = 0;
   }
 }

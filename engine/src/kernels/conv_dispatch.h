@@ -55,4 +55,9 @@ ConvKernelFn conv_kernel_fast();
 // direct dense path serve such calls.
 void conv_dense_via_table(const ConvKernelArgs& a, ConvKernelFn fn);
 
+// Runs a call with a.wino_pair set through `fn` as two calls without it: its
+// rows, then the partner line's (how every kernel and path other than
+// F(2x2, 3x3) serves line pairs).
+void conv_unpair(const ConvKernelArgs& a, ConvKernelFn fn);
+
 }  // namespace ssc::engine

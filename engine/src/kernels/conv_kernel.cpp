@@ -16,6 +16,7 @@
 #include "kernels/conv_dispatch.h"
 
 #include <algorithm>
+#include <cassert>
 #include <cstring>
 #include <string>
 
@@ -103,9 +104,23 @@ static void portable_blocks(const ConvKernelArgs& a) {
   }
 }
 
+void conv_unpair(const ConvKernelArgs& a, ConvKernelFn fn) {
+  assert(a.dense && a.wino_pair > 0);
+  ConvKernelArgs b = a;
+  b.wino_pair = 0;
+  fn(b);
+  DenseConvGeometry g = *a.dense;
+  g.row0 += a.wino_pair;
+  b.dense = &g;
+  b.out = a.out + a.wino_pair * a.out_stride;
+  if (a.residual) b.residual = a.residual + a.wino_pair * a.residual_stride;
+  fn(b);
+}
+
 void conv_kernel(const ConvKernelArgs& a) {
   // An ISA-specific kernel (AVX-512 / AVX2) when the CPU has it; see conv_dispatch.h.
   if (const ConvKernelFn f = conv_kernel_fast()) return f(a);
+  if (a.wino_pair) return conv_unpair(a, &conv_kernel);
   if (a.dense) return conv_dense_via_table(a, &conv_kernel);
   portable_blocks(a);
 }
@@ -133,6 +148,7 @@ static void reference_loops(const ConvKernelArgs& a, Round round) {
 }
 
 void conv_kernel_reference(const ConvKernelArgs& a) {
+  if (a.wino_pair) return conv_unpair(a, &conv_kernel_reference);
   reference_loops(a, [](float x) { return x; });
 }
 
@@ -246,6 +262,7 @@ std::vector<float> pack_conv_weights_wino(const float* packed, int cin, int cout
 }
 
 void conv_kernel_reference_bf16(const ConvKernelArgs& a) {
+  if (a.wino_pair) return conv_unpair(a, &conv_kernel_reference_bf16);
   reference_loops(a, [](float x) { return from_bf16(to_bf16(x)); });
 }
 

@@ -93,7 +93,9 @@ struct ConvKernelArgs {
   // on the lower line y of a line pair (y % (2 * dilation) < dilation, with
   // y + dilation inside the grid) and the call also computes the rows that
   // far after each of its rows (the pair's upper line, same x): out and
-  // residual rows [wino_pair, wino_pair + n_out).
+  // residual rows [wino_pair, wino_pair + n_out). The F(2x2, 3x3) path
+  // computes both lines' tiles once; every other kernel and path serves such
+  // a call as two (conv_unpair), so any kernel takes one.
   int64_t wino_pair = 0;
 };
 
