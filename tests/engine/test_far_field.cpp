@@ -377,3 +377,30 @@ TEST_CASE("values_whose_phases_are_their_inputs_share_its_planes_and_outputs_sta
         CHECK(rows_computed(prof[1]) < rows_computed(prof[0]));
       }
 }
+
+// required_masks splits its passes over threads: the masks (and which values
+// are whole) are the same for 1 and 2 threads, on a CGS model (deconvs,
+// dilations, concats, residuals) with a wedge-shaped region.
+TEST_CASE("required_masks_are_the_same_for_one_and_two_threads") {
+  ModelSpec spec = build_model("cgs-realtime");
+  WeightMap w = test::random_weights(spec.graph, 5);
+  freeze_graph(spec.graph, w);
+  const auto m = engine::compile_graph(spec.graph, w, {});
+  const std::vector<GridDims> dims = engine::infer_dims(*m, spec.input_grid);
+  LabelVolume region(spec.output_grid, 0);
+  for (int z = 0; z < region.dims.z; ++z)
+    for (int y = 0; y < region.dims.y; ++y)
+      for (int x = 0; x < region.dims.x; ++x) region.at(x, y, z) = x < z / 2 && y > 4;
+  std::vector<std::vector<uint8_t>> req[2];
+  std::vector<char> full[2];
+  for (int t = 0; t < 2; ++t) engine::required_masks(*m, dims, region, req[t], full[t], 0.9, t + 1);
+  CHECK(full[0] == full[1]);
+  REQUIRE(req[0].size() == req[1].size());
+  int64_t partial = 0;
+  for (size_t i = 0; i < req[0].size(); ++i) {
+    CAPTURE(m->values[i].name);
+    CHECK(req[0][i] == req[1][i]);
+    partial += !full[0][i];
+  }
+  CHECK(partial > 0);
+}

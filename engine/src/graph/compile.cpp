@@ -379,7 +379,7 @@ std::vector<GridDims> infer_dims(const CompiledModel& m, GridDims input) {
 }
 
 void dilate_through(const std::vector<uint8_t>& out_mask, GridDims od, const MapGeometry& g, GridDims id,
-                    std::vector<uint8_t>& in_mask) {
+                    std::vector<uint8_t>& in_mask, int threads) {
   const int s = g.stride, d = g.dilation, p = g.padding, ks = g.kernel;
   auto tap = [&](int o, int k, int extent) -> int {
     if (!g.transposed) {
@@ -391,12 +391,19 @@ void dilate_through(const std::vector<uint8_t>& out_mask, GridDims od, const Map
     const int i = num / s;
     return i < extent ? i : -1;
   };
-  // The two intermediates keep their storage per thread: planning region
-  // after region then touches no fresh pages (a page fault costs ~10 us here).
-  static thread_local std::vector<uint8_t> t1, t2;
+  // The two intermediates keep their storage per calling thread: planning
+  // region after region then touches no fresh pages (a page fault costs
+  // ~10 us here). The references name the caller's, also inside the loops.
+  static thread_local std::vector<uint8_t> t1_storage, t2_storage;
+  std::vector<uint8_t>& t1 = t1_storage;
+  std::vector<uint8_t>& t2 = t2_storage;
+  threads = std::max(1, threads);
+  // Every pass writes whole planes (or plane chunks) of its own per
+  // iteration: ORs, the same masks for any thread count.
   // x: [oz][oy][ox] -> [oz][oy][ix]
   t1.assign(size_t(od.z) * od.y * id.x, 0);
   const bool shift_only = !g.transposed && s == 1;  // input x = out x + k*d - p: shifted ORs (vectorised)
+#pragma omp parallel for schedule(static) num_threads(threads) if (threads > 1)
   for (int z = 0; z < od.z; ++z)
     for (int y = 0; y < od.y; ++y) {
       const uint8_t* src = out_mask.data() + (size_t(z) * od.y + y) * od.x;
@@ -416,6 +423,7 @@ void dilate_through(const std::vector<uint8_t>& out_mask, GridDims od, const Map
     }
   // y: [oz][oy][ix] -> [oz][iy][ix]
   t2.assign(size_t(od.z) * id.y * id.x, 0);
+#pragma omp parallel for schedule(static) num_threads(threads) if (threads > 1)
   for (int z = 0; z < od.z; ++z)
     for (int y = 0; y < od.y; ++y) {
       const uint8_t* src = t1.data() + (size_t(z) * od.y + y) * id.x;
@@ -426,15 +434,20 @@ void dilate_through(const std::vector<uint8_t>& out_mask, GridDims od, const Map
         for (int x = 0; x < id.x; ++x) dst[x] |= src[x];
       }
     }
-  // z: [oz][iy][ix] -> [iz][iy][ix]
-  const size_t plane = size_t(id.y) * id.x;
-  for (int z = 0; z < od.z; ++z) {
-    const uint8_t* src = t2.data() + size_t(z) * plane;
-    for (int k = 0; k < ks; ++k) {
-      const int iz = tap(z, k, id.z);
-      if (iz < 0) continue;
-      uint8_t* dst = in_mask.data() + size_t(iz) * plane;
-      for (size_t e = 0; e < plane; ++e) dst[e] |= src[e];
+  // z: [oz][iy][ix] -> [iz][iy][ix], in chunks of each plane
+  const int64_t plane = int64_t(id.y) * id.x, kChunk = 16384;
+  const int64_t chunks = (plane + kChunk - 1) / kChunk;
+#pragma omp parallel for schedule(static) num_threads(threads) if (threads > 1 && chunks > 1)
+  for (int64_t c = 0; c < chunks; ++c) {
+    const int64_t e0 = c * kChunk, e1 = std::min(plane, e0 + kChunk);
+    for (int z = 0; z < od.z; ++z) {
+      const uint8_t* src = t2.data() + size_t(z) * size_t(plane);
+      for (int k = 0; k < ks; ++k) {
+        const int iz = tap(z, k, id.z);
+        if (iz < 0) continue;
+        uint8_t* dst = in_mask.data() + size_t(iz) * size_t(plane);
+        for (int64_t e = e0; e < e1; ++e) dst[e] |= src[e];
+      }
     }
   }
 }
@@ -451,42 +464,60 @@ bool input_read_through_maps_only(const CompiledModel& m, int x) {
 }
 
 void required_masks(const CompiledModel& m, const std::vector<GridDims>& dims, const LabelVolume& region,
-                    std::vector<std::vector<uint8_t>>& req, std::vector<char>& full, double full_fraction) {
+                    std::vector<std::vector<uint8_t>>& req, std::vector<char>& full, double full_fraction,
+                    int threads) {
+  threads = std::max(1, threads);
+  const int64_t nv = int64_t(m.values.size());
   // assign() keeps the storage of a previous call: no fresh pages to fault in
   // when a workspace plans region after region.
-  req.resize(m.values.size());
-  for (size_t i = 0; i < m.values.size(); ++i) req[i].assign(size_t(dims[i].count()), 0);
+  req.resize(size_t(nv));
+#pragma omp parallel for schedule(dynamic) num_threads(threads) if (threads > 1)
+  for (int64_t i = 0; i < nv; ++i) req[size_t(i)].assign(size_t(dims[size_t(i)].count()), 0);
   for (const auto& [role, o] : m.outputs) {
     if (!(region.dims == dims[size_t(o)]))
       throw Error("frustum policy: the evaluated region is " + dims_str(region.dims) + " but output '" + role +
                   "' is " + dims_str(dims[size_t(o)]));
     for (size_t e = 0; e < region.data.size(); ++e) req[size_t(o)][e] |= region.data[e] != 0;
   }
+  // Elementwise passes over one mask, split over the threads (ORs and counts:
+  // the same masks for any thread count).
+  auto for_elements = [&](int64_t n, auto&& body) {
+#pragma omp parallel for schedule(static) num_threads(threads) if (threads > 1 && n > 65536)
+    for (int64_t c = 0; c < (n + 65535) / 65536; ++c) body(c * 65536, std::min(n, c * 65536 + 65536));
+  };
   // Deep stacks often need every voxel (the receptive field covers the grid):
   // once a value's mask is known to be full, everything it passes on unchanged
   // or through a stride-1 'same' conv is full too, and no more work is spent
   // on masks that cannot grow.
-  full.assign(m.values.size(), 0);
+  full.assign(size_t(nv), 0);
   auto set_full = [&](int x) {
     if (full[size_t(x)]) return;
-    std::fill(req[size_t(x)].begin(), req[size_t(x)].end(), uint8_t(1));
+    uint8_t* v = req[size_t(x)].data();
+    for_elements(int64_t(req[size_t(x)].size()), [&](int64_t b, int64_t e) { std::fill(v + b, v + e, uint8_t(1)); });
     full[size_t(x)] = 1;
   };
-  for (size_t i = m.values.size(); i-- > 0;) {
+  for (size_t i = size_t(nv); i-- > 0;) {
     const CNode& n = m.values[i];
     if (n.op == OpKind::input) continue;
     // req[i] is final here (every consumer comes later in the list). A mask
     // at full_fraction or more is made whole: extra voxels are harmless (no
     // needed voxel reads them), and the whole grid runs on the dense kernels.
     if (!full[i]) {
-      const auto needed = std::count_if(req[i].begin(), req[i].end(), [](uint8_t v) { return v != 0; });
-      if (double(needed) >= full_fraction * double(req[i].size())) set_full(int(i));
+      const uint8_t* v = req[i].data();
+      const int64_t size = int64_t(req[i].size());
+      int64_t needed = 0;
+#pragma omp parallel for schedule(static) num_threads(threads) reduction(+ : needed) if (threads > 1 && size > 65536)
+      for (int64_t e = 0; e < size; ++e) needed += v[e] != 0;
+      if (double(needed) >= full_fraction * double(size)) set_full(int(i));
     }
     auto same = [&](int x) {
       if (full[size_t(x)]) return;
       if (full[i]) return set_full(x);
-      auto& dst = req[size_t(x)];
-      for (size_t e = 0; e < dst.size(); ++e) dst[e] |= req[i][e];
+      uint8_t* dst = req[size_t(x)].data();
+      const uint8_t* src = req[i].data();
+      for_elements(int64_t(req[size_t(x)].size()), [&](int64_t b, int64_t e) {
+        for (int64_t k = b; k < e; ++k) dst[k] |= src[k];
+      });
     };
     if (n.op == OpKind::conv || n.op == OpKind::deconv || n.op == OpKind::maxpool) {
       const int x = n.inputs[0];
@@ -497,15 +528,17 @@ void required_masks(const CompiledModel& m, const std::vector<GridDims>& dims, c
       } else if ((full[i] && same_conv) || input_read_through_maps_only(m, x)) {  // the latter: kept whole
         set_full(x);
       } else {
-        dilate_through(req[i], dims[i], g, dims[size_t(x)], req[size_t(x)]);
+        dilate_through(req[i], dims[i], g, dims[size_t(x)], req[size_t(x)], threads);
       }
     } else {
       for (int x : n.inputs) same(x);
     }
     if (n.residual >= 0) same(n.residual);
   }
-  for (size_t i = 0; i < m.values.size(); ++i)  // inputs, and values nothing reads
-    if (!full[i]) full[i] = std::find(req[i].begin(), req[i].end(), uint8_t(0)) == req[i].end();
+#pragma omp parallel for schedule(dynamic) num_threads(threads) if (threads > 1)
+  for (int64_t i = 0; i < nv; ++i)  // inputs, and values nothing reads
+    if (!full[size_t(i)])
+      full[size_t(i)] = std::find(req[size_t(i)].begin(), req[size_t(i)].end(), uint8_t(0)) == req[size_t(i)].end();
 }
 
 }  // namespace ssc::engine

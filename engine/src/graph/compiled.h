@@ -67,9 +67,11 @@ bool input_read_through_maps_only(const CompiledModel& m, int x);
 // `region` (at the outputs' grid). One mask per value (dims.count() bytes) in
 // `req`, whose storage is reused from call to call; full[i] = every voxel.
 // A value needed at full_fraction of its grid or more is made whole (1.0:
-// only when every voxel is needed).
+// only when every voxel is needed). `threads` split the passes (the masks do
+// not depend on it).
 void required_masks(const CompiledModel& m, const std::vector<GridDims>& dims, const LabelVolume& region,
-                    std::vector<std::vector<uint8_t>>& req, std::vector<char>& full, double full_fraction = 1.0);
+                    std::vector<std::vector<uint8_t>>& req, std::vector<char>& full, double full_fraction = 1.0,
+                    int threads = 1);
 
 // Marks, in `in_mask` (input grid), every input voxel that some voxel of
 // `out_mask` reads through geometry g (forward or transposed); separable per axis.
@@ -79,6 +81,6 @@ void execute(const CompiledModel& m, std::span<const float> input, const std::ve
              WorkspaceState& ws, const RunOptions& options);
 
 void dilate_through(const std::vector<uint8_t>& out_mask, GridDims out_dims, const MapGeometry& g, GridDims in_dims,
-                    std::vector<uint8_t>& in_mask);
+                    std::vector<uint8_t>& in_mask, int threads = 1);
 
 }  // namespace ssc::engine

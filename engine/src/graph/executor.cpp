@@ -241,9 +241,12 @@ static std::unique_ptr<Plan> build_plan(const CompiledModel& m, GridDims input, 
     if (!region) throw Error("frustum policy: no evaluated region given");
     plan->region = region->data;
     auto& req = scratch.req;
-    required_masks(m, dims, *region, req, scratch.full, kFullSetFraction);
+    required_masks(m, dims, *region, req, scratch.full, kFullSetFraction, threads);
     if (times) lap(times->masks);
-    for (size_t i = 0; i < nv; ++i) {
+    // Each value's runs on its own (independent; the same for any thread count).
+#pragma omp parallel for schedule(dynamic) num_threads(threads) if (threads > 1)
+    for (int64_t v = 0; v < int64_t(nv); ++v) {
+      const size_t i = size_t(v);
       if (scratch.full[i] || (i < size_t(m.num_inputs) && input_read_through_maps_only(m, int(i)))) continue;
       plan->values[i].ranges = RowRanges::from_mask(dims[i], req[i].data());
     }

@@ -48,6 +48,7 @@
 // Same target pragma and internal linkage as conv_avx512.cpp.
 #include <immintrin.h>
 
+#include <cassert>
 #include <cstdint>
 #include <type_traits>
 
@@ -215,7 +216,8 @@ void wino_call(const ConvKernelArgs& a) {
     const int member = int(oy % (2 * d) / d);
     const int64_t y0 = oy - int64_t(member) * d;
     Segment seg{o, ox0, run, member, false, 0};
-    if (a.wino_pair) {
+    if (a.wino_pair) {  // the contract: a lower line whose partner is in the grid
+      assert(member == 0 && y0 + d < g.out_y && a.wino_pair == int64_t(d) * X);
       seg.both = true;
       seg.partner = a.wino_pair;
     } else if (y0 + d < g.out_y && whole(L - member * d) && whole(L - member * d + d)) {
