@@ -152,7 +152,8 @@ inline constexpr bool conv_wino_serves(int cin, int cout, int kernel, int stride
 }
 // Its scratch: the 16 transformed values of every tile (2x2 outputs) of up to
 // 3 planes, then the 16 sums of a tile's 64-channel block; tiles per chunk:
-// 16 up to 64 channels, 4 at 256.
+// 64 up to 32 channels (a 120-voxel line), 32 at 64, 16 at 128, 8 at 256
+// (docs/performance.md, session 6).
 inline constexpr int64_t conv_wino_stage_tiles(int cin) { return cin <= 32 ? 64 : cin <= 64 ? 32 : 2048 / cin; }
 inline constexpr int64_t conv_wino_stage_floats(int cin) {
   return int64_t(3 * 16) * cin * conv_wino_stage_tiles(cin) + int64_t(16 * 64) * conv_wino_stage_tiles(cin);
