@@ -38,7 +38,7 @@
 // lie on lower lines and the rows wino_pair further are the partner line's);
 // otherwise it computes the tile and keeps its own line's outputs.
 //
-// A call is cut into segments on one output line (line_segment); the tiles
+// A call is cut into segments on one output line (as line_segment does); the tiles
 // covering a segment are staged per valid kz plane as [plane][16][tile][cin]
 // in chunks that fit conv_wino_stage_floats; a micro-tile of MR tiles x NV
 // vectors of output channels runs each GEMM with the shared FMA core
@@ -61,7 +61,6 @@ namespace ssc::engine {
 namespace {
 
 #include "kernels/avx512_fma.h"
-#include "kernels/dense_lines.h"
 
 inline int64_t min64(int64_t x, int64_t y) { return x < y ? x : y; }
 
