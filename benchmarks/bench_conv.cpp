@@ -184,7 +184,7 @@ struct Buffers {
 constexpr int64_t kTile = 256;  // rows per call, as the engine's kOpTileRows
 
 void run_layer(const Layer& L, Buffers& b, ConvKernelFn fn, int threads) {
-  const int64_t tile = L.use_dense ? dense_call_rows(L.dense, kTile, L.wino ? 2 * L.dense.dilation : 0) : kTile;  // whole lines (pairs), as the engine
+  const int64_t tile = L.use_dense ? dense_call_rows(L.dense, kTile, L.wino) : kTile;  // whole lines (pairs), as the engine
   const int64_t tiles = (L.n_out + tile - 1) / tile;
 #pragma omp parallel for schedule(static) num_threads(threads)
   for (int64_t t = 0; t < tiles; ++t) {

@@ -12,6 +12,16 @@
 using namespace ssc;
 using namespace ssc::engine;
 
+namespace {
+// The tiles partition the runs in order: tile t = runs [tile_first[t], tile_first[t + 1]).
+void check_tiles_partition_runs(const RowRanges& r) {
+  REQUIRE(!r.tile_first.empty());
+  CHECK(r.tile_first.front() == 0);
+  CHECK(r.tile_first.back() == r.runs.size());
+  for (size_t t = 0; t + 1 < r.tile_first.size(); ++t) CHECK(r.tile_first[t] < r.tile_first[t + 1]);
+}
+}  // namespace
+
 TEST_CASE("row_ranges_cover_every_needed_voxel_once_in_whole_blocks_on_one_line") {
   for (GridDims d : {GridDims{60, 36, 7}, GridDims{300, 3, 2}, GridDims{5, 4, 3}}) {
     CAPTURE(d.x);
@@ -41,10 +51,7 @@ TEST_CASE("row_ranges_cover_every_needed_voxel_once_in_whole_blocks_on_one_line"
       }
       CHECK(missed == 0);
       CHECK(twice == 0);
-      REQUIRE(!r->tile_first.empty());
-      CHECK(r->tile_first.front() == 0);
-      CHECK(r->tile_first.back() == r->runs.size());
-      for (size_t t = 0; t + 1 < r->tile_first.size(); ++t) CHECK(r->tile_first[t] < r->tile_first[t + 1]);
+      check_tiles_partition_runs(*r);
       if (p == 0.0) CHECK(r->runs.empty());
       if (p == 1.0) CHECK(r->rows == d.count());
     }
@@ -53,7 +60,7 @@ TEST_CASE("row_ranges_cover_every_needed_voxel_once_in_whole_blocks_on_one_line"
 
 // pair_lines: the runs as line pairs for the F(2x2, 3x3) path. Every row of
 // the input runs is covered exactly once (its own line's run, or its lower
-// line's paired run shifted by pair_offset); paired runs lie on lower lines
+// line's paired run shifted by dil lines); paired runs lie on lower lines
 // whose partner is inside the grid, unpaired runs on lower lines without
 // one; a paired run's rows are needed on one of the two lines (the union,
 // nothing more); the tiles partition the runs in order.
@@ -75,7 +82,7 @@ TEST_CASE("pair_lines_covers_every_run_row_once_on_lower_lines_of_each_pair") {
         for (const auto& [b, e] : r->runs)
           for (int64_t v = b; v < e; ++v) want[size_t(v)] = 1;
         pair_lines(*r, d, dil, paired);
-        CHECK(paired.pair_offset == int64_t(dil) * d.x);
+        const int64_t off = int64_t(dil) * d.x;  // the partner line, dil lines further
         REQUIRE((paired.paired.empty() || paired.paired.size() == paired.runs.size()));
         std::vector<int> covered(mask.size(), 0);
         int64_t extra = 0;
@@ -90,9 +97,9 @@ TEST_CASE("pair_lines_covers_every_run_row_once_on_lower_lines_of_each_pair") {
           for (int64_t v = b; v < e; ++v) {
             ++covered[size_t(v)];
             if (pr) {
-              ++covered[size_t(v + paired.pair_offset)];
-              CHECK((want[size_t(v)] || want[size_t(v + paired.pair_offset)]));  // the union only
-              extra += !want[size_t(v)] + !want[size_t(v + paired.pair_offset)];
+              ++covered[size_t(v + off)];
+              CHECK((want[size_t(v)] || want[size_t(v + off)]));  // the union only
+              extra += !want[size_t(v)] + !want[size_t(v + off)];
             } else {
               CHECK(want[size_t(v)]);
             }
@@ -106,10 +113,7 @@ TEST_CASE("pair_lines_covers_every_run_row_once_on_lower_lines_of_each_pair") {
         CHECK(missed == 0);
         CHECK(twice == 0);
         if (p == 1.0) CHECK(extra == 0);
-        REQUIRE(!paired.tile_first.empty());
-        CHECK(paired.tile_first.front() == 0);
-        CHECK(paired.tile_first.back() == paired.runs.size());
-        for (size_t t = 0; t + 1 < paired.tile_first.size(); ++t) CHECK(paired.tile_first[t] < paired.tile_first[t + 1]);
+        check_tiles_partition_runs(paired);
       }
     }
   }

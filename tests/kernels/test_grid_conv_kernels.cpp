@@ -508,8 +508,10 @@ TEST_CASE("winograd_dense_path_matches_reference_and_depends_only_on_each_output
     a.dense = &pg;
     a.n_out = pout.count();
     a.out = whole.data();
-    a.wino_pair = 0;
+    a.wino_pair = false;
     conv_kernel_for(Isa::avx512)(a);
+    const int64_t partner = wino_pair_offset(pg);
+    CHECK(partner == int64_t(g.dilation) * pout.x);
     int64_t calls = 0;
     for (int z = 0; z < pout.z; ++z)
       for (int y = 0; y < pout.y; ++y) {
@@ -519,10 +521,10 @@ TEST_CASE("winograd_dense_path_matches_reference_and_depends_only_on_each_output
           pg.row0 = (int64_t(z) * pout.y + y) * pout.x + x0;
           a.n_out = x1 - x0;
           a.out = got.data() + pg.row0 * cout;
-          a.wino_pair = int64_t(g.dilation) * pout.x;
+          a.wino_pair = true;
           conv_kernel_for(Isa::avx512)(a);
           ++calls;
-          for (int64_t r : {pg.row0, pg.row0 + a.wino_pair}) {
+          for (int64_t r : {pg.row0, pg.row0 + partner}) {
             CHECK(std::memcmp(got.data() + r * cout, whole.data() + r * cout, sizeof(float) * size_t(a.n_out * cout)) == 0);
             if (x1 < pout.x) CHECK(got[size_t((r + a.n_out) * cout)] == -7.f);  // nothing beyond the run
           }
@@ -539,22 +541,22 @@ TEST_CASE("winograd_dense_path_matches_reference_and_depends_only_on_each_output
       if (isa_supported(Isa::avx2)) fns.push_back(conv_kernel_for(Isa::avx2));
       for (ConvKernelFn fn : fns) {
         std::vector<float> paired_out(whole.size(), -7.f), single(whole.size(), -7.f);
-        a.wino_pair = int64_t(g.dilation) * pout.x;
+        a.wino_pair = true;
         a.out = paired_out.data() + pg.row0 * cout;
         fn(a);
-        a.wino_pair = 0;
+        a.wino_pair = false;
         a.out = single.data() + pg.row0 * cout;
         fn(a);
         const int64_t lower = pg.row0;
-        pg.row0 += int64_t(g.dilation) * pout.x;
+        pg.row0 += partner;
         a.out = single.data() + pg.row0 * cout;
         fn(a);
         pg.row0 = lower;
         CHECK(std::memcmp(paired_out.data(), single.data(), sizeof(float) * single.size()) == 0);
-        CHECK(paired_out[size_t((lower + int64_t(g.dilation) * pout.x) * cout)] != -7.f);
+        CHECK(paired_out[size_t((lower + partner) * cout)] != -7.f);
       }
     }
-    a.wino_pair = 0;
+    a.wino_pair = false;
   }
 }
 

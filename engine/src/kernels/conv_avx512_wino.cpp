@@ -35,7 +35,8 @@
 // Lines together. A call's output line and its partner line (y0 and y0 + d)
 // share the tile; the kernel computes a pair once when the call holds both
 // whole lines, or when the call says so (ConvKernelArgs::wino_pair: its rows
-// lie on lower lines and the rows wino_pair further are the partner line's);
+// lie on lower lines and the rows wino_pair_offset further are the partner
+// line's);
 // otherwise it computes the tile and keeps its own line's outputs.
 //
 // A call is cut into segments on one output line (as line_segment does); the tiles
@@ -137,13 +138,13 @@ inline __m512 out_member(int k, __m512 m0, __m512 m1, __m512 m2, __m512 m3) {
 }
 
 // The outputs one segment stores: call rows [o, o + run) are output x
-// [ox0, ox0 + run) of member line `a` (0 lower, 1 upper) of the pair; with
-// `both`, rows [o + partner, ...) are the upper line's.
+// [ox0, ox0 + run) of member line `member` (0 lower, 1 upper) of the pair;
+// with `both` (member 0), rows [o + wino_pair_offset, ...) are the upper
+// line's.
 struct Segment {
   int64_t o, ox0, run;
   int member;
   bool both;
-  int64_t partner;
 };
 
 // The outputs of chunk tiles [0, nT) (absolute T0..) that the segment stores,
@@ -153,15 +154,15 @@ void wino_store(const ConvKernelArgs& a, const float* M, int64_t nT, int64_t T0,
                 __mmask16 m) {
   const int d = a.dense->dilation;
   const bool relu = a.relu;
-  const int64_t cs = nT * 64;
+  const int64_t cs = nT * 64, partner = wino_pair_offset(*a.dense);
   for (int64_t t = 0; t < nT; ++t)
     for (int k = 0; k < 2; ++k) {
       const int64_t x = tile_x(T0 + t, k, d);
       if (x < seg.ox0 || x >= seg.ox0 + seg.run) continue;
       const float* mt = M + t * 64;
       for (int am = 0; am < 2; ++am) {
-        if (seg.both ? false : am != seg.member) continue;
-        const int64_t row = seg.o + (x - seg.ox0) + (seg.both && am == 1 ? seg.partner : 0);
+        if (!seg.both && am != seg.member) continue;
+        const int64_t row = seg.o + (x - seg.ox0) + (seg.both && am == 1 ? partner : 0);
         float* out = a.out + row * a.out_stride + c0;
         const float* res = a.residual ? a.residual + row * a.residual_stride + c0 : nullptr;
 #pragma GCC unroll 4
@@ -214,18 +215,16 @@ void wino_call(const ConvKernelArgs& a) {
     const int64_t run = min64(a.n_out - o, X - ox0);
     const int member = int(oy % (2 * d) / d);
     const int64_t y0 = oy - int64_t(member) * d;
-    Segment seg{o, ox0, run, member, false, 0};
+    Segment seg{o, ox0, run, member, false};
     if (a.wino_pair) {  // the contract: a lower line whose partner is in the grid
-      assert(member == 0 && y0 + d < g.out_y && a.wino_pair == int64_t(d) * X);
+      assert(member == 0 && y0 + d < g.out_y);
       seg.both = true;
-      seg.partner = a.wino_pair;
     } else if (y0 + d < g.out_y && whole(L - member * d) && whole(L - member * d + d)) {
       if (member == 1) {  // the lower line's segment stored this line
         o += run;
         continue;
       }
       seg.both = true;
-      seg.partner = int64_t(d) * X;
     }
     int kz[3];
     const float* rows[3][4];

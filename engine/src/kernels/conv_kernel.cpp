@@ -105,15 +105,16 @@ static void portable_blocks(const ConvKernelArgs& a) {
 }
 
 void conv_unpair(const ConvKernelArgs& a, ConvKernelFn fn) {
-  assert(a.dense && a.wino_pair > 0);
+  assert(a.dense && a.wino_pair);
   ConvKernelArgs b = a;
-  b.wino_pair = 0;
+  b.wino_pair = false;
   fn(b);
+  const int64_t off = wino_pair_offset(*a.dense);
   DenseConvGeometry g = *a.dense;
-  g.row0 += a.wino_pair;
+  g.row0 += off;
   b.dense = &g;
-  b.out = a.out + a.wino_pair * a.out_stride;
-  if (a.residual) b.residual = a.residual + a.wino_pair * a.residual_stride;
+  b.out = a.out + off * a.out_stride;
+  if (a.residual) b.residual = a.residual + off * a.residual_stride;
   fn(b);
 }
 

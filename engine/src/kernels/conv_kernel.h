@@ -89,14 +89,14 @@ struct ConvKernelArgs {
   // own taps only, in a fixed order, but not with the table's bits); any
   // other call, and every other kernel, ignores it.
   const float* weights_wino = nullptr;
-  // With weights_wino: 0, or dilation * out_x when every row of the call lies
-  // on the lower line y of a line pair (y % (2 * dilation) < dilation, with
-  // y + dilation inside the grid) and the call also computes the rows that
-  // far after each of its rows (the pair's upper line, same x): out and
-  // residual rows [wino_pair, wino_pair + n_out). The F(2x2, 3x3) path
-  // computes both lines' tiles once; every other kernel and path serves such
-  // a call as two (conv_unpair), so any kernel takes one.
-  int64_t wino_pair = 0;
+  // Line pairs (with a dense geometry): every row of the call lies on the
+  // lower line y of a line pair (y % (2 * dilation) < dilation, with
+  // y + dilation inside the grid) and the call also computes the pair's upper
+  // line at the same x, the rows wino_pair_offset(*dense) further: out and
+  // residual rows [offset, offset + n_out). The F(2x2, 3x3) path computes
+  // both lines' tiles once; every other kernel and path serves such a call as
+  // two (conv_unpair), so any kernel takes one.
+  bool wino_pair = false;
 };
 
 // Whether conv_kernel() takes the bf16 path for a call with these arguments
@@ -158,14 +158,19 @@ inline constexpr int64_t conv_wino_stage_tiles(int cin) { return cin <= 32 ? 64 
 inline constexpr int64_t conv_wino_stage_floats(int cin) {
   return int64_t(3 * 16) * cin * conv_wino_stage_tiles(cin) + int64_t(16 * 64) * conv_wino_stage_tiles(cin);
 }
+// Rows between a line and its partner in an F(2x2, 3x3) line pair.
+inline int64_t wino_pair_offset(const DenseConvGeometry& g) { return int64_t(g.dilation) * g.out_x; }
 // Rows per call for a dense geometry: whole output lines, about `target` rows
 // (the kernels cut calls at line ends, so line-aligned calls keep whole
-// tiles). With `pair_lines` (2 * dilation for a layer the F(2x2, 3x3) path
-// serves): a multiple of that many whole lines, at least one, so that calls
-// hold whole line pairs and the kernel computes each tile once.
-inline int64_t dense_call_rows(const DenseConvGeometry& g, int64_t target, int pair_lines = 0) {
+// tiles). With `line_pairs` (a layer the F(2x2, 3x3) path serves): a multiple
+// of 2 * dilation whole lines, at least that many, so that calls hold whole
+// line pairs and the kernel computes each tile once.
+inline int64_t dense_call_rows(const DenseConvGeometry& g, int64_t target, bool line_pairs = false) {
   const int64_t lines = target / g.out_x;
-  if (pair_lines > 0) return (lines / pair_lines > 1 ? lines / pair_lines : 1) * pair_lines * g.out_x;
+  if (line_pairs) {
+    const int64_t block = 2 * g.dilation;
+    return (lines / block > 1 ? lines / block : 1) * block * g.out_x;
+  }
   return lines >= 1 ? lines * g.out_x : target;
 }
 

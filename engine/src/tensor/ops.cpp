@@ -113,11 +113,12 @@ void pair_lines(const RowRanges& rr, GridDims dims, int d, RowRanges& out) {
   out.paired.clear();
   out.rows = 0;
   out.open_tile_rows_ = 0;
-  out.pair_offset = int64_t(d) * dims.x;
   const int64_t X = dims.x, lines = int64_t(dims.y) * dims.z;
   const size_t n = rr.runs.size();
-  // first[L] .. first[L + 1]: the runs on line L (runs are in row order and never cross a line).
-  std::vector<size_t>& first = out.line_first_;
+  // first[L] .. first[L + 1]: the runs on line L (runs are in row order and
+  // never cross a line); its storage kept per calling thread, as dilate_through's.
+  static thread_local std::vector<size_t> first_storage;
+  std::vector<size_t>& first = first_storage;
   first.assign(size_t(lines + 1), n);
   for (size_t k = n; k-- > 0;) first[size_t(rr.runs[k].first / X)] = k;
   for (int64_t L = lines; L-- > 0;) first[size_t(L)] = std::min(first[size_t(L)], first[size_t(L + 1)]);
@@ -189,7 +190,7 @@ void run_conv(const KernelMap& map, ConstFeatureView in, const float* packed_wei
   }
   for_rows(ranges, out.rows, sc.threads, [&](int thread, int64_t begin, int64_t end, bool pair) {
     ConvKernelArgs a;
-    a.wino_pair = pair ? ranges->pair_offset : 0;
+    a.wino_pair = pair;
     DenseConvGeometry tile_geom = geom;
     tile_geom.row0 = begin;
     a.in = in.data;
@@ -227,7 +228,7 @@ void run_conv(const KernelMap& map, ConstFeatureView in, const float* packed_wei
       sc.times[thread].build += since(t0, t1);
       sc.times[thread].arith += since(t1, t2);
     }
-  }, implied ? dense_call_rows(geom, kOpTileRows, wino_pairs ? 2 * g.dilation : 0) : kOpTileRows);
+  }, implied ? dense_call_rows(geom, kOpTileRows, wino_pairs) : kOpTileRows);
 }
 
 void run_maxpool(const KernelMap& map, ConstFeatureView in, FeatureView out, const OpScratch& sc) {

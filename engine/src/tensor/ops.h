@@ -25,10 +25,9 @@ struct RowRanges {
   std::vector<std::pair<int64_t, int64_t>> runs;
   std::vector<size_t> tile_first;  // tile t = runs [tile_first[t], tile_first[t + 1])
   int64_t rows = 0;                // rows in all runs
-  // Line pairs (pair_lines): run k also covers the rows pair_offset further
+  // Line pairs (pair_lines): run k also covers the same x on its partner line
   // when paired[k] (empty: no run does).
   std::vector<uint8_t> paired;
-  int64_t pair_offset = 0;
   // The runs of non-zero voxels of a mask over `dims` (x fastest), widened
   // to whole blocks of `block` voxels along x (1 = exactly the voxels).
   static std::shared_ptr<const RowRanges> from_mask(GridDims dims, const uint8_t* mask, int64_t block = 8);
@@ -43,7 +42,6 @@ struct RowRanges {
  private:
   friend void pair_lines(const RowRanges&, GridDims, int, RowRanges&);
   int64_t open_tile_rows_ = 0;
-  std::vector<size_t> line_first_;  // pair_lines' index, kept for reuse
 };
 
 // Profiling (RunOptions::profile): thread seconds per part, one slot per
@@ -67,7 +65,8 @@ struct OpScratch {
 };
 
 // The runs of `rr` (over a grid `dims`, x fastest) as line pairs for the
-// F(2x2, 3x3) path of dilation d (ConvKernelArgs::wino_pair): on each lower
+// F(2x2, 3x3) path of dilation d (ConvKernelArgs::wino_pair; the partner
+// line is d * dims.x rows further): on each lower
 // line y (y % 2d < d) whose partner y + d is inside the grid, the union of
 // both lines' runs, paired; on a lower line without a partner its own runs;
 // an upper line's rows are covered by its lower line's pairs. Every row of rr
