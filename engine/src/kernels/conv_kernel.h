@@ -140,7 +140,7 @@ inline constexpr int64_t conv_xvec_stage_floats(int cin, int K) {
 // Winograd F(2x2, 3x3) (conv_avx512_wino.cpp): dense 3x3x3 convolutions,
 // stride 1, dilation 1-3, over the staged input channel counts, with more
 // than 16 output channels, or 16 over up to 64 input channels (the CGS
-// decoder's 16->16 layers: 1.3x faster than the direct path; 256->16 measured
+// decoder's 16->16 layers: 1.1-1.4x faster than the direct path; 256->16 measured
 // no faster, its 8-tile chunks leave the micro-tiles short, and fewer than 16,
 // half the lanes idle, stay direct: docs/performance.md). The engine packs
 // the transformed weights for such layers and the kernel takes the path on
