@@ -11,6 +11,7 @@
 
 #include "ssc/formats/error.h"
 #include "ssc/raycast.h"
+#include "visibility_block.h"
 
 namespace ssc {
 
@@ -74,19 +75,13 @@ __attribute__((optimize("no-trapping-math"), always_inline)) inline float floor_
 // same float operations. Voxel centre, world then camera frame
 // (p_cam = R^T (p_w - t)); then the projection and the quad test described in
 // compute_mask_codes (pass 1).
-struct VoxelGeometry {
-  float r00, r01, r02, tx, r10, r11, r12, ty, r20, r21, r22, tz;
-  float o0, o1, o2, unit;
-  float fx, fy, cx, cy;
-  int w, h;
-  const float* d;
-
+struct VoxelGeometry : detail::VoxelCamera {
   VoxelGeometry(const DepthImage& depth, const Intrinsics& in, const Pose& pose, const std::array<float, 3>& origin,
                 float voxel)
-      : r00(pose[0]), r01(pose[1]), r02(pose[2]), tx(pose[3]), r10(pose[4]), r11(pose[5]), r12(pose[6]),
-        ty(pose[7]), r20(pose[8]), r21(pose[9]), r22(pose[10]), tz(pose[11]), o0(origin[0]), o1(origin[1]),
-        o2(origin[2]), unit(voxel), fx(in.fx), fy(in.fy), cx(in.cx), cy(in.cy), w(depth.width), h(depth.height),
-        d(depth.metres.data()) {}
+      : detail::VoxelCamera{pose[0],   pose[1],   pose[2],   pose[3],  pose[4],      pose[5],     pose[6],
+                            pose[7],   pose[8],   pose[9],   pose[10], pose[11],     origin[0],   origin[1],
+                            origin[2], voxel,     in.fx,     in.fy,    in.cx,        in.cy,       depth.width,
+                            depth.height, depth.metres.data()} {}
 
   float pix(int u, int v) const { return d[size_t(v) * size_t(w) + size_t(u)]; }
 
@@ -186,15 +181,26 @@ struct VoxelGeometry {
   // than ~0.6 degrees, t < 1 is decided: Embree's float error (a few ulp,
   // times at most 1/sin(angle) = 100) is far below both margins.
   // edge_relative/absolute as in triangulate. docs/preprocess.md.
-  static constexpr float kEdge = 0.01f;
+  static constexpr float kEdge = detail::kQuadEdge;
   static constexpr double kNear = 1e-4;
   float analytic(const float dir[3], float edge_relative, float edge_absolute) const {
     float pu, pv;
     project(dir, pu, pv);
     const float fu0 = floor_exact(pu), fv0 = floor_exact(pv);
     const int u0 = int(fu0), v0 = int(fv0);
-    if (u0 < 0 || v0 < 0 || u0 + 1 >= w || v0 + 1 >= h) return kPending;
     const float fu = pu - fu0, fv = pv - fv0;
+    // Nearest pixel without depth (only called for projections inside the
+    // image): a triangle's vertices are valid pixels of one quad, and every
+    // point of it is nearest to one of them (to the invalid fourth corner
+    // only at the quad's centre, where all four are equally near); points
+    // near a quad's border are nearest to a pixel on that border, which is a
+    // vertex of every triangle reaching there. So a ray whose projection is
+    // not within kEdge of a quad's centre (far above Embree's error) meets no
+    // triangle: no hit, then the nearest-pixel rule gives missing depth.
+    if (!valid_depth(pix(int(std::round(pu)), int(std::round(pv)))) &&
+        !(std::fabs(fu - 0.5f) < kEdge && std::fabs(fv - 0.5f) < kEdge))
+      return mask_code::missing_depth;
+    if (u0 < 0 || v0 < 0 || u0 + 1 >= w || v0 + 1 >= h) return kPending;
     if (fu < kEdge || fu > 1.0f - kEdge || fv < kEdge || fv > 1.0f - kEdge) return kPending;
     const float da = pix(u0, v0), db = pix(u0 + 1, v0), dc = pix(u0, v0 + 1), dd = pix(u0 + 1, v0 + 1);
     const bool va = valid_depth(da), vb = valid_depth(db), vc = valid_depth(dc), vd = valid_depth(dd);
@@ -527,10 +533,11 @@ __attribute__((optimize("no-trapping-math", "fp-contract=off"))) void project_vo
 
 // The surface voxel of every pixel of row v as its block and its index in the
 // block (-1: no valid depth, or outside the grid): compute_mask_codes' surface
-// arithmetic, lane by
-// lane the same IEEE operations (no reassociation, no contraction) and no
-// floor call, so that the loop vectorises.
-__attribute__((optimize("no-trapping-math", "fp-contract=off"))) void surface_row(
+// arithmetic, lane by lane the same IEEE operations (no reassociation, no
+// contraction) and no floor call, so that the loop vectorises. Also built for
+// x86-64-v4 (AVX-512), chosen at load time (target_clones): the same values.
+__attribute__((target_clones("arch=x86-64-v4", "default"), optimize("no-trapping-math", "fp-contract=off"))) void
+surface_row(
     int w, int v, const float* __restrict d, float fx, float fy, float icx, float icy, const float* P,
     const float* origin, float unit, GridDims g, int f, int32_t* __restrict loc, int32_t* __restrict blk) {
   const float vy = float(v) - icy;
@@ -563,6 +570,30 @@ __attribute__((optimize("no-trapping-math", "fp-contract=off"))) void surface_ro
   }
 }
 
+// Camera z, u and v of the block corners (i, j, k), i = 0 .. n-1, in double
+// (block_region's tests keep margins far above the float error).
+__attribute__((target_clones("arch=x86-64-v4", "default"), optimize("no-trapping-math", "fp-contract=off"))) void
+lattice_row(int k, int j, int n, int f, float unit, const float* pose, const float* origin, const Intrinsics& in,
+            float* __restrict row) {
+  const double wx = double(k) * f * unit + origin[0] - pose[3];
+  const double wz = double(j) * f * unit + origin[2] - pose[11];
+  const double fu = in.fx, fv = in.fy, cu = in.cx, cv = in.cy, step = double(f) * unit;
+  const double oy = double(origin[1]) - pose[7];
+  const double p0 = pose[0], p1 = pose[1], p2 = pose[2], p4 = pose[4], p5 = pose[5], p6 = pose[6], p8 = pose[8],
+               p9 = pose[9], p10 = pose[10];
+#pragma omp simd
+  for (int i = 0; i < n; ++i) {
+    const double wy = double(i) * step + oy;
+    const double cx = p0 * wx + p4 * wy + p8 * wz;
+    const double cy = p1 * wx + p5 * wy + p9 * wz;
+    const double cz = p2 * wx + p6 * wy + p10 * wz;
+    const double iz = cz > 0 ? 1.0 / cz : 0.0;
+    row[3 * i] = float(cz);
+    row[3 * i + 1] = float(fu * cx * iz + cu);
+    row[3 * i + 2] = float(fv * cy * iz + cv);
+  }
+}
+
 // Min and max of the valid depths and whether all / any pixels are valid, over
 // aligned 2^k tiles of the image, k >= 1 (a mip pyramid). query() covers a pixel
 // rectangle with at most 3x3 tiles of one level: a superset of the rectangle,
@@ -587,45 +618,54 @@ class DepthPyramid {
     dims_.clear();
     offset_.clear();
     const float* d = depth.metres.data();
+    const float inf = std::numeric_limits<float>::infinity();
+    // A tile's pixels (children) past the image's (level's) last row or
+    // column are read as that last one: min, max, any and all are the same.
 #pragma omp parallel for schedule(static)
-    for (int v = 0; v < h; ++v)
+    for (int v = 0; v < h; ++v) {
+      const float* r0 = d + size_t(2 * v) * size_t(pw);
+      const float* r1 = d + size_t(std::min(2 * v + 1, ph - 1)) * size_t(pw);
+      Cell* out = cells_.data() + size_t(v) * size_t(w);
       for (int u = 0; u < w; ++u) {
-        Cell c{std::numeric_limits<float>::infinity(), -std::numeric_limits<float>::infinity(), 0, 1};
-        for (int dv = 0; dv < 2; ++dv)
-          for (int du = 0; du < 2; ++du) {
-            const int pu = 2 * u + du, pv = 2 * v + dv;
-            if (pu >= pw || pv >= ph) continue;
-            const float x = d[size_t(pv) * size_t(pw) + size_t(pu)];
-            const bool ok = valid_depth(x);
-            c.lo = ok && x < c.lo ? x : c.lo;
-            c.hi = ok && x > c.hi ? x : c.hi;
-            c.valid |= uint8_t(ok);
-            c.all &= uint8_t(ok);
-          }
-        cells_[size_t(v) * size_t(w) + size_t(u)] = c;
+        const int a = 2 * u, b = std::min(2 * u + 1, pw - 1);
+        const float x[4] = {r0[a], r0[b], r1[a], r1[b]};
+        float lo = inf, hi = -inf;
+        uint8_t any = 0, all = 1;
+        for (float e : x) {
+          const bool ok = e > 0.0f && e <= std::numeric_limits<float>::max();  // valid_depth
+          lo = ok && e < lo ? e : lo;
+          hi = ok && e > hi ? e : hi;
+          any |= uint8_t(ok);
+          all &= uint8_t(ok);
+        }
+        out[u] = Cell{lo, hi, any, all};
       }
+    }
     dims_.push_back({w, h});
     offset_.push_back(0);
     size_t off = 0;
     while (w > 1 || h > 1) {
       const int nw = (w + 1) / 2, nh = (h + 1) / 2;
-      const size_t prev = off;
+      const Cell* prev = cells_.data() + off;
       off += size_t(w) * size_t(h);
-      for (int v = 0; v < nh; ++v)
+      Cell* next = cells_.data() + off;
+#pragma omp parallel for schedule(static) if (nw * nh >= 4096)
+      for (int v = 0; v < nh; ++v) {
+        const Cell* r0 = prev + size_t(2 * v) * size_t(w);
+        const Cell* r1 = prev + size_t(std::min(2 * v + 1, h - 1)) * size_t(w);
         for (int u = 0; u < nw; ++u) {
-          Cell c{std::numeric_limits<float>::infinity(), -std::numeric_limits<float>::infinity(), 0, 1};
-          for (int dv = 0; dv < 2; ++dv)
-            for (int du = 0; du < 2; ++du) {
-              const int cu = 2 * u + du, cv = 2 * v + dv;
-              if (cu >= w || cv >= h) continue;
-              const Cell& s = cells_[prev + size_t(cv) * size_t(w) + size_t(cu)];
-              c.lo = std::min(c.lo, s.lo);
-              c.hi = std::max(c.hi, s.hi);
-              c.valid |= s.valid;  // any
-              c.all &= s.all;
-            }
-          cells_[off + size_t(v) * size_t(nw) + size_t(u)] = c;
+          const int a = 2 * u, b = std::min(2 * u + 1, w - 1);
+          const Cell* c4[4] = {&r0[a], &r0[b], &r1[a], &r1[b]};
+          Cell c{inf, -inf, 0, 1};
+          for (const Cell* e : c4) {
+            c.lo = std::min(c.lo, e->lo);
+            c.hi = std::max(c.hi, e->hi);
+            c.valid |= e->valid;  // any
+            c.all &= e->all;
+          }
+          next[size_t(v) * size_t(nw) + size_t(u)] = c;
         }
+      }
       w = nw, h = nh;
       dims_.push_back({w, h});
       offset_.push_back(off);
@@ -658,6 +698,10 @@ class DepthPyramid {
   std::vector<std::array<int, 2>> dims_;
   std::vector<size_t> offset_;
 };
+
+}  // namespace
+
+namespace {
 
 // The region rule on an interval [lo, hi] of possible block sums: 1 holds for
 // every sum in it, 0 for none, -1 undecided.
@@ -708,6 +752,7 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
     std::vector<RayHit> hits;
     std::vector<uint32_t> which;
     DepthPyramid pyramid;
+    detail::QuadTable quad_table;
   };
   thread_local Buffers buffers;
   std::vector<int32_t>& pixel_voxel = buffers.pixel_voxel;
@@ -775,31 +820,36 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
 
   // Surface voxels (as compute_mask_codes: the same float operations), and the
   // room-agreement check of compute_eval_codes on the same points.
-#pragma omp parallel for schedule(static)
-  for (int v = 0; v < h; ++v)
-    surface_row(w, v, depth.metres.data() + size_t(v) * size_t(w), in.fx, in.fy, in.cx, in.cy, pose.data(),
-                origin.data(), unit, g, f, pixel_voxel.data() + size_t(v) * size_t(w),
-                pixel_block.data() + size_t(v) * size_t(w));
-  // Serial: plain byte ors (a locked or per pixel costs more than the loop).
   int64_t valid = 0, inside = 0;
-  const int64_t npix = int64_t(w) * h;
-  for (int64_t p = 0; p < npix; ++p) {
-    valid += valid_depth(depth.metres[size_t(p)]);
-    const int32_t i = pixel_voxel[size_t(p)];
-    if (i < 0) continue;
-    const int64_t b = pixel_block[size_t(p)];
-    surface[size_t(b * bytes_per_block + (i >> 3))] |= uint8_t(1u << (i & 7));
-    block_surface[size_t(b)] = 1;
-    if (labels) {  // the label is read only in blocks partly outside the room
-      const int64_t no = n_outside[size_t(pixel_block[size_t(p)])];
-      if (no == n3) continue;
-      if (no == 0) {
-        ++inside;
-        continue;
+#pragma omp parallel for schedule(static) reduction(+ : valid, inside)
+  for (int v = 0; v < h; ++v) {
+    const float* row = depth.metres.data() + size_t(v) * size_t(w);
+    int32_t* loc = pixel_voxel.data() + size_t(v) * size_t(w);
+    int32_t* blk = pixel_block.data() + size_t(v) * size_t(w);
+    surface_row(w, v, row, in.fx, in.fy, in.cx, in.cy, pose.data(), origin.data(), unit, g, f, loc, blk);
+    // Neighbouring pixels mostly share a voxel: an atomic or only for a bit
+    // not set yet (the result is the same whatever the threads' order).
+    for (int u = 0; u < w; ++u) {
+      valid += valid_depth(row[u]);
+      const int32_t i = loc[u];
+      if (i < 0) continue;
+      const int64_t b = blk[u];
+      uint8_t* byte = surface.data() + size_t(b * bytes_per_block + (i >> 3));
+      const uint8_t bit = uint8_t(1u << (i & 7));
+      if (!(__atomic_load_n(byte, __ATOMIC_RELAXED) & bit)) __atomic_fetch_or(byte, bit, __ATOMIC_RELAXED);
+      if (!__atomic_load_n(&block_surface[size_t(b)], __ATOMIC_RELAXED))
+        __atomic_store_n(&block_surface[size_t(b)], uint8_t(1), __ATOMIC_RELAXED);
+      if (labels) {  // the label is read only in blocks partly outside the room
+        const int64_t no = n_outside[size_t(b)];
+        if (no == n3) continue;
+        if (no == 0) {
+          ++inside;
+          continue;
+        }
+        const int64_t bxi = b % bg.x, byi = (b / bg.x) % bg.y, bzi = b / (int64_t(bg.x) * bg.y);
+        const int lx0 = i % f, ly0 = (i / f) % f, lz0 = i / (f * f);
+        inside += labels->data[size_t(g.index(int(bxi) * f + lx0, int(byi) * f + ly0, int(bzi) * f + lz0))] != 255;
       }
-      const int64_t bxi = b % bg.x, byi = (b / bg.x) % bg.y, bzi = b / (int64_t(bg.x) * bg.y);
-      const int lx0 = i % f, ly0 = (i / f) % f, lz0 = i / (f * f);
-      inside += labels->data[size_t(g.index(int(bxi) * f + lx0, int(byi) * f + ly0, int(bzi) * f + lz0))] != 255;
     }
   }
   laps.lap(&MaskTimings::surface);
@@ -822,21 +872,9 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
   lattice.resize(size_t(lx) * size_t(ly) * size_t(lz) * 3);
 #pragma omp parallel for schedule(static)
   for (int k = 0; k < lz; ++k)
-    for (int j = 0; j < ly; ++j) {
-      const double wx = double(k) * f * unit + origin[0] - pose[3];
-      const double wz = double(j) * f * unit + origin[2] - pose[11];
-      float* row = lattice.data() + (size_t(k) * size_t(ly) + size_t(j)) * size_t(lx) * 3;
-      for (int i = 0; i < lx; ++i) {
-        const double wy = double(i) * f * unit + origin[1] - pose[7];
-        const double cx = pose[0] * wx + pose[4] * wy + pose[8] * wz;
-        const double cy = pose[1] * wx + pose[5] * wy + pose[9] * wz;
-        const double cz = pose[2] * wx + pose[6] * wy + pose[10] * wz;
-        const double iz = cz > 0 ? 1.0 / cz : 0.0;
-        row[3 * i] = float(cz);
-        row[3 * i + 1] = float(double(in.fx) * cx * iz + in.cx);
-        row[3 * i + 2] = float(double(in.fy) * cy * iz + in.cy);
-      }
-    }
+    for (int j = 0; j < ly; ++j)
+      lattice_row(k, j, lx, f, unit, pose.data(), origin.data(), in,
+                  lattice.data() + (size_t(k) * size_t(ly) + size_t(j)) * size_t(lx) * 3);
   pyramid.build(depth);
   laps.lap(&MaskTimings::classify);
 
@@ -911,9 +949,43 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
     }
     return false;
   };
+  // Groups of kGroup^3 blocks are tested as one box first. Where the box gets
+  // one code, so does every block in it: a block's voxel centres are among
+  // the box's, its bounds lie inside the box's, and the pyramid reads a
+  // subset of the box's pixels for a smaller rectangle, so each test the box
+  // passed the block passes too, with the same code. Without ground truth a
+  // box whose voxels can only be 0, 1 or -1 (all_valid) settles its blocks
+  // as well. Most of the volume is decided here, 1/64 of the tests.
+  constexpr int kGroup = 4;
+  struct GroupTest {
+    bool one = false, all_valid = false;
+    float code = 0.0f;
+  };
+  const GridDims gg{(bg.x + kGroup - 1) / kGroup, (bg.y + kGroup - 1) / kGroup, (bg.z + kGroup - 1) / kGroup};
+  thread_local std::vector<GroupTest> group_storage;
+  std::vector<GroupTest>& groups = group_storage;
+  groups.assign(size_t(gg.count()), GroupTest{});
+#pragma omp parallel for schedule(static)
+  for (int64_t k = 0; k < gg.count(); ++k) {
+    const int gxi = int(k % gg.x), gyi = int((k / gg.x) % gg.y), gzi = int(k / (int64_t(gg.x) * gg.y));
+    const int x[2] = {gxi * kGroup, std::min(gxi * kGroup + kGroup, bg.x)};
+    const int y[2] = {gyi * kGroup, std::min(gyi * kGroup + kGroup, bg.y)};
+    const int z[2] = {gzi * kGroup, std::min(gzi * kGroup + kGroup, bg.z)};
+    const float* cs[8];
+    for (int c = 0; c < 8; ++c)
+      cs[c] = lattice.data() +
+              ((size_t(z[c >> 2 & 1]) * size_t(ly) + size_t(y[c >> 1 & 1])) * size_t(lx) + size_t(x[c & 1])) * 3;
+    GroupTest& t = groups[size_t(k)];
+    t.one = uniform(cs, t.code, t.all_valid);
+  }
+  // Blocks of 4^3 voxels go through the AVX-512 evaluation where the CPU has it.
+  const bool simd = f == 4 && detail::block_codes_available();
+  const detail::QuadTable& quad_table = buffers.quad_table;  // this thread's, also in the threads below
+  if (simd) buffers.quad_table.build(depth.metres.data(), w, h);
 #pragma omp parallel
   {
     std::vector<PendingRay> mine;
+    detail::BlockCodes bc;
     // Slabs dealt round-robin (the near-surface work clusters in depth); each
     // block's result depends on that block alone, so on no schedule.
 #pragma omp for schedule(static, 1)
@@ -944,7 +1016,10 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
                        size_t(bx + (c & 1))) *
                           3;
             float c = 0.0f;
-            const bool one = uniform(cs, c, all_valid);
+            const GroupTest& gt = groups[size_t(gg.index(bx / kGroup, by / kGroup, bz / kGroup))];
+            bool one;
+            if (gt.one || (observed && gt.all_valid)) one = gt.one, c = gt.code, all_valid = gt.all_valid;
+            else one = uniform(cs, c, all_valid);
             if (one && !block_surface[bi]) {
               if (observed) verdict = (c == mask_code::free_space || c == mask_code::occluded) ? 1 : 0;
               else verdict = decide_sum(rule, known + int64_t(c) * nact, known + int64_t(c) * nact, n3);
@@ -973,7 +1048,57 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
             // With all_valid (scored, no surface voxel): the first voxel not
             // free decides (sum < n3); `seen` then means "not free".
             const bool until_not_free = all_valid;
-            for (int dz = 0; dz < side && !((observed || until_not_free) && seen); ++dz)
+            // A voxel's code once known (pass 1 or analytic); kPending: its ray
+            // gives -1 or 1, or -2 when it hits nothing and the nearest pixel
+            // has no depth.
+            const auto take = [&](float code, bool dn_valid, const PendingRay& p) {
+              if (code == VoxelGeometry::kPending) {
+                if (dn_valid) ++pv, seen |= observed;  // observed: it gets 1 or -1
+                else ++pi, mine.push_back(p);
+                if (!observed && dn_valid) mine.push_back(p);
+                return;
+              }
+              sum += int64_t(code);
+              seen |= until_not_free ? code != mask_code::free_space
+                                     : (code == mask_code::free_space || code == mask_code::occluded);
+            };
+            if (simd) {
+              // All 64 voxels at once (the same codes, visibility_avx512.cpp);
+              // only what it leaves pending goes through analytic one by one.
+              uint64_t outside = 0, above = 0, surf = 0;
+              if (LL)
+                for (int dz = 0; dz < 4; ++dz)
+                  for (int dy = 0; dy < 4; ++dy) {
+                    const uint8_t* row = LL + g.index(sx, sy + dy, sz + dz);
+                    for (int dx = 0; dx < 4; ++dx) outside |= uint64_t(row[dx] == 255) << ((dz * 4 + dy) * 4 + dx);
+                  }
+              for (int dy = 0; dy < 4; ++dy)
+                if (sy + dy > ceil_y) above |= 0x000F000F000F000Full << (4 * dy);
+              if (any_surface) std::memcpy(&surf, surface.data() + size_t(bi) * 8, 8);
+              above &= ~outside;
+              surf &= ~(outside | above);
+              const uint64_t live = ~(outside | above | surf);
+              const detail::BlockStop stop = observed         ? detail::BlockStop::observed
+                                             : until_not_free ? detail::BlockStop::not_free
+                                                              : detail::BlockStop::none;
+              if (surf && stop != detail::BlockStop::none) {
+                seen = true;  // a surface voxel: 0 (observed: in; not free)
+              } else {
+                detail::block_codes_avx512(geo, quad_table, sx, sy, sz, live, stop, bc);
+              const auto pop = [](uint64_t m) { return int64_t(__builtin_popcountll(m)); };
+              sum = -4 * pop(outside) - 5 * pop(above) + pop(bc.free_space & live) - pop(bc.occluded & live) -
+                    2 * pop(bc.missing & live) - 3 * pop(bc.out_of_view & live);
+              if (observed) seen = surf || ((bc.free_space | bc.occluded | bc.pending_valid) & live);
+              else if (until_not_free) seen = surf || ((bc.out_of_view | bc.occluded | bc.missing) & live);
+              if (!((observed || until_not_free) && seen))
+                for (uint64_t m = bc.pending & live; m; m &= m - 1) {
+                  const int li = __builtin_ctzll(m);
+                  const PendingRay p{uint32_t(bi), {bc.x[li], bc.y[li], bc.z[li]}};
+                  take(geo.analytic(p.dir, o.edge_relative, o.edge_absolute), (bc.pending_valid >> li) & 1, p);
+                }
+              }
+            }
+            for (int dz = 0; !simd && dz < side && !((observed || until_not_free) && seen); ++dz)
               for (int dy = 0; dy < side && !((observed || until_not_free) && seen); ++dy) {
                 project_voxel_row(geo, sx, side, sy + dy, sz + dz, rx, ry, rz, ru, rv);
                 for (int dx = 0; dx < side; ++dx) {
@@ -996,17 +1121,7 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
                   bool dn_valid = false;
                   float code = geo.code_from(rx[dx], ry[dx], rz[dx], ru[dx], rv[dx], p.dir, dn_valid);
                   if (code == VoxelGeometry::kPending) code = geo.analytic(p.dir, o.edge_relative, o.edge_absolute);
-                  if (code == VoxelGeometry::kPending) {
-                    // A ray gives -1 or 1, or -2 when it hits nothing and the
-                    // nearest pixel has no depth.
-                    if (dn_valid) ++pv, seen |= observed;  // observed: it gets 1 or -1
-                    else ++pi, mine.push_back(p);
-                    if (!observed && dn_valid) mine.push_back(p);
-                    continue;
-                  }
-                  sum += int64_t(code);
-                  seen |= until_not_free ? code != mask_code::free_space
-                                         : (code == mask_code::free_space || code == mask_code::occluded);
+                  take(code, dn_valid, p);
                 }
               }
             if (observed) verdict = seen ? 1 : (pi == 0 ? 0 : -1);

@@ -5,6 +5,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstring>
 #include <vector>
 #include <string>
 
@@ -63,8 +64,10 @@ __attribute__((optimize("no-trapping-math", "fp-contract=off"))) void project_ro
 // depth2Grid for one pixel row: the linear index of the voxel holding each
 // pixel's back-projected point, or -1 outside the grid. The same IEEE float
 // operations per lane as SSCNet's scalar loop (no reassociation, no
-// contraction; see project_row), so the same voxels.
-__attribute__((optimize("no-trapping-math", "fp-contract=off"))) void backproject_row(
+// contraction; see project_row), so the same voxels; also built for
+// x86-64-v4 (AVX-512), chosen at load time (target_clones): the same values.
+__attribute__((target_clones("arch=x86-64-v4", "default"), optimize("no-trapping-math", "fp-contract=off"))) void
+backproject_row(
     int W, int py, const float* __restrict d, float fx, float fy, float cx, float cy, const float* P,
     const float* origin, float unit, GridDims dims, int32_t* __restrict out) {
   const float vy = float(py) - cy;
@@ -170,12 +173,18 @@ void compute_tsdf_into(TsdfResult& result, const DepthImage& depth, const Intrin
   std::vector<int32_t>& marked = marked_storage;
   if (surface.size() != static_cast<size_t>(dims.count())) surface.assign(static_cast<size_t>(dims.count()), 0);
   marked.clear();
+  // A grid smaller than a few bytes per pixel (the 60 grid: 130 KB against
+  // 307,200 pixels) is cleared whole, which is faster than visiting the marks.
   struct Clear {  // also on an exception
     std::vector<uint8_t>& s;
     std::vector<int32_t>& m;
     ~Clear() {
-      for (int32_t i : m)
-        if (i >= 0) s[size_t(i)] = 0;
+      if (s.size() <= 4 * m.size()) {
+        std::memset(s.data(), 0, s.size());
+      } else {
+        for (int32_t i : m)
+          if (i >= 0) s[size_t(i)] = 0;
+      }
       m.clear();
     }
   } clear_at_exit{surface, marked};

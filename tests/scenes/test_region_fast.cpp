@@ -10,12 +10,15 @@
 #include <cstdio>
 #include <random>
 
+#include <unistd.h>
+
 #include "ssc/formats/error.h"
 #include "ssc/formats/sscnet.h"
 #include "ssc/frustum.h"
 #include "ssc/synth.h"
 #include "ssc/visibility.h"
 #include "test_support.h"
+#include "visibility_block.h"
 
 using namespace ssc;
 
@@ -188,4 +191,19 @@ TEST_CASE("block_region_refuses_bad_factors_and_grids") {
   for (int r = 0; r < 3; ++r) turned.pose[size_t(r) * 4 + 2] = -turned.pose[size_t(r) * 4 + 2];
   for (int r = 0; r < 3; ++r) turned.pose[size_t(r) * 4 + 0] = -turned.pose[size_t(r) * 4 + 0];
   CHECK_THROWS_AS(frustum_region(sc.depth, Intrinsics{}, turned, {}), Error);
+}
+
+// Without AVX-512 (or with SSC_ISA=avx2|portable) the blocks of the 60 grid
+// are decided voxel by voxel in scalar code instead of visibility_avx512.cpp:
+// the same comparisons against the definition in a child process that runs
+// that path.
+TEST_CASE("fast_region_equals_the_code_definition_on_the_scalar_path") {
+  if (!detail::block_codes_available()) return;  // this process already runs the scalar path
+  const test::RunResult r = test::run_shell(
+      "SSC_ISA=portable /proc/" + std::to_string(::getpid()) +
+      "/exe -tc='fast_region_equals_the_code_definition_on_the_nyu_sample,"
+      "fast_region_equals_the_code_definition_with_holes*,fast_region_is_identical*' 2>&1");
+  INFO(r.out);
+  CHECK(r.exit_code == 0);
+  CHECK(r.out.find("Status: SUCCESS") != std::string::npos);
 }

@@ -1,0 +1,181 @@
+// AVX-512 evaluation of one 4x4x4 block's voxel codes for block_region
+// (visibility.cpp): 16 voxels (one z plane of the block) per vector, the
+// same IEEE operations per lane as project_voxel_row and
+// VoxelGeometry::code_from (no contraction: fp-contract=off below), and
+// for voxels whose nearest pixel has no depth the one case of
+// VoxelGeometry::analytic that needs no triangle: the projection at least
+// kQuadEdge inside a pixel quad of the image with fewer than three valid
+// corners gives no triangle there, so no hit, and the nearest-pixel rule
+// gives missing depth (-2). Everything else that code_from leaves pending
+// is handed back (BlockCodes::pending) for the scalar analytic and rays.
+//
+// Compiled for AVX-512 via #pragma GCC target after the standard headers,
+// like the convolution kernels; called only when block_codes_available().
+#include <immintrin.h>
+
+#include <cfloat>
+#include <cstdint>
+#include <vector>
+
+#include "kernels/cpu_features.h"
+#include "visibility_block.h"
+
+namespace ssc::detail {
+
+bool block_codes_available() { return engine::selected_isa() == engine::Isa::avx512; }
+
+}  // namespace ssc::detail
+
+#pragma GCC push_options
+#pragma GCC target("avx512f,avx512bw,avx512vl,avx512dq")
+#pragma GCC optimize("fp-contract=off")
+
+namespace ssc::detail {
+namespace {
+
+// valid_depth (d > 0 and finite) on the lanes of m: for d > 0, finite <=>
+// d <= FLT_MAX; NaN fails both ordered compares.
+inline __mmask16 valid_lanes(__mmask16 m, __m512 d) {
+  return _mm512_mask_cmp_ps_mask(_mm512_mask_cmp_ps_mask(m, d, _mm512_setzero_ps(), _CMP_GT_OQ), d,
+                                 _mm512_set1_ps(FLT_MAX), _CMP_LE_OQ);
+}
+
+inline __m512 gather(__mmask16 m, __m512i u, __m512i v, __m512i w, const float* d) {
+  const __m512i idx = _mm512_add_epi32(_mm512_mullo_epi32(v, w), u);
+  return _mm512_mask_i32gather_ps(_mm512_setzero_ps(), m, idx, d, 4);
+}
+
+}  // namespace
+
+void QuadTable::build(const float* d, int w, int h) {
+  lo.resize(size_t(w) * size_t(h));
+  hi.resize(size_t(w) * size_t(h));
+  const __m512 inf = _mm512_set1_ps(__builtin_inff()), ninf = _mm512_set1_ps(-__builtin_inff());
+#pragma omp parallel for schedule(static)
+  for (int v = 0; v < h; ++v) {
+    const float* r0 = d + size_t(v) * size_t(w);
+    const float* r1 = d + size_t(v + 1 < h ? v + 1 : h - 1) * size_t(w);
+    float* L = lo.data() + size_t(v) * size_t(w);
+    float* H = hi.data() + size_t(v) * size_t(w);
+    for (int u = 0; u < w; u += 16) {
+      // Lanes u .. u + 15 (masked at the row's end); the right corner of the
+      // last column is the column itself.
+      const int n = w - u < 16 ? w - u : 16;
+      const __mmask16 all = __mmask16((1u << n) - 1);
+      const int nr = w - 1 - u < 16 ? (w - 1 - u > 0 ? w - 1 - u : 0) : 16;  // lanes with u + 1 < w
+      const __mmask16 right = __mmask16((1u << nr) - 1);
+      const __m512 a = _mm512_maskz_loadu_ps(all, r0 + u), c = _mm512_maskz_loadu_ps(all, r1 + u);
+      const __m512 b = _mm512_mask_loadu_ps(a, right, r0 + u + 1), e = _mm512_mask_loadu_ps(c, right, r1 + u + 1);
+      const __mmask16 va = valid_lanes(all, a), vb = valid_lanes(all, b), vc = valid_lanes(all, c),
+                      ve = valid_lanes(all, e);
+      __m512 mn = inf, mx = ninf;
+      mn = _mm512_mask_min_ps(mn, va, mn, a), mx = _mm512_mask_max_ps(mx, va, mx, a);
+      mn = _mm512_mask_min_ps(mn, vb, mn, b), mx = _mm512_mask_max_ps(mx, vb, mx, b);
+      mn = _mm512_mask_min_ps(mn, vc, mn, c), mx = _mm512_mask_max_ps(mx, vc, mx, c);
+      mn = _mm512_mask_min_ps(mn, ve, mn, e), mx = _mm512_mask_max_ps(mx, ve, mx, e);
+      _mm512_mask_storeu_ps(L + u, all, mn);
+      _mm512_mask_storeu_ps(H + u, all, mx);
+    }
+  }
+}
+
+void block_codes_avx512(const VoxelCamera& G, const QuadTable& Q, int sx, int sy, int sz, uint64_t live,
+                        BlockStop stop, BlockCodes& out) {
+  out.out_of_view = out.free_space = out.occluded = out.missing = out.pending = out.pending_valid = 0;
+  const __m512i lane = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+  const __m512i vx = _mm512_add_epi32(_mm512_set1_epi32(sx), _mm512_and_si512(lane, _mm512_set1_epi32(3)));
+  const __m512i vy = _mm512_add_epi32(_mm512_set1_epi32(sy), _mm512_srli_epi32(lane, 2));
+  const __m512 half = _mm512_set1_ps(0.5f), unit = _mm512_set1_ps(G.unit);
+  // project_voxel_row: wy from x, wz from y, wx from z, each (i + 0.5) * unit + o - t.
+  const __m512 wy = _mm512_sub_ps(
+      _mm512_add_ps(_mm512_mul_ps(_mm512_add_ps(_mm512_cvtepi32_ps(vx), half), unit), _mm512_set1_ps(G.o1)),
+      _mm512_set1_ps(G.ty));
+  const __m512 wz = _mm512_sub_ps(
+      _mm512_add_ps(_mm512_mul_ps(_mm512_add_ps(_mm512_cvtepi32_ps(vy), half), unit), _mm512_set1_ps(G.o2)),
+      _mm512_set1_ps(G.tz));
+  const __m512i zero_i = _mm512_setzero_si512(), one_i = _mm512_set1_epi32(1);
+  const __m512i wm1 = _mm512_set1_epi32(G.w - 1), hm1 = _mm512_set1_epi32(G.h - 1), wi = _mm512_set1_epi32(G.w);
+  const __m512 big = _mm512_set1_ps(8388608.0f), zero = _mm512_setzero_ps();
+  const __m512 kedge = _mm512_set1_ps(kQuadEdge);
+  for (int dz = 0; dz < 4; ++dz) {
+    const float wxs = (float(sz + dz) + 0.5f) * G.unit + G.o0 - G.tx;
+    const __m512 wx = _mm512_set1_ps(wxs);
+    // ccx = r00 wx + r10 wy + r20 wz, left to right, and the same for y and z.
+    const __m512 ccx = _mm512_add_ps(
+        _mm512_add_ps(_mm512_mul_ps(_mm512_set1_ps(G.r00), wx), _mm512_mul_ps(_mm512_set1_ps(G.r10), wy)),
+        _mm512_mul_ps(_mm512_set1_ps(G.r20), wz));
+    const __m512 ccy = _mm512_add_ps(
+        _mm512_add_ps(_mm512_mul_ps(_mm512_set1_ps(G.r01), wx), _mm512_mul_ps(_mm512_set1_ps(G.r11), wy)),
+        _mm512_mul_ps(_mm512_set1_ps(G.r21), wz));
+    const __m512 ccz = _mm512_add_ps(
+        _mm512_add_ps(_mm512_mul_ps(_mm512_set1_ps(G.r02), wx), _mm512_mul_ps(_mm512_set1_ps(G.r12), wy)),
+        _mm512_mul_ps(_mm512_set1_ps(G.r22), wz));
+    _mm512_storeu_ps(out.x + 16 * dz, ccx);
+    _mm512_storeu_ps(out.y + 16 * dz, ccy);
+    _mm512_storeu_ps(out.z + 16 * dz, ccz);
+    const __mmask16 front = _mm512_cmp_ps_mask(ccz, zero, _CMP_GT_OQ);
+    const __m512 pu = _mm512_add_ps(_mm512_div_ps(_mm512_mul_ps(_mm512_set1_ps(G.fx), ccx), ccz), _mm512_set1_ps(G.cx));
+    const __m512 pv = _mm512_add_ps(_mm512_div_ps(_mm512_mul_ps(_mm512_set1_ps(G.fy), ccy), ccz), _mm512_set1_ps(G.cy));
+    // |pu|, |pv| < 2^23 (NaN fails), then round and floor in integers.
+    __mmask16 m = _mm512_mask_cmp_ps_mask(front, _mm512_abs_ps(pu), big, _CMP_LT_OQ);
+    m = _mm512_mask_cmp_ps_mask(m, _mm512_abs_ps(pv), big, _CMP_LT_OQ);
+    const __m512i tu = _mm512_maskz_cvttps_epi32(m, pu), tv = _mm512_maskz_cvttps_epi32(m, pv);
+    const __m512 fu = _mm512_sub_ps(pu, _mm512_cvtepi32_ps(tu)), fv = _mm512_sub_ps(pv, _mm512_cvtepi32_ps(tv));
+    const __m512i ru = _mm512_sub_epi32(
+        _mm512_mask_add_epi32(tu, _mm512_cmp_ps_mask(fu, half, _CMP_GE_OQ), tu, one_i),
+        _mm512_maskz_mov_epi32(_mm512_cmp_ps_mask(fu, _mm512_set1_ps(-0.5f), _CMP_LE_OQ), one_i));
+    const __m512i rv = _mm512_sub_epi32(
+        _mm512_mask_add_epi32(tv, _mm512_cmp_ps_mask(fv, half, _CMP_GE_OQ), tv, one_i),
+        _mm512_maskz_mov_epi32(_mm512_cmp_ps_mask(fv, _mm512_set1_ps(-0.5f), _CMP_LE_OQ), one_i));
+    m = _mm512_mask_cmpge_epi32_mask(m, ru, zero_i);
+    m = _mm512_mask_cmpge_epi32_mask(m, rv, zero_i);
+    m = _mm512_mask_cmple_epi32_mask(m, ru, wm1);
+    m = _mm512_mask_cmple_epi32_mask(m, rv, hm1);
+    const __mmask16 in_image = m;
+    const __m512 dn = gather(in_image, ru, rv, wi, G.d);
+    const __mmask16 dn_valid = valid_lanes(in_image, dn);
+    // Nearest pixel valid: its depth and the valid corners of the clamped quad
+    // under the projection bound the surface; nearer is free, farther occluded.
+    const __m512i u0 = _mm512_min_epi32(
+        _mm512_max_epi32(_mm512_mask_sub_epi32(tu, _mm512_cmp_ps_mask(fu, zero, _CMP_LT_OQ), tu, one_i), zero_i), wm1);
+    const __m512i v0 = _mm512_min_epi32(
+        _mm512_max_epi32(_mm512_mask_sub_epi32(tv, _mm512_cmp_ps_mask(fv, zero, _CMP_LT_OQ), tv, one_i), zero_i), hm1);
+    __mmask16 fr = 0, oc = 0, pend_valid = 0;
+    if (dn_valid) {
+      const __m512 qlo = gather(dn_valid, u0, v0, wi, Q.lo.data()), qhi = gather(dn_valid, u0, v0, wi, Q.hi.data());
+      const __m512 lo = _mm512_min_ps(dn, qlo), hi = _mm512_max_ps(dn, qhi);
+      fr = _mm512_mask_cmp_ps_mask(dn_valid, ccz, lo, _CMP_LT_OQ);
+      oc = _mm512_mask_cmp_ps_mask(__mmask16(dn_valid & ~fr), ccz, hi, _CMP_GT_OQ);
+      pend_valid = __mmask16(dn_valid & ~fr & ~oc);
+    }
+    // Nearest pixel without depth: missing depth unless the projection lies
+    // within kQuadEdge of a pixel quad's centre in both coordinates
+    // (VoxelGeometry::analytic: elsewhere no triangle can hold it).
+    const __mmask16 invalid = __mmask16(in_image & ~dn_valid);
+    __mmask16 miss = 0;
+    if (invalid) {
+      const __m512 fu0 = _mm512_roundscale_ps(pu, _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC);
+      const __m512 fv0 = _mm512_roundscale_ps(pv, _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC);
+      const __m512 du = _mm512_abs_ps(_mm512_sub_ps(_mm512_sub_ps(pu, fu0), half));
+      const __m512 dv = _mm512_abs_ps(_mm512_sub_ps(_mm512_sub_ps(pv, fv0), half));
+      const __mmask16 centre =
+          _mm512_mask_cmp_ps_mask(_mm512_cmp_ps_mask(du, kedge, _CMP_LT_OQ), dv, kedge, _CMP_LT_OQ);
+      miss = __mmask16(invalid & ~centre);
+    }
+    const int s = 16 * dz;
+    out.out_of_view |= uint64_t(__mmask16(~in_image)) << s;
+    out.free_space |= uint64_t(fr) << s;
+    out.occluded |= uint64_t(oc) << s;
+    out.missing |= uint64_t(miss) << s;
+    out.pending |= uint64_t(__mmask16(pend_valid | (invalid & ~miss))) << s;
+    out.pending_valid |= uint64_t(pend_valid) << s;
+    const __mmask16 here = __mmask16(live >> s);
+    if ((stop == BlockStop::observed && (here & (fr | oc | pend_valid))) ||
+        (stop == BlockStop::not_free && (here & (__mmask16(~in_image) | oc | miss))))
+      return;
+  }
+}
+
+}  // namespace ssc::detail
+
+#pragma GCC pop_options

@@ -1,0 +1,62 @@
+// Internal to the engine: the camera and grid parameters every voxel code is
+// computed from (compute_mask_codes, block_region), and an AVX-512 evaluation
+// of one 4x4x4 block's codes for block_region (visibility_avx512.cpp).
+#pragma once
+#include <cstdint>
+#include <vector>
+
+namespace ssc::detail {
+
+// Pose (camera-to-world, row-major R and t), grid origin and voxel size,
+// intrinsics and the depth image, as floats: every code is computed from
+// these with the same float operations.
+struct VoxelCamera {
+  float r00, r01, r02, tx, r10, r11, r12, ty, r20, r21, r22, tz;
+  float o0, o1, o2, unit;
+  float fx, fy, cx, cy;
+  int w, h;
+  const float* d;
+};
+
+// A projection at least this many pixels inside its pixel quad is decided
+// without Embree (VoxelGeometry::analytic in visibility.cpp).
+inline constexpr float kQuadEdge = 0.01f;
+
+// The 64 voxels of a 4x4x4 block, lane (dz * 4 + dy) * 4 + dx, as bit masks
+// of the code compute_mask_codes gives each (room and surface aside): out of
+// view (-3), free (1), occluded (-1), missing depth (-2: the nearest pixel
+// has none and the projection is not next to a pixel quad's centre, see
+// VoxelGeometry::analytic), or pending (analytic and then, maybe, a ray
+// decide it), pending_valid marking the pending lanes whose nearest pixel
+// has depth. x, y, z: the camera-frame centres.
+struct BlockCodes {
+  uint64_t out_of_view, free_space, occluded, missing, pending, pending_valid;
+  float x[64], y[64], z[64];
+};
+
+// Per pixel quad with top-left corner (u, v), clamped to the image as
+// VoxelGeometry::code_from clamps it (corners u..min(u + 1, w - 1) and
+// v..min(v + 1, h - 1)): the min and max of its valid corner depths (+inf
+// and -inf without any).
+struct QuadTable {
+  std::vector<float> lo, hi;
+  void build(const float* d, int w, int h);
+};
+
+// Whether this build and CPU run block_codes_avx512 (AVX-512 F/BW/DQ/VL,
+// capped by SSC_ISA like the convolution kernels).
+bool block_codes_available();
+
+// The codes of the block whose first voxel is (sx, sy, sz) on the grid of
+// `cam`: lane by lane the same IEEE operations as VoxelGeometry::code_from
+// and, for the lanes whose nearest pixel has no depth, as analytic's first
+// test.
+// With `stop` nonzero the evaluation ends after the first z plane (16 lanes)
+// that holds a lane of live & (free | occluded | pending_valid) (observed) or of
+// live & (out of view | occluded | missing) (not free), leaving the later
+// planes' masks zero: what block_region needs to know in those modes.
+enum class BlockStop { none, observed, not_free };
+void block_codes_avx512(const VoxelCamera& cam, const QuadTable& quads, int sx, int sy, int sz, uint64_t live,
+                        BlockStop stop, BlockCodes& out);
+
+}  // namespace ssc::detail
