@@ -141,14 +141,17 @@ struct VoxelGeometry : detail::VoxelCamera {
 
   // Flags the pixel quad containing the projection and its 8 neighbours (so
   // that a ray on a quad border still sees the triangles on both sides).
-  void flag_quads(const float dir[3], uint8_t* quads) const {
+  void flag_quads(const float dir[3], uint8_t* quads, std::vector<uint32_t>& newly) const {
     float pu, pv;
     project(dir, pu, pv);
     const int u0 = int(std::floor(pu)), v0 = int(std::floor(pv));
     for (int dv = -1; dv <= 1; ++dv)
       for (int du = -1; du <= 1; ++du) {
         const int qu = u0 + du, qv = v0 + dv;
-        if (qu >= 0 && qv >= 0 && qu + 1 < w && qv + 1 < h) quads[size_t(qv) * size_t(w) + size_t(qu)] = 1;
+        if (qu >= 0 && qv >= 0 && qu + 1 < w && qv + 1 < h) {
+          const uint32_t q = uint32_t(qv) * uint32_t(w) + uint32_t(qu);
+          if (!quads[q]) quads[q] = 1, newly.push_back(q);
+        }
       }
   }
 
@@ -271,22 +274,35 @@ struct VoxelGeometry : detail::VoxelCamera {
 
 namespace {
 
-// Triangulates the quads whose flag is set (all quads when `quads` is empty).
-// Quad (u, v) spans pixels u..u+1, v..v+1 and is flagged at quads[v*w + u].
+// Triangulates the quads whose flag is set (all quads when `quads` is empty),
+// in ascending quad order; `list`, when given, holds exactly the flagged
+// quads in that order (so that few quads need no scan of the image). Quad
+// (u, v) spans pixels u..u+1, v..v+1 and is flagged at quads[v*w + u].
 DepthMesh triangulate(const DepthImage& depth, const Intrinsics& in, const MaskOptions& o,
-                      const std::vector<uint8_t>& quads) {
+                      const std::vector<uint8_t>& quads, const std::vector<uint32_t>* list = nullptr) {
   const int w = depth.width, h = depth.height;
   if (w <= 0 || h <= 0 || depth.metres.size() != size_t(w) * size_t(h)) fail(label_for(o), "depth buffer does not match its size");
   DepthMesh mesh;
-  // Reused across calls on this thread (no fresh pages per frame).
-  thread_local std::vector<uint32_t> index_storage;
+  // Reused across calls on this thread (no fresh pages per frame), all
+  // 0xFFFFFFFF between calls: the entries set below are reset at the end.
+  thread_local std::vector<uint32_t> index_storage, touched_storage;
   std::vector<uint32_t>& index = index_storage;
-  index.assign(size_t(w) * size_t(h), 0xFFFFFFFFu);
+  std::vector<uint32_t>& touched = touched_storage;
+  if (index.size() != size_t(w) * size_t(h)) index.assign(size_t(w) * size_t(h), 0xFFFFFFFFu);
+  touched.clear();
+  struct Reset {  // also on an exception
+    std::vector<uint32_t>& index;
+    std::vector<uint32_t>& touched;
+    ~Reset() {
+      for (uint32_t p : touched) index[p] = 0xFFFFFFFFu;
+    }
+  } reset{index, touched};
   const auto at = [&](int u, int v) { return depth.metres[size_t(v) * size_t(w) + size_t(u)]; };
   const auto vertex = [&](int u, int v) {
     uint32_t& id = index[size_t(v) * size_t(w) + size_t(u)];
     if (id == 0xFFFFFFFFu) {
       const float d = at(u, v);
+      touched.push_back(uint32_t(v) * uint32_t(w) + uint32_t(u));
       id = uint32_t(mesh.vertices.size() / 3);
       mesh.vertices.push_back((float(u) - in.cx) * d / in.fx);
       mesh.vertices.push_back((float(v) - in.cy) * d / in.fy);
@@ -306,31 +322,36 @@ DepthMesh triangulate(const DepthImage& depth, const Intrinsics& in, const MaskO
     mesh.triangles.push_back(c);
   };
   if (quads.empty()) mesh.triangles.reserve(size_t(w) * size_t(h) * 6);
-  for (int v = 0; v + 1 < h; ++v)
-    for (int u = 0; u + 1 < w; ++u) {
-      if (!quads.empty() && !quads[size_t(v) * size_t(w) + size_t(u)]) continue;
-      // Quad corners: a (u,v) b (u+1,v) c (u,v+1) d (u+1,v+1).
-      const float da = at(u, v), db = at(u + 1, v), dc = at(u, v + 1), dd = at(u + 1, v + 1);
-      const bool va = valid_depth(da), vb = valid_depth(db), vc = valid_depth(dc), vd = valid_depth(dd);
-      if (va && vb && vc && vd) {
-        // Split along the diagonal whose depths agree better (follows creases).
-        if (std::fabs(da - dd) <= std::fabs(db - dc)) {
-          tri(u, v, u + 1, v, u + 1, v + 1);
-          tri(u, v, u + 1, v + 1, u, v + 1);
-        } else {
-          tri(u, v, u + 1, v, u, v + 1);
-          tri(u + 1, v, u + 1, v + 1, u, v + 1);
-        }
-      } else if (va && vb && vd) {
+  const auto quad = [&](int u, int v) {
+    // Quad corners: a (u,v) b (u+1,v) c (u,v+1) d (u+1,v+1).
+    const float da = at(u, v), db = at(u + 1, v), dc = at(u, v + 1), dd = at(u + 1, v + 1);
+    const bool va = valid_depth(da), vb = valid_depth(db), vc = valid_depth(dc), vd = valid_depth(dd);
+    if (va && vb && vc && vd) {
+      // Split along the diagonal whose depths agree better (follows creases).
+      if (std::fabs(da - dd) <= std::fabs(db - dc)) {
         tri(u, v, u + 1, v, u + 1, v + 1);
-      } else if (va && vd && vc) {
         tri(u, v, u + 1, v + 1, u, v + 1);
-      } else if (va && vb && vc) {
+      } else {
         tri(u, v, u + 1, v, u, v + 1);
-      } else if (vb && vd && vc) {
         tri(u + 1, v, u + 1, v + 1, u, v + 1);
       }
+    } else if (va && vb && vd) {
+      tri(u, v, u + 1, v, u + 1, v + 1);
+    } else if (va && vd && vc) {
+      tri(u, v, u + 1, v + 1, u, v + 1);
+    } else if (va && vb && vc) {
+      tri(u, v, u + 1, v, u, v + 1);
+    } else if (vb && vd && vc) {
+      tri(u + 1, v, u + 1, v + 1, u, v + 1);
     }
+  };
+  if (list) {
+    for (uint32_t q : *list) quad(int(q % uint32_t(w)), int(q / uint32_t(w)));
+  } else {
+    for (int v = 0; v + 1 < h; ++v)
+      for (int u = 0; u + 1 < w; ++u)
+        if (quads.empty() || quads[size_t(v) * size_t(w) + size_t(u)]) quad(u, v);
+  }
   return mesh;
 }
 
@@ -347,7 +368,20 @@ struct PendingRay {
 void cast_pending(const std::vector<std::vector<PendingRay>>& pending, size_t total, const DepthImage& depth,
                   const Intrinsics& in, const MaskOptions& o, const VoxelGeometry& geo, std::vector<uint8_t>& quads,
                   std::vector<Ray>& rays, std::vector<uint32_t>& which, std::vector<RayHit>& hits, Laps& laps) {
-  quads.assign(size_t(depth.width) * size_t(depth.height), 0);
+  // The quad flags stay all-zero between calls (reset through the list of
+  // the quads flagged here).
+  const size_t npix = size_t(depth.width) * size_t(depth.height);
+  if (quads.size() != npix) quads.assign(npix, 0);
+  thread_local std::vector<uint32_t> flagged_storage;
+  std::vector<uint32_t>& flagged = flagged_storage;
+  flagged.clear();
+  struct Reset {  // also on an exception
+    std::vector<uint8_t>& quads;
+    std::vector<uint32_t>& flagged;
+    ~Reset() {
+      for (uint32_t q : flagged) quads[q] = 0;
+    }
+  } reset{quads, flagged};
   rays.assign(total, Ray{});
   which.resize(total);
   hits.resize(total);
@@ -359,12 +393,15 @@ void cast_pending(const std::vector<std::vector<PendingRay>>& pending, size_t to
       rays[k].dir[2] = p.dir[2];
       rays[k].tnear = 0.0f;
       which[k] = p.index;
-      geo.flag_quads(p.dir, quads.data());
+      geo.flag_quads(p.dir, quads.data(), flagged);
       ++k;
     }
   int64_t triangles = 0;
   if (total > 0) {
-    const DepthMesh mesh = triangulate(depth, in, o, quads);
+    // Few quads: their sorted list, else a scan of the flags (the same order).
+    const bool few = flagged.size() <= npix / 16;
+    if (few) std::sort(flagged.begin(), flagged.end());
+    const DepthMesh mesh = triangulate(depth, in, o, quads, few ? &flagged : nullptr);
     triangles = int64_t(mesh.triangles.size() / 3);
     laps.lap(&MaskTimings::mesh);
     RayScene scene(BuildQuality::medium);
@@ -594,6 +631,40 @@ lattice_row(int k, int j, int n, int f, float unit, const float* pose, const flo
   }
 }
 
+// The pyramid's finest level for image rows r0 and r1 (r1 = r0 for an odd
+// last row): per 2x2 tile u (columns 2u, 2u + 1; the last column alone when
+// pw is odd) the min and max of the valid depths (+inf / -inf without any)
+// and whether any / all of them are valid.
+__attribute__((target_clones("arch=x86-64-v4", "default"), optimize("no-trapping-math"))) void tile_row(
+    const float* __restrict r0, const float* __restrict r1, int pw, float* __restrict lo, float* __restrict hi,
+    uint8_t* __restrict any, uint8_t* __restrict all) {
+  const float inf = std::numeric_limits<float>::infinity(), big = std::numeric_limits<float>::max();
+  const int pairs = pw / 2;
+#pragma omp simd
+  for (int u = 0; u < pairs; ++u) {
+    const float a = r0[2 * u], b = r0[2 * u + 1], c = r1[2 * u], e = r1[2 * u + 1];
+    const bool va = a > 0.0f && a <= big, vb = b > 0.0f && b <= big, vc = c > 0.0f && c <= big,
+               ve = e > 0.0f && e <= big;  // valid_depth
+    // Plain selects: std::min is not inlined under a different optimize attribute.
+    const float a0 = va ? a : inf, b0 = vb ? b : inf, c0 = vc ? c : inf, e0 = ve ? e : inf;
+    const float a1 = va ? a : -inf, b1 = vb ? b : -inf, c1 = vc ? c : -inf, e1 = ve ? e : -inf;
+    const float l0 = a0 < b0 ? a0 : b0, l1 = c0 < e0 ? c0 : e0, m0 = a1 > b1 ? a1 : b1, m1 = c1 > e1 ? c1 : e1;
+    lo[u] = l0 < l1 ? l0 : l1;
+    hi[u] = m0 > m1 ? m0 : m1;
+    any[u] = uint8_t(va | vb | vc | ve);
+    all[u] = uint8_t(va & vb & vc & ve);
+  }
+  if (pw % 2) {
+    const float a = r0[pw - 1], c = r1[pw - 1];
+    const bool va = valid_depth(a), vc = valid_depth(c);
+    const float a0 = va ? a : inf, c0 = vc ? c : inf, a1 = va ? a : -inf, c1 = vc ? c : -inf;
+    lo[pairs] = a0 < c0 ? a0 : c0;
+    hi[pairs] = a1 > c1 ? a1 : c1;
+    any[pairs] = uint8_t(va | vc);
+    all[pairs] = uint8_t(va & vc);
+  }
+}
+
 // Min and max of the valid depths and whether all / any pixels are valid, over
 // aligned 2^k tiles of the image, k >= 1 (a mip pyramid). query() covers a pixel
 // rectangle with at most 3x3 tiles of one level: a superset of the rectangle,
@@ -621,24 +692,17 @@ class DepthPyramid {
     const float inf = std::numeric_limits<float>::infinity();
     // A tile's pixels (children) past the image's (level's) last row or
     // column are read as that last one: min, max, any and all are the same.
-#pragma omp parallel for schedule(static)
-    for (int v = 0; v < h; ++v) {
-      const float* r0 = d + size_t(2 * v) * size_t(pw);
-      const float* r1 = d + size_t(std::min(2 * v + 1, ph - 1)) * size_t(pw);
-      Cell* out = cells_.data() + size_t(v) * size_t(w);
-      for (int u = 0; u < w; ++u) {
-        const int a = 2 * u, b = std::min(2 * u + 1, pw - 1);
-        const float x[4] = {r0[a], r0[b], r1[a], r1[b]};
-        float lo = inf, hi = -inf;
-        uint8_t any = 0, all = 1;
-        for (float e : x) {
-          const bool ok = e > 0.0f && e <= std::numeric_limits<float>::max();  // valid_depth
-          lo = ok && e < lo ? e : lo;
-          hi = ok && e > hi ? e : hi;
-          any |= uint8_t(ok);
-          all &= uint8_t(ok);
-        }
-        out[u] = Cell{lo, hi, any, all};
+    // The finest level row by row through tile_row (vectorised), then packed.
+#pragma omp parallel
+    {
+      std::vector<float> lo(size_t(w) + 1), hi(size_t(w) + 1);
+      std::vector<uint8_t> any(size_t(w) + 1), all(size_t(w) + 1);
+#pragma omp for schedule(static)
+      for (int v = 0; v < h; ++v) {
+        tile_row(d + size_t(2 * v) * size_t(pw), d + size_t(std::min(2 * v + 1, ph - 1)) * size_t(pw), pw, lo.data(),
+                 hi.data(), any.data(), all.data());
+        Cell* out = cells_.data() + size_t(v) * size_t(w);
+        for (int u = 0; u < w; ++u) out[u] = Cell{lo[size_t(u)], hi[size_t(u)], any[size_t(u)], all[size_t(u)]};
       }
     }
     dims_.push_back({w, h});
