@@ -141,7 +141,9 @@ void block_codes_avx512(const VoxelCamera& G, const QuadTable& Q, int sx, int sy
     const __m512i v0 = _mm512_min_epi32(
         _mm512_max_epi32(_mm512_mask_sub_epi32(tv, _mm512_cmp_ps_mask(fv, zero, _CMP_LT_OQ), tv, one_i), zero_i), hm1);
     __mmask16 fr = 0, oc = 0, pend_valid = 0;
-    if (dn_valid) {
+    if (stop == BlockStop::observed) {
+      pend_valid = dn_valid;  // free, occluded or decided by a ray: observed in every case
+    } else if (dn_valid) {
       const __m512 qlo = gather(dn_valid, u0, v0, wi, Q.lo.data()), qhi = gather(dn_valid, u0, v0, wi, Q.hi.data());
       const __m512 lo = _mm512_min_ps(dn, qlo), hi = _mm512_max_ps(dn, qhi);
       fr = _mm512_mask_cmp_ps_mask(dn_valid, ccz, lo, _CMP_LT_OQ);
