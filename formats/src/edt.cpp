@@ -47,6 +47,62 @@ void envelope_line(const uint16_t* f, int n, uint16_t* out, int cap, int* v, dou
   }
 }
 
+// The transform for a small cap (1-D limit at most kWindowLimit; the 60
+// grid's truncation of 3 voxels gives cap 8, limit 2): a term d^2 + f with
+// |d| > limit exceeds the cap, so each pass is the minimum over the window
+// |d| <= limit, taken across whole rows (vectorised) instead of scans and
+// envelopes, whose branches cost more here. The same values.
+constexpr int kWindowLimit = 4;
+
+// out[x] = min over |d| <= limit, 0 <= j + d < n, of src[(j + d) * stride + x]
+// + d^2 (kEdtFar entries absent), kEdtFar above cap; x = 0 .. len-1.
+void window_min_row(const uint16_t* src, int64_t stride, int n, int j, int limit, int cap, int64_t len,
+                    uint16_t* __restrict out) {
+  const int d0 = std::max(-limit, -j), d1 = std::min(limit, n - 1 - j);
+  for (int64_t x = 0; x < len; ++x) out[x] = kEdtFar;
+  for (int d = d0; d <= d1; ++d) {
+    const uint16_t* s = src + int64_t(j + d) * stride;
+    const int add = d * d;
+#pragma omp simd
+    for (int64_t x = 0; x < len; ++x) {
+      const int v = s[x] == kEdtFar ? int(kEdtFar) : int(s[x]) + add;
+      out[x] = uint16_t(v < int(out[x]) ? v : int(out[x]));
+    }
+  }
+#pragma omp simd
+  for (int64_t x = 0; x < len; ++x) out[x] = int(out[x]) > cap ? kEdtFar : out[x];
+}
+
+void windowed_edt(const std::vector<uint8_t>& mask, GridDims dims, int limit, int cap, std::vector<uint16_t>& g) {
+  const int X = dims.x, Y = dims.y, Z = dims.z;
+  const int64_t plane = int64_t(X) * Y;
+  // Along x: d^2 to the nearest mask voxel within the window.
+#pragma omp parallel for schedule(static)
+  for (int64_t row = 0; row < int64_t(Y) * Z; ++row) {
+    const uint8_t* m = mask.data() + row * X;
+    uint16_t* o = g.data() + row * X;
+    for (int x = 0; x < X; ++x) o[x] = kEdtFar;
+    for (int d = -limit; d <= limit; ++d) {
+      const int x0 = std::max(0, -d), x1 = std::min(X, X - d);
+      const uint16_t dd = uint16_t(d * d);
+#pragma omp simd
+      for (int x = x0; x < x1; ++x) o[x] = m[x + d] && dd < o[x] ? dd : o[x];
+    }
+  }
+  // Along y within each z slice, then along z (rows of whole planes).
+  thread_local std::vector<uint16_t> copy_storage;
+  std::vector<uint16_t>& src = copy_storage;
+  for (int pass = 0; pass < 2; ++pass) {
+    src.assign(g.begin(), g.end());
+    const int n = pass == 0 ? Y : Z;
+    const int64_t stride = pass == 0 ? X : plane, len = pass == 0 ? X : plane, slices = pass == 0 ? Z : 1;
+#pragma omp parallel for schedule(static) collapse(2)
+    for (int64_t l = 0; l < slices; ++l)
+      for (int j = 0; j < n; ++j)
+        window_min_row(src.data() + l * plane, stride, n, j, limit, cap, len, g.data() + l * plane + j * stride);
+  }
+}
+
 }  // namespace
 
 std::vector<uint16_t> squared_edt(const std::vector<uint8_t>& mask, GridDims dims, int cap) {
@@ -64,6 +120,10 @@ void squared_edt(const std::vector<uint8_t>& mask, GridDims dims, int cap, std::
   // Pass 1 along x: distance to the nearest mask voxel in the row, by two scans.
   int limit = 0;  // largest 1-D distance whose square is <= cap
   while (int64_t(limit + 1) * (limit + 1) <= cap) ++limit;
+  if (limit <= kWindowLimit) {
+    windowed_edt(mask, dims, limit, cap, g);
+    return;
+  }
 #pragma omp parallel for schedule(static)
   for (int64_t row = 0; row < int64_t(Y) * Z; ++row) {
     const uint8_t* m = mask.data() + row * X;

@@ -96,10 +96,11 @@ std::optional<Sample> load_sample() {
 TEST_CASE("squared_edt_matches_brute_force_on_random_masks") {
   std::mt19937 rng(11);
   const ssc::GridDims dims{23, 17, 19};
-  for (int trial = 0; trial < 3; ++trial) {
+  // Caps 143 and 1000: lower envelopes; 8 and 24 (1-D limits 2 and 4): windows.
+  for (int trial = 0; trial < 5; ++trial) {
     std::vector<uint8_t> mask(size_t(dims.count()), 0);
-    for (auto& m : mask) m = (rng() % 200) < uint32_t(1 + trial * 3);
-    const int cap = trial == 2 ? 1000 : 143;
+    for (auto& m : mask) m = (rng() % 200) < uint32_t(1 + (trial % 3) * 3);
+    const int cap = trial == 2 ? 1000 : trial == 3 ? 8 : trial == 4 ? 24 : 143;
     const auto d = ssc::detail::squared_edt(mask, dims, cap);
     for (int z = 0; z < dims.z; ++z)
       for (int y = 0; y < dims.y; ++y)
@@ -114,8 +115,10 @@ TEST_CASE("squared_edt_matches_brute_force_on_random_masks") {
           REQUIRE(int64_t(d[size_t(dims.index(x, y, z))]) == want);
         }
   }
-  const auto empty = ssc::detail::squared_edt(std::vector<uint8_t>(size_t(dims.count()), 0), dims, 143);
-  CHECK(std::all_of(empty.begin(), empty.end(), [](uint16_t v) { return v == ssc::detail::kEdtFar; }));
+  for (int cap : {143, 8}) {
+    const auto empty = ssc::detail::squared_edt(std::vector<uint8_t>(size_t(dims.count()), 0), dims, cap);
+    CHECK(std::all_of(empty.begin(), empty.end(), [](uint16_t v) { return v == ssc::detail::kEdtFar; }));
+  }
 }
 
 TEST_CASE("nyu_sample_ftsdf_matches_sscnet_cube_search_voxel_for_voxel") {
