@@ -1045,7 +1045,7 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
   // Blocks of 4^3 voxels go through the AVX-512 evaluation where the CPU has it.
   const bool simd = f == 4 && detail::block_codes_available();
   const detail::QuadTable& quad_table = buffers.quad_table;  // this thread's, also in the threads below
-  if (simd) buffers.quad_table.build(depth.metres.data(), w, h);
+  if (simd && !observed) buffers.quad_table.build(depth.metres.data(), w, h);  // observed: not read
 #pragma omp parallel
   {
     std::vector<PendingRay> mine;
