@@ -1050,9 +1050,10 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
   {
     std::vector<PendingRay> mine;
     detail::BlockCodes bc;
-    // Slabs dealt round-robin (the near-surface work clusters in depth); each
-    // block's result depends on that block alone, so on no schedule.
-#pragma omp for schedule(static, 1)
+    // Slabs handed out one at a time (the near-surface work clusters in
+    // depth); each block's result depends on that block alone and the slabs'
+    // lists are read in slab order, so nothing depends on the schedule.
+#pragma omp for schedule(dynamic, 1)
     for (int bz = 0; bz < bg.z; ++bz) {
       std::vector<Open>& opens = open_by_slab[size_t(bz)];
       std::vector<PendingRay>& pend = pending_by_slab[size_t(bz)];
