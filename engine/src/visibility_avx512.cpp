@@ -29,6 +29,12 @@ bool block_codes_available() { return engine::selected_isa() == engine::Isa::avx
 #pragma GCC push_options
 #pragma GCC target("avx512f,avx512bw,avx512vl,avx512dq")
 #pragma GCC optimize("fp-contract=off")
+// g++ 12's masked intrinsics (_mm512_maskz_cvttps_epi32, _mm512_min_epi32, ...)
+// pass an _mm512_undefined_*() vector (`__Y = __Y`) as their unused merge
+// source, which -W(maybe-)uninitialized reports at every inlined call.
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wuninitialized"
+#pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
 
 namespace ssc::detail {
 namespace {
@@ -180,4 +186,5 @@ void block_codes_avx512(const VoxelCamera& G, const QuadTable& Q, int sx, int sy
 
 }  // namespace ssc::detail
 
+#pragma GCC diagnostic pop
 #pragma GCC pop_options
