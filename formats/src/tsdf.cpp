@@ -103,6 +103,44 @@ backproject_row(
   }
 }
 
+// The F-TSDF of one voxel row from the pixel each voxel sees (project_row),
+// the surface marks and the squared distances: SSCNet's per-voxel rule, then
+// tsdfTransform into `flipped` when given. The same IEEE operations per voxel
+// as SSCNet's scalar code, both sides of every select computed so that the
+// row vectorises (no-trapping-math; the file is built with -fno-math-errno,
+// so sqrtf needs no libm call); also built for x86-64-v4 (target_clones).
+__attribute__((target_clones("arch=x86-64-v4", "default"), optimize("no-trapping-math", "fp-contract=off"))) void
+tsdf_row(int X, const uint8_t* __restrict surface, const int32_t* __restrict pix, const float* __restrict czs,
+         const uint16_t* __restrict d2, const float* __restrict dm, float min_depth, float max_depth, float untouched,
+         float search_region, bool clamp, float* __restrict out, float* __restrict flipped) {
+  for (int x = 0; x < X; ++x) {
+    const int32_t p = pix[x];
+    const float pd = dm[p >= 0 ? p : 0];
+    // A voxel that sees no pixel, or a depth outside [min, max] (incl.
+    // missing), stays untouched.
+    const bool seen = p >= 0 && pd >= min_depth && pd <= max_depth;
+    const float diff = pd - czs[x];
+    const float ad = __builtin_fabsf(diff);
+    // SSCNet compares the float difference with the double 0.0001.
+    const float sign = double(ad) < 0.0001 ? 1.0f : diff / ad;
+    // sqrtf of the integer squared distance / T, as SSCNet's cube search;
+    // only distances below the truncation are kept.
+    const uint16_t dd = d2[x];
+    const float t = __builtin_sqrtf(float(dd)) / search_region;
+    const float near = dd != detail::kEdtFar && t < 1.0f ? t * sign : sign;
+    out[x] = surface[x] ? 0.0f : seen ? near : untouched;
+  }
+  if (!flipped) return;
+  for (int x = 0; x < X; ++x) {
+    // tsdfTransform: sign 1 near zero, else v/|v|; double max(0.001, 1.0 - |v|).
+    const float v = out[x], av = __builtin_fabsf(v);
+    const float s = double(av) < 0.001 ? 1.0f : v / av;
+    const double m = 1.0 - double(av);
+    const double mag = clamp ? (0.001 < m ? m : 0.001) : m;
+    flipped[x] = static_cast<float>(double(s) * mag);
+  }
+}
+
 // No NaN, inf or negative depth (one pass that vectorises).
 __attribute__((optimize("no-trapping-math"))) bool all_depths_ok(const float* d, size_t n) {
   int32_t bad = 0;
@@ -242,35 +280,8 @@ void compute_tsdf_into(TsdfResult& result, const DepthImage& depth, const Intrin
         project_row(X, b1x.data(), a0, a1, a2, e0, e1, e2, P[4], P[5], P[6], fx, fy, cx, cy, W, H, pix.data(),
                     czs.data());
         const size_t row = size_t(dims.index(0, y, z));
-        for (int x = 0; x < X; ++x) {
-          const size_t idx = row + size_t(x);
-          float v = untouched;
-          if (surface[idx]) {
-            v = 0.0f;
-          } else if (const int32_t p = pix[size_t(x)]; p >= 0) {
-            const float pd = dm[p];
-            if (pd >= min_depth && pd <= max_depth) {  // else untouched, incl. missing depth
-              const float diff = pd - czs[size_t(x)];
-              // SSCNet compares the float difference with the double 0.0001.
-              const float sign = (double(std::fabs(diff)) < 0.0001) ? 1.0f : diff / std::fabs(diff);
-              v = sign;
-              const uint16_t dd = d2[idx];
-              if (dd != detail::kEdtFar) {
-                // sqrtf of the integer squared distance / 12, as SSCNet's
-                // cube search; only distances below the truncation are kept.
-                const float t = std::sqrt(float(dd)) / search_region;
-                if (t < 1.0f) v = t * sign;
-              }
-            }
-          }
-          out[idx] = v;
-          if (flipped) {
-            // tsdfTransform: sign 1 near zero, else v/|v|; double max(0.001, 1.0 - |v|).
-            const float s = (double(std::fabs(v)) < 0.001) ? 1.0f : v / std::fabs(v);
-            const double mag = clamp ? std::max(0.001, 1.0 - double(std::fabs(v))) : 1.0 - double(std::fabs(v));
-            flipped[idx] = static_cast<float>(double(s) * mag);
-          }
-        }
+        tsdf_row(X, surface.data() + row, pix.data(), czs.data(), d2.data() + row, dm, min_depth, max_depth,
+                 untouched, search_region, clamp, out + row, flipped ? flipped + row : nullptr);
       }
     }
   }
