@@ -1,0 +1,125 @@
+#!/usr/bin/env python3
+"""Issue 5's preprocessing target, measured: F-TSDF + evaluated region against
+the frame of the Real-Time models with the frustum policy.
+
+Each round runs, alternated in one process tree on this machine:
+  bench_preprocess --json                 (F-TSDF, region with the .bin, region without ground truth)
+  ssc bench --model M --depth F --bin B   (forward on the NYU frame; its region is fixed, so the plan is cached)
+  ssc bench --model M                     (forward on built-in NYU-style scenes cycled: a new plan every run)
+for every model given. The fraction is preprocessing / (preprocessing + forward),
+with medians over the rounds (each figure itself a median of its runs).
+
+  benchmarks/preprocess_fraction.py [--build build] [--models realtime,cgs-realtime] [--rounds 3]
+                                    [--runs 20] [--threads 2] [--out PREFIX]
+
+--out PREFIX writes PREFIX.md, PREFIX.json and PREFIX.csv (Markdown is also printed).
+Standard library only.
+"""
+import argparse
+import csv
+import datetime
+import json
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import tempfile
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def run_json(cmd, json_path=None):
+    out = subprocess.run(cmd, check=True, capture_output=True, text=True)
+    if json_path:
+        with open(json_path) as f:
+            return json.load(f)
+    return json.loads(out.stdout)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--build", default=os.path.join(ROOT, "build"))
+    ap.add_argument("--models", default="realtime,cgs-realtime")
+    ap.add_argument("--sample", default=os.environ.get("SSC_NYU_SAMPLE", os.path.join(ROOT, "..", "shared", "data", "nyu-sample")))
+    ap.add_argument("--frame", default="NYU0001_0000")
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--runs", type=int, default=20)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--out", default=None)
+    a = ap.parse_args()
+    ssc = os.path.join(a.build, "bin", "ssc")
+    bench = os.path.join(a.build, "bin", "bench_preprocess")
+    depth = os.path.join(a.sample, a.frame + ".png")
+    binf = os.path.join(a.sample, a.frame + ".bin")
+    for p in (ssc, bench, depth, binf):
+        if not os.path.exists(p):
+            sys.exit(f"preprocess_fraction: {p}: not found")
+    models = [m for m in a.models.split(",") if m]
+    pre = {"tsdf": [], "region_bin": [], "region_nogt": []}
+    fwd = {m: {"nyu": [], "scenes": []} for m in models}
+    steps = a.rounds * (1 + 2 * len(models))
+    done = 0
+    with tempfile.TemporaryDirectory() as tmp:
+        for r in range(a.rounds):
+            for m in [None] + models:
+                kinds = ["pre"] if m is None else ["nyu", "scenes"]
+                for kind in kinds:
+                    done += 1
+                    print(f"\r[{done}/{steps}] round {r + 1}: {'preprocessing' if m is None else m + ' ' + kind}   ",
+                          end="", file=sys.stderr, flush=True)
+                    if m is None:
+                        d = run_json([bench, "--sample", a.sample, "--frame", a.frame, "--runs", str(2 * a.runs),
+                                      "--threads", str(a.threads), "--json"])
+                        for k in pre:
+                            pre[k].append(d[k]["median_ms"])
+                        continue
+                    jp = os.path.join(tmp, "b.json")
+                    cmd = [ssc, "bench", "--model", os.path.join(ROOT, "models", m + ".sscm"), "--policy", "frustum",
+                           "--runs", str(a.runs), "--profile-runs", "0", "--threads", str(a.threads), "--json", jp]
+                    if kind == "nyu":
+                        cmd += ["--depth", depth, "--bin", binf]
+                    d = run_json(cmd, jp)
+                    fwd[m][kind].append(1e3 * d["median_s"])
+    print("", file=sys.stderr)
+    med = statistics.median
+    p_tsdf, p_bin, p_nogt = med(pre["tsdf"]), med(pre["region_bin"]), med(pre["region_nogt"])
+    rows = []
+    for m in models:
+        for kind, label in (("nyu", "NYU frame (region fixed, plan cached)"), ("scenes", "built-in scenes (new plan per run)")):
+            f = med(fwd[m][kind])
+            for region, pms in (("with the .bin", p_tsdf + p_bin), ("without ground truth", p_tsdf + p_nogt)):
+                rows.append({"model": m, "frame": label, "region": region, "preprocess_ms": round(pms, 3),
+                             "forward_ms": round(f, 3), "fraction": round(pms / (pms + f), 4)})
+    when = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    head = (f"## F-TSDF + region against the frame ({when})\n\n"
+            f"{platform.node()}, {os.cpu_count()} CPUs, {a.threads} threads; {a.rounds} rounds alternated; "
+            f"frame {a.frame}. Preprocessing medians: F-TSDF {p_tsdf:.3f} ms, region with the .bin {p_bin:.3f} ms, "
+            f"without ground truth {p_nogt:.3f} ms (per round: F-TSDF {pre['tsdf']}, .bin {pre['region_bin']}, "
+            f"no ground truth {pre['region_nogt']}).\n\n")
+    md = head + "| model | forward measured on | region | F-TSDF + region ms | forward ms | fraction of the frame |\n"
+    md += "|---|---|---|---:|---:|---:|\n"
+    for x in rows:
+        md += (f"| {x['model']} | {x['frame']} | {x['region']} | {x['preprocess_ms']:.2f} | {x['forward_ms']:.2f} | "
+               f"{100 * x['fraction']:.1f}% |\n")
+    print(md)
+    if a.out:
+        def write(path, fill):  # a temporary file, then renamed: no half-written output
+            with open(path + ".tmp", "w", newline="") as f:
+                fill(f)
+            os.replace(path + ".tmp", path)
+
+        def fill_csv(f):
+            w = csv.DictWriter(f, fieldnames=list(rows[0].keys()))
+            w.writeheader()
+            w.writerows(rows)
+
+        write(a.out + ".md", lambda f: f.write(md))
+        write(a.out + ".json", lambda f: json.dump({"date": when, "threads": a.threads, "rounds": a.rounds,
+                                                     "preprocess_rounds_ms": pre, "forward_rounds_ms": fwd,
+                                                     "rows": rows}, f, indent=1))
+        write(a.out + ".csv", fill_csv)
+
+
+if __name__ == "__main__":
+    main()
