@@ -885,19 +885,38 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
   // Surface voxels (as compute_mask_codes: the same float operations), and the
   // room-agreement check of compute_eval_codes on the same points.
   int64_t valid = 0, inside = 0;
+  int n3_shift = 0;  // n3 = 2^n3_shift (f is 1, 2, 4 or 8)
+  while ((int64_t(1) << n3_shift) < n3) ++n3_shift;
 #pragma omp parallel for schedule(static) reduction(+ : valid, inside)
   for (int v = 0; v < h; ++v) {
     const float* row = depth.metres.data() + size_t(v) * size_t(w);
     int32_t* loc = pixel_voxel.data() + size_t(v) * size_t(w);
     int32_t* blk = pixel_block.data() + size_t(v) * size_t(w);
     surface_row(w, v, row, in.fx, in.fy, in.cx, in.cy, pose.data(), origin.data(), unit, g, f, loc, blk);
-    // Neighbouring pixels mostly share a voxel: an atomic or only for a bit
-    // not set yet (the result is the same whatever the threads' order).
+    // Neighbouring pixels mostly share a voxel: the row's runs of pixels in
+    // one voxel are compacted first, branch-free and in place (loc[j]: the
+    // run's voxel as b * n3 + i, or -1; blk[j]: its first pixel; n <= u, so
+    // nothing is overwritten before it is read).
+    int n = 0;
+    int32_t prev = -2, nvalid = 0;
     for (int u = 0; u < w; ++u) {
-      valid += valid_depth(row[u]);
+      nvalid += int32_t(valid_depth(row[u]));
       const int32_t i = loc[u];
-      if (i < 0) continue;
-      const int64_t b = blk[u];
+      const int32_t key = i < 0 ? -1 : blk[u] * int32_t(n3) + i;
+      loc[n] = key;
+      blk[n] = u;
+      n += int(key != prev);
+      prev = key;
+    }
+    valid += nvalid;
+    // Then one atomic or per run, only for a bit not set yet (the same bits
+    // whatever the threads' order).
+    for (int j = 0; j < n; ++j) {
+      const int32_t key = loc[j];
+      if (key < 0) continue;
+      const int64_t b = key >> n3_shift;
+      const int i = key & int32_t(n3 - 1);
+      const int64_t count = (j + 1 < n ? blk[j + 1] : w) - blk[j];
       uint8_t* byte = surface.data() + size_t(b * bytes_per_block + (i >> 3));
       const uint8_t bit = uint8_t(1u << (i & 7));
       if (!(__atomic_load_n(byte, __ATOMIC_RELAXED) & bit)) __atomic_fetch_or(byte, bit, __ATOMIC_RELAXED);
@@ -907,12 +926,13 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
         const int64_t no = n_outside[size_t(b)];
         if (no == n3) continue;
         if (no == 0) {
-          ++inside;
+          inside += count;
           continue;
         }
         const int64_t bxi = b % bg.x, byi = (b / bg.x) % bg.y, bzi = b / (int64_t(bg.x) * bg.y);
         const int lx0 = i % f, ly0 = (i / f) % f, lz0 = i / (f * f);
-        inside += labels->data[size_t(g.index(int(bxi) * f + lx0, int(byi) * f + ly0, int(bzi) * f + lz0))] != 255;
+        if (labels->data[size_t(g.index(int(bxi) * f + lx0, int(byi) * f + ly0, int(bzi) * f + lz0))] != 255)
+          inside += count;
       }
     }
   }
