@@ -763,10 +763,6 @@ class DepthPyramid {
   std::vector<size_t> offset_;
 };
 
-}  // namespace
-
-namespace {
-
 // The region rule on an interval [lo, hi] of possible block sums: 1 holds for
 // every sum in it, 0 for none, -1 undecided.
 int decide_sum(BlockRule rule, int64_t lo, int64_t hi, int64_t n3) {
@@ -1039,7 +1035,7 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
   // subset of the box's pixels for a smaller rectangle, so each test the box
   // passed the block passes too, with the same code. Without ground truth a
   // box whose voxels can only be 0, 1 or -1 (all_valid) settles its blocks
-  // as well. Most of the volume is decided here, 1/64 of the tests.
+  // as well (there 63% of the NYU frame's blocks, with 1/64 of the tests).
   constexpr int kGroup = 4;
   struct GroupTest {
     bool one = false, all_valid = false;
@@ -1170,17 +1166,17 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
                 seen = true;  // a surface voxel: 0 (observed: in; not free)
               } else {
                 detail::block_codes_avx512(geo, quad_table, sx, sy, sz, live, stop, bc);
-              const auto pop = [](uint64_t m) { return int64_t(__builtin_popcountll(m)); };
-              sum = -4 * pop(outside) - 5 * pop(above) + pop(bc.free_space & live) - pop(bc.occluded & live) -
-                    2 * pop(bc.missing & live) - 3 * pop(bc.out_of_view & live);
-              if (observed) seen = surf || ((bc.free_space | bc.occluded | bc.pending_valid) & live);
-              else if (until_not_free) seen = surf || ((bc.out_of_view | bc.occluded | bc.missing) & live);
-              if (!((observed || until_not_free) && seen))
-                for (uint64_t m = bc.pending & live; m; m &= m - 1) {
-                  const int li = __builtin_ctzll(m);
-                  const PendingRay p{uint32_t(bi), {bc.x[li], bc.y[li], bc.z[li]}};
-                  take(geo.analytic(p.dir, o.edge_relative, o.edge_absolute), (bc.pending_valid >> li) & 1, p);
-                }
+                const auto pop = [](uint64_t m) { return int64_t(__builtin_popcountll(m)); };
+                sum = -4 * pop(outside) - 5 * pop(above) + pop(bc.free_space & live) - pop(bc.occluded & live) -
+                      2 * pop(bc.missing & live) - 3 * pop(bc.out_of_view & live);
+                if (observed) seen = (bc.free_space | bc.occluded | bc.pending_valid) & live;
+                else if (until_not_free) seen = (bc.out_of_view | bc.occluded | bc.missing) & live;
+                if (!((observed || until_not_free) && seen))
+                  for (uint64_t m = bc.pending & live; m; m &= m - 1) {
+                    const int li = __builtin_ctzll(m);
+                    const PendingRay p{uint32_t(bi), {bc.x[li], bc.y[li], bc.z[li]}};
+                    take(geo.analytic(p.dir, o.edge_relative, o.edge_absolute), (bc.pending_valid >> li) & 1, p);
+                  }
               }
             }
             for (int dz = 0; !simd && dz < side && !((observed || until_not_free) && seen); ++dz)

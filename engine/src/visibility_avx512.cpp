@@ -1,13 +1,12 @@
 // AVX-512 evaluation of one 4x4x4 block's voxel codes for block_region
 // (visibility.cpp): 16 voxels (one z plane of the block) per vector, the
 // same IEEE operations per lane as project_voxel_row and
-// VoxelGeometry::code_from (no contraction: fp-contract=off below), and
-// for voxels whose nearest pixel has no depth the one case of
-// VoxelGeometry::analytic that needs no triangle: the projection at least
-// kQuadEdge inside a pixel quad of the image with fewer than three valid
-// corners gives no triangle there, so no hit, and the nearest-pixel rule
-// gives missing depth (-2). Everything else that code_from leaves pending
-// is handed back (BlockCodes::pending) for the scalar analytic and rays.
+// VoxelGeometry::code_from (no contraction: fp-contract=off below), the
+// quad's depth bounds from a per-frame QuadTable, and for voxels whose
+// nearest pixel has no depth VoxelGeometry::analytic's first test: missing
+// depth (-2) unless the projection lies within kQuadEdge of a pixel quad's
+// centre. Everything else that code_from leaves pending is handed back
+// (BlockCodes::pending) for the scalar analytic and rays.
 //
 // Compiled for AVX-512 via #pragma GCC target after the standard headers,
 // like the convolution kernels; called only when block_codes_available().
