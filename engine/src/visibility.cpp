@@ -1155,7 +1155,7 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
                   }
               for (int dy = 0; dy < 4; ++dy)
                 if (sy + dy > ceil_y) above |= 0x000F000F000F000Full << (4 * dy);
-              if (any_surface) std::memcpy(&surf, surface.data() + size_t(bi) * 8, 8);
+              if (any_surface) std::memcpy(&surf, surface.data() + size_t(bi) * bytes_per_block, 8);  // 64 bits
               above &= ~outside;
               surf &= ~(outside | above);
               const uint64_t live = ~(outside | above | surf);
@@ -1165,13 +1165,12 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
               if (surf && stop != detail::BlockStop::none) {
                 seen = true;  // a surface voxel: 0 (observed: in; not free)
               } else {
-                detail::block_codes_avx512(geo, quad_table, sx, sy, sz, live, stop, bc);
+                // Stopped early: observed, or not free (the verdict either way).
+                seen = detail::block_codes_avx512(geo, quad_table, sx, sy, sz, live, stop, bc);
                 const auto pop = [](uint64_t m) { return int64_t(__builtin_popcountll(m)); };
                 sum = -4 * pop(outside) - 5 * pop(above) + pop(bc.free_space & live) - pop(bc.occluded & live) -
                       2 * pop(bc.missing & live) - 3 * pop(bc.out_of_view & live);
-                if (observed) seen = (bc.free_space | bc.occluded | bc.pending_valid) & live;
-                else if (until_not_free) seen = (bc.out_of_view | bc.occluded | bc.missing) & live;
-                if (!((observed || until_not_free) && seen))
+                if (!seen)
                   for (uint64_t m = bc.pending & live; m; m &= m - 1) {
                     const int li = __builtin_ctzll(m);
                     const PendingRay p{uint32_t(bi), {bc.x[li], bc.y[li], bc.z[li]}};

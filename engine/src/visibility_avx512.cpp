@@ -84,7 +84,7 @@ void QuadTable::build(const float* d, int w, int h) {
   }
 }
 
-void block_codes_avx512(const VoxelCamera& G, const QuadTable& Q, int sx, int sy, int sz, uint64_t live,
+bool block_codes_avx512(const VoxelCamera& G, const QuadTable& Q, int sx, int sy, int sz, uint64_t live,
                         BlockStop stop, BlockCodes& out) {
   out.out_of_view = out.free_space = out.occluded = out.missing = out.pending = out.pending_valid = 0;
   const __m512i lane = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
@@ -179,8 +179,9 @@ void block_codes_avx512(const VoxelCamera& G, const QuadTable& Q, int sx, int sy
     const __mmask16 here = __mmask16(live >> s);
     if ((stop == BlockStop::observed && (here & (fr | oc | pend_valid))) ||
         (stop == BlockStop::not_free && (here & (__mmask16(~in_image) | oc | miss))))
-      return;
+      return true;
   }
+  return false;
 }
 
 }  // namespace ssc::detail

@@ -54,12 +54,13 @@ bool block_codes_available();
 // With `stop` nonzero the evaluation ends after the first z plane (16 lanes)
 // that holds a lane of live & (free | occluded | pending_valid) (observed) or of
 // live & (out of view | occluded | missing) (not free), leaving the later
-// planes' masks zero: what block_region needs to know in those modes. In the
+// planes' masks zero, and returns true: in those modes the block is then in
+// the region, which is all block_region needs to know. In the
 // observed mode every lane whose nearest pixel has depth is marked
 // pending_valid (free, occluded or pending: observed in every case), without
 // telling which.
 enum class BlockStop { none, observed, not_free };
-void block_codes_avx512(const VoxelCamera& cam, const QuadTable& quads, int sx, int sy, int sz, uint64_t live,
+bool block_codes_avx512(const VoxelCamera& cam, const QuadTable& quads, int sx, int sy, int sz, uint64_t live,
                         BlockStop stop, BlockCodes& out);
 
 }  // namespace ssc::detail
