@@ -695,8 +695,10 @@ class DepthPyramid {
     // The finest level row by row through tile_row (vectorised), then packed.
 #pragma omp parallel
     {
-      std::vector<float> lo(size_t(w) + 1), hi(size_t(w) + 1);
-      std::vector<uint8_t> any(size_t(w) + 1), all(size_t(w) + 1);
+      // Row scratch kept per thread (no allocation per frame).
+      thread_local std::vector<float> lo, hi;
+      thread_local std::vector<uint8_t> any, all;
+      lo.resize(size_t(w) + 1), hi.resize(size_t(w) + 1), any.resize(size_t(w) + 1), all.resize(size_t(w) + 1);
 #pragma omp for schedule(static)
       for (int v = 0; v < h; ++v) {
         tile_row(d + size_t(2 * v) * size_t(pw), d + size_t(std::min(2 * v + 1, ph - 1)) * size_t(pw), pw, lo.data(),

@@ -89,17 +89,20 @@ void windowed_edt(const std::vector<uint8_t>& mask, GridDims dims, int limit, in
       for (int x = x0; x < x1; ++x) o[x] = m[x + d] && dd < o[x] ? dd : o[x];
     }
   }
-  // Along y within each z slice, then along z (rows of whole planes).
-  thread_local std::vector<uint16_t> copy_storage;
-  std::vector<uint16_t>& src = copy_storage;
+  // Along y within each z slice (g -> tmp), then along z, rows of whole
+  // planes (tmp -> g): each pass reads one buffer whole and writes the other.
+  thread_local std::vector<uint16_t> tmp_storage;
+  std::vector<uint16_t>& tmp = tmp_storage;
+  tmp.resize(g.size());  // every element is written by the y pass
   for (int pass = 0; pass < 2; ++pass) {
-    src.assign(g.begin(), g.end());
+    const uint16_t* src = pass == 0 ? g.data() : tmp.data();
+    uint16_t* dst = pass == 0 ? tmp.data() : g.data();
     const int n = pass == 0 ? Y : Z;
     const int64_t stride = pass == 0 ? X : plane, len = pass == 0 ? X : plane, slices = pass == 0 ? Z : 1;
 #pragma omp parallel for schedule(static) collapse(2)
     for (int64_t l = 0; l < slices; ++l)
       for (int j = 0; j < n; ++j)
-        window_min_row(src.data() + l * plane, stride, n, j, limit, cap, len, g.data() + l * plane + j * stride);
+        window_min_row(src + l * plane, stride, n, j, limit, cap, len, dst + l * plane + j * stride);
   }
 }
 
