@@ -275,11 +275,13 @@ TEST_CASE("phase_ranges_compute_every_needed_phase_0_block_and_fill_only_constan
       const int64_t x = e % od.x, z = e / (int64_t(od.x) * od.y);
       wedge[size_t(e)] = x <= 3 * z + 5 ? uint8_t(1 + e % 255) : 0;
     }
+    engine::LineBits wedge_bits;
+    wedge_bits.from_bytes(od, wedge.data());
     for (const uint8_t* needed : {static_cast<const uint8_t*>(nullptr), static_cast<const uint8_t*>(wedge.data())}) {
       CAPTURE(needed != nullptr);
       std::shared_ptr<const RowRanges> compute;
       std::array<std::shared_ptr<const RowRanges>, 3> fill;
-      engine::phase_ranges(ff, v, needed, 8, compute, fill);
+      engine::phase_ranges(ff, v, needed ? &wedge_bits : nullptr, 8, compute, fill);
       auto mask = [&](const RowRanges* r) {
         std::vector<uint8_t> out(size_t(od.count()));
         if (r)
@@ -378,29 +380,59 @@ TEST_CASE("values_whose_phases_are_their_inputs_share_its_planes_and_outputs_sta
       }
 }
 
-// required_masks splits its passes over threads: the masks (and which values
-// are whole) are the same for 1 and 2 threads, on a CGS model (deconvs,
-// dilations, concats, residuals) with a wedge-shaped region.
-TEST_CASE("required_masks_are_the_same_for_one_and_two_threads") {
-  ModelSpec spec = build_model("cgs-realtime");
-  WeightMap w = test::random_weights(spec.graph, 5);
-  freeze_graph(spec.graph, w);
-  const auto m = engine::compile_graph(spec.graph, w, {});
-  const std::vector<GridDims> dims = engine::infer_dims(*m, spec.input_grid);
-  LabelVolume region(spec.output_grid, 0);
-  for (int z = 0; z < region.dims.z; ++z)
-    for (int y = 0; y < region.dims.y; ++y)
-      for (int x = 0; x < region.dims.x; ++x) region.at(x, y, z) = x < z / 2 && y > 4;
-  std::vector<std::vector<uint8_t>> req[2];
-  std::vector<char> full[2];
-  for (int t = 0; t < 2; ++t) engine::required_masks(*m, dims, region, req[t], full[t], 0.9, t + 1);
-  CHECK(full[0] == full[1]);
-  REQUIRE(req[0].size() == req[1].size());
-  int64_t partial = 0;
-  for (size_t i = 0; i < req[0].size(); ++i) {
-    CAPTURE(m->values[i].name);
-    CHECK(req[0][i] == req[1][i]);
-    partial += !full[0][i];
+// required_masks (bit masks, word operations) against
+// required_masks_reference (byte masks, pass by pass, on 1 and 2 threads):
+// the same masks and the same whole values, for every architecture (strided
+// convs, deconvs, dilations, 1x1 layers, concats, residuals; lines of 60 and
+// of 240 voxels) and regions of several shapes.
+TEST_CASE("required_masks_on_bits_equal_the_byte_reference_for_every_architecture_and_thread_count") {
+  for (const std::string& arch : model_architectures()) {
+    CAPTURE(arch);
+    ModelSpec spec = build_model(arch);
+    WeightMap w = test::random_weights(spec.graph, 5);
+    freeze_graph(spec.graph, w);
+    const auto m = engine::compile_graph(spec.graph, w, {});
+    const std::vector<GridDims> dims = engine::infer_dims(*m, spec.input_grid);
+    const GridDims od = spec.output_grid;
+    std::mt19937 rng(7);
+    for (int shape = 0; shape < 4; ++shape) {
+      CAPTURE(shape);
+      LabelVolume region(od, 0);
+      for (int z = 0; z < od.z; ++z)
+        for (int y = 0; y < od.y; ++y)
+          for (int x = 0; x < od.x; ++x) {
+            uint8_t& r = region.at(x, y, z);
+            if (shape == 0) r = x < z / 2 && y > 4;                      // a wedge
+            if (shape == 1) r = (rng() % 97 == 0) ? uint8_t(1 + rng() % 255) : 0;  // scattered, any non-zero byte
+            if (shape == 2) r = x == od.x - 1 || (x == 0 && y == 0);     // the grid's faces
+            if (shape == 3) r = 0;                                       // nothing
+          }
+      for (double fraction : {0.9, 1.0}) {
+        if (shape > 0 && fraction == 1.0) continue;  // the suite's time: one region with both
+        CAPTURE(fraction);
+        std::vector<engine::LineBits> bits;
+        std::vector<char> full_bits;
+        engine::required_masks(*m, dims, region, bits, full_bits, fraction);
+        REQUIRE(bits.size() == m->values.size());
+        int64_t partial = 0;
+        for (int t = 1; t <= (shape == 0 ? 2 : 1); ++t) {
+          CAPTURE(t);
+          std::vector<std::vector<uint8_t>> ref;
+          std::vector<char> full_ref;
+          engine::required_masks_reference(*m, dims, region, ref, full_ref, fraction, t);
+          CHECK(full_bits == full_ref);
+          for (size_t i = 0; i < ref.size(); ++i) {
+            CAPTURE(m->values[i].name);
+            REQUIRE(bits[i].dims == dims[i]);
+            std::vector<uint8_t> got(size_t(dims[i].count()));
+            bits[i].to_bytes(got.data());
+            CHECK(got == ref[i]);
+            CHECK(bits[i].count() == int64_t(std::count(ref[i].begin(), ref[i].end(), uint8_t(1))));
+            partial += !full_ref[i];
+          }
+        }
+        if (shape < 3) CHECK(partial > 0);
+      }
+    }
   }
-  CHECK(partial > 0);
 }

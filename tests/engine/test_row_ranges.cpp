@@ -7,6 +7,7 @@
 #include <random>
 #include <vector>
 
+#include "ssc/formats/error.h"
 #include "tensor/ops.h"
 
 using namespace ssc;
@@ -56,6 +57,33 @@ TEST_CASE("row_ranges_cover_every_needed_voxel_once_in_whole_blocks_on_one_line"
       if (p == 1.0) CHECK(r->rows == d.count());
     }
   }
+}
+
+// RowRanges::from_bits (word operations on a bit mask) gives exactly the runs
+// and tiles of from_mask (byte loops) for every power-of-two block.
+TEST_CASE("row_ranges_from_bits_equal_row_ranges_from_the_same_mask_in_bytes") {
+  for (GridDims d : {GridDims{60, 36, 7}, GridDims{300, 3, 2}, GridDims{5, 4, 3}, GridDims{64, 2, 2}, GridDims{129, 3, 1}}) {
+    CAPTURE(d.x);
+    std::mt19937 rng(uint32_t(d.x) + 1);
+    for (double p : {0.0, 0.02, 0.3, 0.9, 1.0}) {
+      CAPTURE(p);
+      std::bernoulli_distribution on(p);
+      std::vector<uint8_t> mask(size_t(d.count()));
+      for (auto& m : mask) m = on(rng) ? uint8_t(1 + rng() % 200) : 0;
+      engine::LineBits bits;
+      bits.from_bytes(d, mask.data());
+      for (int64_t block : {1, 4, 8, 64}) {
+        CAPTURE(block);
+        const auto a = RowRanges::from_mask(d, mask.data(), block), b = RowRanges::from_bits(bits, block);
+        CHECK(a->runs == b->runs);
+        CHECK(a->tile_first == b->tile_first);
+        CHECK(a->rows == b->rows);
+      }
+    }
+  }
+  engine::LineBits bits;
+  bits.reset(GridDims{8, 1, 1});
+  CHECK_THROWS_AS(RowRanges::from_bits(bits, 3), ssc::Error);
 }
 
 // pair_lines: the runs as line pairs for the F(2x2, 3x3) path. Every row of

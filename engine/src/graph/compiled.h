@@ -12,6 +12,7 @@
 #include "ssc/engine.h"
 #include "tensor/coord_set.h"
 #include "tensor/kernel_map.h"
+#include "tensor/line_bits.h"
 
 namespace ssc::engine {
 
@@ -64,14 +65,18 @@ std::vector<GridDims> infer_dims(const CompiledModel& m, GridDims input);
 bool input_read_through_maps_only(const CompiledModel& m, int x);
 
 // Frustum: the voxels each value must have so that the outputs are exact on
-// `region` (at the outputs' grid). One mask per value (dims.count() bytes) in
-// `req`, whose storage is reused from call to call; full[i] = every voxel.
-// A value needed at full_fraction of its grid or more is made whole (1.0:
-// only when every voxel is needed). `threads` split the passes (the masks do
-// not depend on it).
+// `region` (at the outputs' grid). One bit mask per value in `req`, whose
+// storage is reused from call to call; full[i] = every voxel. A value needed
+// at full_fraction of its grid or more is made whole (1.0: only when every
+// voxel is needed). Microseconds per value: one thread.
 void required_masks(const CompiledModel& m, const std::vector<GridDims>& dims, const LabelVolume& region,
-                    std::vector<std::vector<uint8_t>>& req, std::vector<char>& full, double full_fraction = 1.0,
-                    int threads = 1);
+                    std::vector<LineBits>& req, std::vector<char>& full, double full_fraction = 1.0);
+// The same masks computed on one byte per voxel, pass by pass, split over
+// `threads` (the masks do not depend on it): the oracle of required_masks in
+// the tests.
+void required_masks_reference(const CompiledModel& m, const std::vector<GridDims>& dims, const LabelVolume& region,
+                              std::vector<std::vector<uint8_t>>& req, std::vector<char>& full,
+                              double full_fraction = 1.0, int threads = 1);
 
 // Marks, in `in_mask` (input grid), every input voxel that some voxel of
 // `out_mask` reads through geometry g (forward or transposed); separable per axis.

@@ -103,7 +103,7 @@ struct Plan {
 
 // Frustum planning scratch kept by the workspace from plan to plan.
 struct MaskScratch {
-  std::vector<std::vector<uint8_t>> req;
+  std::vector<LineBits> req;
   std::vector<char> full;
 };
 
@@ -241,14 +241,14 @@ static std::unique_ptr<Plan> build_plan(const CompiledModel& m, GridDims input, 
     if (!region) throw Error("frustum policy: no evaluated region given");
     plan->region = region->data;
     auto& req = scratch.req;
-    required_masks(m, dims, *region, req, scratch.full, kFullSetFraction, threads);
+    required_masks(m, dims, *region, req, scratch.full, kFullSetFraction);
     if (times) lap(times->masks);
     // Each value's runs on its own (independent; the same for any thread count).
 #pragma omp parallel for schedule(dynamic) num_threads(threads) if (threads > 1)
     for (int64_t v = 0; v < int64_t(nv); ++v) {
       const size_t i = size_t(v);
       if (scratch.full[i] || (i < size_t(m.num_inputs) && input_read_through_maps_only(m, int(i)))) continue;
-      plan->values[i].ranges = RowRanges::from_mask(dims[i], req[i].data());
+      plan->values[i].ranges = RowRanges::from_bits(req[i]);
     }
   }
   for (size_t i = 0; i < nv; ++i) plan->values[i].dims = dims[i];
@@ -568,7 +568,7 @@ void execute(const CompiledModel& m, std::span<const float> input, const std::ve
       Clock::time_point t_ff;
       if (prof) t_ff = Clock::now();
       // Frustum: only where the value is needed at all.
-      const uint8_t* needed = p.values[i].ranges ? ws.masks.req[i].data() : nullptr;
+      const LineBits* needed = p.values[i].ranges ? &ws.masks.req[i] : nullptr;
       phase_ranges(ws.far_field, i, needed, 8, ws.ff_compute[i], ws.ff_fill[i]);
       if (prof) prof->far_field_s += seconds(t_ff, Clock::now());
     }
@@ -638,16 +638,9 @@ void execute(const CompiledModel& m, std::span<const float> input, const std::ve
     const int c = m.values[size_t(o)].channels;
     slot.first = {c, vp.dims.z, vp.dims.y, vp.dims.x};
     slot.second.resize(size_t(vp.dims.count() * c));
-    scatter_dense(view(o), *vp.set, slot.second.data(), 0.f, threads);
-    if (opt.policy == Policy::frustum) {
-      const int64_t plane = vp.dims.count();
-      const uint8_t* keep = opt.region->data.data();
-      float* dst = slot.second.data();
-#pragma omp parallel for schedule(static) num_threads(threads) if (threads > 1)
-      for (int ch = 0; ch < c; ++ch)
-        for (int64_t e = 0; e < plane; ++e)
-          if (!keep[e]) dst[ch * plane + e] = 0.f;
-    }
+    // Zero outside the region with the frustum policy.
+    scatter_dense_kept(view(o), *vp.set, opt.policy == Policy::frustum ? opt.region->data.data() : nullptr,
+                       slot.second.data(), threads);
   }
   if (opt.labels) refine_labels(m, ws, ranks, opt.policy == Policy::frustum ? opt.region : nullptr, threads);
   if (prof) {
@@ -728,7 +721,7 @@ size_t Workspace::bytes() const {
   size_t b = size_t(state_->arena_floats) * sizeof(float) + state_->scratch.size() * sizeof(float) +
              state_->table.size() * sizeof(int32_t) + state_->labels.data.size();
   for (auto& [r, o] : state_->outputs) b += o.second.size() * sizeof(float);
-  for (auto& mask : state_->masks.req) b += mask.capacity();
+  for (auto& mask : state_->masks.req) b += mask.bits.capacity() * sizeof(uint64_t);
   return b;
 }
 int Workspace::plans_built() const { return state_->plans_built; }

@@ -6,13 +6,12 @@
 #include <cstring>
 
 #include "kernels/conv_kernel.h"
+#include "tensor/line_bits.h"
 #include "tensor/ops.h"
 
 namespace ssc::engine {
 
 namespace {
-
-constexpr uint64_t kAll = ~uint64_t(0);
 
 // A parallel region costs about as much as a pass over a 120x72x120 value's
 // bits (10^5 word operations, ~0.1 ms), and far more when the cores are
@@ -22,38 +21,6 @@ constexpr int64_t kParallelWork = int64_t(1) << 20;
 
 int threads_for(int64_t work, int threads) { return work >= kParallelWork ? threads : 1; }
 
-int64_t words_for(int64_t voxels) { return (voxels + 63) / 64; }
-
-// The bits of a line's last word that lie inside a line of n voxels.
-uint64_t tail_mask(int64_t n) { return n % 64 ? (uint64_t(1) << (n % 64)) - 1 : kAll; }
-
-constexpr uint64_t kByteOnes = 0x0101010101010101ull;
-
-// Bit k = bit 0 of byte k, for 8 bytes that are 0 or 1 (SWAR: no byte loop;
-// the product gathers the 8 bits into its top byte).
-uint64_t gather_byte_bits(uint64_t v) { return (v * 0x0102040810204080ull) >> 56; }
-
-// Bit k set when byte k of the 8 at b is non-zero.
-uint64_t nonzero_bytes_to_bits(const uint8_t* b) {
-  constexpr uint64_t low7 = 0x7F7F7F7F7F7F7F7Full;
-  uint64_t v;
-  std::memcpy(&v, b, 8);
-  return gather_byte_bits((((v & low7) + low7) | v) >> 7 & kByteOnes);  // bit 0 of each byte: byte != 0
-}
-
-// n bytes (non-zero = set) as bits, ceil(n / 64) words, bits past n 0.
-void pack_bytes(const uint8_t* bytes, int64_t n, uint64_t* words) {
-  for (int64_t w = 0; 64 * w < n; ++w) {
-    const uint8_t* b = bytes + 64 * w;
-    const int64_t m = std::min<int64_t>(64, n - 64 * w);
-    uint64_t v = 0;
-    int64_t k = 0;
-    for (; k + 8 <= m; k += 8) v |= nonzero_bytes_to_bits(b + k) << k;
-    for (; k < m; ++k) v |= uint64_t(b[k] != 0) << k;
-    words[w] = v;
-  }
-}
-
 // Bits 0, 2, ..., 62 of v in bits 0..31: stride-2 decimation of a bit row.
 uint64_t even_bits(uint64_t v) {
   v &= 0x5555555555555555ull;
@@ -62,15 +29,6 @@ uint64_t even_bits(uint64_t v) {
   v = (v | v >> 4) & 0x00FF00FF00FF00FFull;
   v = (v | v >> 8) & 0x0000FFFF0000FFFFull;
   return (v | v >> 16) & 0x00000000FFFFFFFFull;
-}
-
-// SWAR popcount: this file is built for the x86-64 baseline, where
-// std::popcount is a library call per word.
-int64_t popcount(uint64_t v) {
-  v -= v >> 1 & 0x5555555555555555ull;
-  v = (v & 0x3333333333333333ull) + (v >> 2 & 0x3333333333333333ull);
-  v = (v + (v >> 4)) & 0x0F0F0F0F0F0F0F0Full;
-  return int64_t((v * 0x0101010101010101ull) >> 56);
 }
 
 // ph.voxels from the planes.
@@ -188,7 +146,7 @@ void erode(const PhaseBits& in, const MapGeometry& g, GridDims od, PhaseBits& ou
           // line). Bits of voxels past od.x come out 0: their last tap lies
           // past the input line (PyTorch's output extent), where the bits are 0.
           for (int64_t w = 0; w < wi; ++w) row[size_t(guard + w)] = ypair[size_t(q * wi + w)];
-          for (int64_t w = 0; w < wa; ++w) a[size_t(w)] = kAll;
+          for (int64_t w = 0; w < wa; ++w) a[size_t(w)] = kAllBits;
           for (int k = 0; k < ks; ++k) {
             const uint64_t* src = row.data() + tap_word[size_t(k)];
             const int sh = tap_shift[size_t(k)];
@@ -298,42 +256,6 @@ void constant_rows(const CompiledModel& m, const FarFieldCalls& calls, size_t i,
   }
 }
 
-// The first set bit at or after `from` in a row of W words (64 * W if none).
-int64_t next_set(const uint64_t* row, int64_t W, int64_t from) {
-  int64_t w = from >> 6;
-  if (w >= W) return 64 * W;
-  uint64_t v = row[w] & (kAll << (from & 63));
-  while (!v && ++w < W) v = row[w];
-  return v ? 64 * w + std::countr_zero(v) : 64 * W;
-}
-
-// The last set bit before `end` (one is known to be there).
-int64_t last_set_before(const uint64_t* row, int64_t end) {
-  int64_t w = (end - 1) >> 6;
-  uint64_t v = row[w] & (kAll >> (63 - ((end - 1) & 63)));
-  while (!v) v = row[--w];
-  return 64 * w + 63 - std::countl_zero(v);
-}
-
-// f(begin, end) for each run of set bits in a row of W words, in order.
-template <class F>
-void for_each_run(const uint64_t* row, int64_t W, F&& f) {
-  const int64_t end = 64 * W;
-  for (int64_t x = 0; x < end;) {
-    int64_t w = x >> 6;
-    uint64_t v = row[w] & (kAll << (x & 63));
-    while (!v && ++w < W) v = row[w];
-    if (!v) return;
-    const int64_t b = 64 * w + std::countr_zero(v);
-    w = b >> 6;
-    v = ~row[w] & (kAll << (b & 63));
-    while (!v && ++w < W) v = ~row[w];
-    const int64_t e = v ? 64 * w + std::countr_zero(v) : end;
-    f(b, e);
-    x = e;
-  }
-}
-
 }  // namespace
 
 void analyse_far_field(const CompiledModel& m, const FarFieldCalls& calls, const float* input, FarField& ff,
@@ -411,19 +333,13 @@ void analyse_far_field(const CompiledModel& m, const FarFieldCalls& calls, const
   }
 }
 
-void phase_ranges(FarField& ff, size_t v, const uint8_t* needed, int64_t block, std::shared_ptr<const RowRanges>& compute,
+void phase_ranges(FarField& ff, size_t v, const LineBits* needed, int64_t block, std::shared_ptr<const RowRanges>& compute,
                   std::array<std::shared_ptr<const RowRanges>, 3>& fill) {
   assert(block >= 1 && block <= 64 && std::has_single_bit(uint64_t(block)));
   const PhaseBits& phase = ff.phases(v);
   const int64_t X = phase.dims.x, W = phase.words, lines = int64_t(phase.dims.y) * phase.dims.z;
+  assert(!needed || (needed->dims == phase.dims && needed->words == W));
   const uint64_t tail = tail_mask(X);
-  // A block's bits all set when one is: fold each block onto its first bit,
-  // keep the first bits, multiply them back over their blocks.
-  const uint64_t block_bits = block == 64 ? kAll : (uint64_t(1) << block) - 1, block_first = kAll / block_bits;
-  auto whole_blocks = [&](uint64_t x) {
-    for (int64_t sh = 1; sh < block; sh <<= 1) x |= x >> sh;
-    return (x & block_first) * block_bits;
-  };
   std::array<RowRanges*, 3> r;
   for (size_t k = 0; k < 3; ++k) {
     if (!ff.ranges[k]) ff.ranges[k] = std::make_shared<RowRanges>();
@@ -435,17 +351,17 @@ void phase_ranges(FarField& ff, size_t v, const uint8_t* needed, int64_t block, 
     fresh.tile_first.clear();
     *r[k] = std::move(fresh);
   }
-  std::vector<uint64_t> nd(size_t(W), kAll), rows(static_cast<size_t>(5 * W));
+  std::vector<uint64_t> nd(size_t(W), kAllBits), rows(static_cast<size_t>(5 * W));
   uint64_t* runs[3] = {rows.data(), rows.data() + W, rows.data() + 2 * W};
   uint64_t* must[3] = {nullptr, rows.data() + 3 * W, rows.data() + 4 * W};
   for (int64_t l = 0; l < lines; ++l) {
     const int64_t base = l * X;
-    if (needed) pack_bytes(needed + base, X, nd.data());
+    if (needed) std::memcpy(nd.data(), needed->line(l), size_t(W) * sizeof(uint64_t));
     const uint64_t* p1 = phase.row(l, 1);
     const uint64_t* p2 = phase.row(l, 2);
     for (int64_t w = 0; w < W; ++w) {
-      const uint64_t line = w + 1 == W ? tail : kAll, inside = line & nd[size_t(w)];
-      runs[0][w] = whole_blocks(~(p1[w] | p2[w]) & inside) & line;
+      const uint64_t line = w + 1 == W ? tail : kAllBits, inside = line & nd[size_t(w)];
+      runs[0][w] = whole_blocks(~(p1[w] | p2[w]) & inside, block) & line;
       must[1][w] = p1[w] & inside & ~runs[0][w];
       must[2][w] = p2[w] & inside & ~runs[0][w];
       runs[1][w] = (p1[w] | ~nd[size_t(w)]) & line;

@@ -83,9 +83,9 @@ void analyse_far_field(const CompiledModel& m, const FarFieldCalls& calls, const
 // when none): every needed voxel of phase p outside those blocks, and
 // otherwise only voxels of phase p (computed ones get the same bits again) or
 // not needed (never read), so that runs join across them: fewer runs to
-// build and to fill. `needed`: dims.count() bytes, non-zero = needed; nullptr
-// = every voxel. The results live in ff.ranges until the next call.
-void phase_ranges(FarField& ff, size_t v, const uint8_t* needed, int64_t block, std::shared_ptr<const RowRanges>& compute,
+// build and to fill. `needed`: the needed voxels (required_masks); nullptr =
+// every voxel. The results live in ff.ranges until the next call.
+void phase_ranges(FarField& ff, size_t v, const LineBits* needed, int64_t block, std::shared_ptr<const RowRanges>& compute,
                   std::array<std::shared_ptr<const RowRanges>, 3>& fill);
 
 }  // namespace ssc::engine

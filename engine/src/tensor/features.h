@@ -47,5 +47,9 @@ struct SparseTensor {
 // threads > 1: split over fixed row chunks (each voxel written by one thread).
 void gather_dense(const float* dense, int channels, const CoordSet& set, FeatureView out, int threads = 1);
 void scatter_dense(ConstFeatureView in, const CoordSet& set, float* dense, float fill, int threads = 1);
+// scatter_dense with fill 0 that also writes 0 where keep[voxel] is 0 (keep:
+// set.dims().count() bytes, or null for none): one pass over the dense
+// volume, each voxel written once, by one thread.
+void scatter_dense_kept(ConstFeatureView in, const CoordSet& set, const uint8_t* keep, float* dense, int threads = 1);
 
 }  // namespace ssc::engine

@@ -3,10 +3,13 @@
 #include <omp.h>
 
 #include <algorithm>
+#include <bit>
 #include <chrono>
 #include <cmath>
 #include <cstring>
 #include <type_traits>
+
+#include "ssc/formats/error.h"
 
 namespace ssc::engine {
 
@@ -75,6 +78,23 @@ std::shared_ptr<const RowRanges> RowRanges::from_mask(GridDims dims, const uint8
       r->append(base + x0, base + x1);
       x0 = x1;
     }
+  }
+  r->finish();
+  return r;
+}
+
+std::shared_ptr<const RowRanges> RowRanges::from_bits(const LineBits& mask, int64_t block) {
+  if (!(block >= 1 && block <= 64 && std::has_single_bit(uint64_t(block))))
+    throw Error("row ranges: block " + std::to_string(block) + " is not a power of two up to 64");
+  auto r = std::make_shared<RowRanges>();
+  const int64_t X = mask.dims.x, W = mask.words;
+  const uint64_t tail = tail_mask(X);
+  std::vector<uint64_t> wide(static_cast<size_t>(W));
+  for (int64_t l = 0; l < mask.lines(); ++l) {
+    const uint64_t* m = mask.line(l);
+    for (int64_t w = 0; w < W; ++w) wide[size_t(w)] = whole_blocks(m[w], block) & (w + 1 == W ? tail : kAllBits);
+    const int64_t base = l * X;
+    for_each_run(wide.data(), W, [&](int64_t b, int64_t e) { r->append(base + b, base + e); });
   }
   r->finish();
   return r;
@@ -366,6 +386,33 @@ void scatter_dense(ConstFeatureView in, const CoordSet& set, float* dense, float
       const int64_t l = set.linear(r);
       const float* s = in.row(r);
       for (int c = 0; c < in.channels; ++c) dense[c * plane + l] = s[c];
+    }
+  }, 4096);
+}
+
+void scatter_dense_kept(ConstFeatureView in, const CoordSet& set, const uint8_t* keep, float* dense, int threads) {
+  if (!keep) return scatter_dense(in, set, dense, 0.f, threads);
+  const int64_t plane = set.dims().count();
+  if (!set.is_full() && !set.dense_lookup()) {  // hashed sets (grids over 2^24 voxels): fill, then the kept rows
+    std::fill(dense, dense + plane * in.channels, 0.f);
+    for_tiles(set.size(), threads, [&](int, int64_t begin, int64_t end) {
+      for (int64_t r = begin; r < end; ++r) {
+        const int64_t l = set.linear(r);
+        if (!keep[l]) continue;
+        const float* s = in.row(r);
+        for (int c = 0; c < in.channels; ++c) dense[c * plane + l] = s[c];
+      }
+    }, 4096);
+    return;
+  }
+  // Voxel chunks, each channel's plane written contiguously.
+  for_tiles(plane, threads, [&](int, int64_t begin, int64_t end) {
+    for (int c = 0; c < in.channels; ++c) {
+      float* d = dense + c * plane;
+      for (int64_t e = begin; e < end; ++e) {
+        const int32_t r = keep[e] ? set.row_of_index(e) : -1;
+        d[e] = r >= 0 ? in.data[r * in.stride + c] : 0.f;
+      }
     }
   }, 4096);
 }

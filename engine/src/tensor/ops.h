@@ -11,6 +11,7 @@
 #include "kernels/conv_kernel.h"
 #include "tensor/features.h"
 #include "tensor/kernel_map.h"
+#include "tensor/line_bits.h"
 
 namespace ssc::engine {
 
@@ -31,6 +32,8 @@ struct RowRanges {
   // The runs of non-zero voxels of a mask over `dims` (x fastest), widened
   // to whole blocks of `block` voxels along x (1 = exactly the voxels).
   static std::shared_ptr<const RowRanges> from_mask(GridDims dims, const uint8_t* mask, int64_t block = 8);
+  // The same from a bit mask; block a power of two up to 64.
+  static std::shared_ptr<const RowRanges> from_bits(const LineBits& mask, int64_t block = 8);
   // Entries >= 0 of `map` over the runs (profiling: the taps a conv executes).
   int64_t present_entries(const KernelMap& map, int32_t* scratch) const;
 
