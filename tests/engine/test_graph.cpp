@@ -226,6 +226,45 @@ TEST_CASE("frustum_policy_equals_dense_inside_the_evaluated_region") {
   CHECK_THROWS_WITH_AS(m.run(x, {d.z, d.y, d.x}, fr_ws, fo), doctest::Contains("evaluated region"), ssc::Error);
 }
 
+// After a frustum run a workspace writes only the voxels of the old or the
+// new region: region after region, with dense runs between, every output and
+// the labels equal those of a fresh workspace, bitwise.
+TEST_CASE("a_workspace_reused_across_regions_and_policies_gives_a_fresh_workspaces_outputs") {
+  auto b = small_net();
+  Model m = Model::compile(b.g, b.w, info_with_taxonomy());
+  const GridDims d{24, 16, 20};
+  const GridDims od = m.output_grid(d);
+  std::vector<LabelVolume> regions(3, LabelVolume(od, 0));
+  for (int z = 0; z < od.z; ++z)
+    for (int y = 0; y < od.y; ++y)
+      for (int xx = 0; xx < od.x; ++xx) {
+        regions[0].at(xx, y, z) = xx <= z && y < od.y - 1;
+        regions[1].at(xx, y, z) = xx > z + 2;
+        regions[2].at(xx, y, z) = (xx + y + z) % 5 == 0 ? 7 : 0;
+      }
+  Workspace reused;
+  int step = 0;
+  for (int r : {0, 1, -1, 2, 0, 0, 1}) {  // -1: a dense run
+    CAPTURE(step);
+    auto x = test::random_values(size_t(d.count()), uint32_t(8 + step++));
+    RunOptions o;
+    if (r >= 0) {
+      o.policy = Policy::frustum;
+      o.region = &regions[size_t(r)];
+    }
+    Workspace fresh;
+    m.run(x, {d.z, d.y, d.x}, fresh, o);
+    m.run(x, {d.z, d.y, d.x}, reused, o);
+    for (const std::string& role : m.output_roles()) {
+      CAPTURE(role);
+      const auto a = out_values(fresh, role), f = out_values(reused, role);
+      REQUIRE(a.size() == f.size());
+      CHECK(std::memcmp(a.data(), f.data(), a.size() * sizeof(float)) == 0);
+    }
+    CHECK(fresh.labels().data == reused.labels().data);
+  }
+}
+
 TEST_CASE("inputs_of_the_wrong_shape_or_with_nan_are_errors") {
   auto b = small_net();
   ModelInfo info = info_with_taxonomy();

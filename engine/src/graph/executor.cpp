@@ -125,6 +125,12 @@ struct WorkspaceState {
   std::vector<std::shared_ptr<const RowRanges>> ff_compute;
   std::vector<std::array<std::shared_ptr<const RowRanges>, 3>> ff_fill;
   RowRanges wino_pairs;  // run_conv's line pairs (OpScratch::pairs), reused layer to layer
+  // The dense outputs of these roles are 0 outside this region (the last
+  // frustum run's; empty: not known), so the next frustum run writes only
+  // the voxels of either region (`touched`) into them.
+  std::vector<uint8_t> outputs_zero_outside;
+  std::vector<std::string> outputs_zero_roles;
+  std::vector<int32_t> touched;
 };
 
 // One layer's profile from its measured wall/CPU time and the threads' part times.
@@ -632,15 +638,37 @@ void execute(const CompiledModel& m, std::span<const float> input, const std::ve
   Clock::time_point t_out;
   if (prof) t_out = Clock::now();
 
+  // Dense outputs, 0 outside the region with the frustum policy. After a
+  // frustum run they are 0 outside its region already: then only the voxels
+  // of the old or the new region are written (a few percent of the volume).
+  const uint8_t* keep = opt.policy == Policy::frustum ? opt.region->data.data() : nullptr;
+  const bool incremental = keep && ws.outputs_zero_outside.size() == opt.region->data.size();
+  if (incremental) {
+    const uint8_t* old = ws.outputs_zero_outside.data();
+    ws.touched.clear();
+    for (size_t e = 0; e < opt.region->data.size(); ++e)
+      if (keep[e] | old[e]) ws.touched.push_back(int32_t(e));
+  }
+  const std::vector<std::string> zero_roles = std::move(ws.outputs_zero_roles);
+  ws.outputs_zero_outside.clear();  // not known while they are written
+  ws.outputs_zero_roles.clear();
   for (const auto& [role, o] : m.outputs) {
     const ValuePlan& vp = p.values[size_t(o)];
     auto& slot = ws.outputs[role];
     const int c = m.values[size_t(o)].channels;
-    slot.first = {c, vp.dims.z, vp.dims.y, vp.dims.x};
+    const std::vector<int64_t> shape{c, vp.dims.z, vp.dims.y, vp.dims.x};
+    const bool same_slot = slot.first == shape && slot.second.size() == size_t(vp.dims.count() * c) &&
+                           std::find(zero_roles.begin(), zero_roles.end(), role) != zero_roles.end();
+    slot.first = shape;
     slot.second.resize(size_t(vp.dims.count() * c));
-    // Zero outside the region with the frustum policy.
-    scatter_dense_kept(view(o), *vp.set, opt.policy == Policy::frustum ? opt.region->data.data() : nullptr,
-                       slot.second.data(), threads);
+    if (incremental && same_slot && (vp.set->is_full() || vp.set->dense_lookup()))
+      scatter_dense_at(view(o), *vp.set, keep, ws.touched, slot.second.data(), threads);
+    else
+      scatter_dense_kept(view(o), *vp.set, keep, slot.second.data(), threads);
+  }
+  if (keep) {
+    ws.outputs_zero_outside = opt.region->data;
+    for (const auto& [role, o] : m.outputs) ws.outputs_zero_roles.push_back(role);
   }
   if (opt.labels) refine_labels(m, ws, ranks, opt.policy == Policy::frustum ? opt.region : nullptr, threads);
   if (prof) {

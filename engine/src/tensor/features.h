@@ -51,5 +51,10 @@ void scatter_dense(ConstFeatureView in, const CoordSet& set, float* dense, float
 // set.dims().count() bytes, or null for none): one pass over the dense
 // volume, each voxel written once, by one thread.
 void scatter_dense_kept(ConstFeatureView in, const CoordSet& set, const uint8_t* keep, float* dense, int threads = 1);
+// scatter_dense_kept at the listed voxels only (increasing linear indices),
+// for a dense volume that is already 0 everywhere else. Full sets and sets
+// with a dense lookup only.
+void scatter_dense_at(ConstFeatureView in, const CoordSet& set, const uint8_t* keep, const std::vector<int32_t>& voxels,
+                      float* dense, int threads = 1);
 
 }  // namespace ssc::engine

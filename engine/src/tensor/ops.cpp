@@ -417,4 +417,20 @@ void scatter_dense_kept(ConstFeatureView in, const CoordSet& set, const uint8_t*
   }, 4096);
 }
 
+void scatter_dense_at(ConstFeatureView in, const CoordSet& set, const uint8_t* keep, const std::vector<int32_t>& voxels,
+                      float* dense, int threads) {
+  if (!set.is_full() && !set.dense_lookup()) throw Error("scatter_dense_at: the set has no dense lookup");
+  const int64_t plane = set.dims().count();
+  for_tiles(int64_t(voxels.size()), threads, [&](int, int64_t begin, int64_t end) {
+    for (int c = 0; c < in.channels; ++c) {
+      float* d = dense + c * plane;
+      for (int64_t k = begin; k < end; ++k) {
+        const int32_t e = voxels[size_t(k)];
+        const int32_t r = keep[e] ? set.row_of_index(e) : -1;
+        d[e] = r >= 0 ? in.data[r * in.stride + c] : 0.f;
+      }
+    }
+  }, 4096);
+}
+
 }  // namespace ssc::engine
