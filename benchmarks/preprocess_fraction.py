@@ -1,13 +1,20 @@
 #!/usr/bin/env python3
 """Issue 5's preprocessing target, measured: F-TSDF + evaluated region against
-the frame of the Real-Time models with the frustum policy.
+the frame of the Real-Time models.
 
 Each round runs, alternated in one process tree on this machine:
   bench_preprocess --json                 (F-TSDF, region with the .bin, region without ground truth)
-  ssc bench --model M --depth F --bin B   (forward on the NYU frame; its region is fixed, so the plan is cached)
-  ssc bench --model M                     (forward on built-in NYU-style scenes cycled: a new plan every run)
-for every model given. The fraction is preprocessing / (preprocessing + forward),
-with medians over the rounds (each figure itself a median of its runs).
+  ssc bench --model M --policy frustum --depth F --bin B
+                                          (forward on the NYU frame in its .bin region; fixed, so the plan is cached)
+  ssc bench --model M --policy frustum    (forward on built-in NYU-style scenes cycled: a new plan every run)
+  ssc bench --model M --policy frustum --depth F --bin B --observed
+                                          (forward on the NYU frame in its region without ground truth)
+  ssc bench --model M --policy dense --depth F --bin B
+                                          (forward on the NYU frame, every voxel: no region to compute)
+for every model given. Each row pairs a forward with the preprocessing it
+needs (the dense policy needs the F-TSDF only); the fraction is
+preprocessing / (preprocessing + forward), with medians over the rounds (each
+figure itself a median of its runs).
 
   benchmarks/preprocess_fraction.py [--build build] [--models realtime,cgs-realtime] [--rounds 3]
                                     [--runs 20] [--threads 2] [--out PREFIX]
@@ -57,13 +64,14 @@ def main():
             sys.exit(f"preprocess_fraction: {p}: not found")
     models = [m for m in a.models.split(",") if m]
     pre = {"tsdf": [], "region_bin": [], "region_nogt": []}
-    fwd = {m: {"nyu": [], "scenes": []} for m in models}
-    steps = a.rounds * (1 + 2 * len(models))
+    kinds_all = ["nyu", "scenes", "observed", "dense"]
+    fwd = {m: {k: [] for k in kinds_all} for m in models}
+    steps = a.rounds * (1 + len(kinds_all) * len(models))
     done = 0
     with tempfile.TemporaryDirectory() as tmp:
         for r in range(a.rounds):
             for m in [None] + models:
-                kinds = ["pre"] if m is None else ["nyu", "scenes"]
+                kinds = ["pre"] if m is None else kinds_all
                 for kind in kinds:
                     done += 1
                     print(f"\r[{done}/{steps}] round {r + 1}: {'preprocessing' if m is None else m + ' ' + kind}   ",
@@ -75,33 +83,39 @@ def main():
                             pre[k].append(d[k]["median_ms"])
                         continue
                     jp = os.path.join(tmp, "b.json")
-                    cmd = [ssc, "bench", "--model", os.path.join(ROOT, "models", m + ".sscm"), "--policy", "frustum",
+                    cmd = [ssc, "bench", "--model", os.path.join(ROOT, "models", m + ".sscm"),
+                           "--policy", "dense" if kind == "dense" else "frustum",
                            "--runs", str(a.runs), "--profile-runs", "0", "--threads", str(a.threads), "--json", jp]
-                    if kind == "nyu":
+                    if kind != "scenes":
                         cmd += ["--depth", depth, "--bin", binf]
+                    if kind == "observed":
+                        cmd += ["--observed"]
                     d = run_json(cmd, jp)
                     fwd[m][kind].append(1e3 * d["median_s"])
     print("", file=sys.stderr)
     med = statistics.median
     p_tsdf, p_bin, p_nogt = med(pre["tsdf"]), med(pre["region_bin"]), med(pre["region_nogt"])
     rows = []
+    cases = (("nyu", "frustum", "NYU frame (region fixed, plan cached)", "with the .bin", p_tsdf + p_bin),
+             ("scenes", "frustum", "built-in scenes (new plan per run)", "with the .bin", p_tsdf + p_bin),
+             ("observed", "frustum", "NYU frame (region fixed, plan cached)", "without ground truth", p_tsdf + p_nogt),
+             ("dense", "dense", "NYU frame", "none (F-TSDF only)", p_tsdf))
     for m in models:
-        for kind, label in (("nyu", "NYU frame (region fixed, plan cached)"), ("scenes", "built-in scenes (new plan per run)")):
+        for kind, policy, label, region, pms in cases:
             f = med(fwd[m][kind])
-            for region, pms in (("with the .bin", p_tsdf + p_bin), ("without ground truth", p_tsdf + p_nogt)):
-                rows.append({"model": m, "frame": label, "region": region, "preprocess_ms": round(pms, 3),
-                             "forward_ms": round(f, 3), "fraction": round(pms / (pms + f), 4)})
+            rows.append({"model": m, "policy": policy, "frame": label, "region": region, "preprocess_ms": round(pms, 3),
+                         "forward_ms": round(f, 3), "fraction": round(pms / (pms + f), 4)})
     when = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     head = (f"## F-TSDF + region against the frame ({when})\n\n"
             f"{platform.node()}, {os.cpu_count()} CPUs, {a.threads} threads; {a.rounds} rounds alternated; "
             f"frame {a.frame}. Preprocessing medians: F-TSDF {p_tsdf:.3f} ms, region with the .bin {p_bin:.3f} ms, "
             f"without ground truth {p_nogt:.3f} ms (per round: F-TSDF {pre['tsdf']}, .bin {pre['region_bin']}, "
             f"no ground truth {pre['region_nogt']}).\n\n")
-    md = head + "| model | forward measured on | region | F-TSDF + region ms | forward ms | fraction of the frame |\n"
-    md += "|---|---|---|---:|---:|---:|\n"
+    md = head + "| model | policy | forward measured on | region | F-TSDF + region ms | forward ms | fraction of the frame |\n"
+    md += "|---|---|---|---|---:|---:|---:|\n"
     for x in rows:
-        md += (f"| {x['model']} | {x['frame']} | {x['region']} | {x['preprocess_ms']:.2f} | {x['forward_ms']:.2f} | "
-               f"{100 * x['fraction']:.1f}% |\n")
+        md += (f"| {x['model']} | {x['policy']} | {x['frame']} | {x['region']} | {x['preprocess_ms']:.2f} | "
+               f"{x['forward_ms']:.2f} | {100 * x['fraction']:.1f}% |\n")
     print(md)
     if a.out:
         def write(path, fill):  # a temporary file, then renamed: no half-written output

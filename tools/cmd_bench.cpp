@@ -3,7 +3,7 @@
 //
 //   ssc bench --model M.sscm | --arch A [--seed S] [--threads N] [--runs N] [--warmup N]
 //             [--policy dense|frustum] [--input tsdf.npy [--region mask.npy] | --depth D.png --bin B.bin
-//             | --synthetic] [--scenes K] [--profile-runs N] [--json F] [--csv F]
+//             [--observed] | --synthetic] [--scenes K] [--profile-runs N] [--json F] [--csv F]
 //   ssc bench --table [--models-dir D] [--policy P] [--threads N] [--runs N] [--json F] [--csv F]
 //
 // Table V columns: parameters, dense-equivalent and executed GFLOP (2 x MAC;
@@ -17,7 +17,9 @@
 //
 // Inputs: --input (an F-TSDF .npy at the model's input grid; frustum needs
 // --region); --depth/--bin (a real frame such as the NYU sample: F-TSDF and
-// the Embree region computed as `ssc infer` does); or, by default, built-in
+// the Embree region computed as `ssc infer` does: with the .bin's room, or
+// with --observed from its pose and origin only, the region `ssc infer
+// --pose/--origin` takes without ground truth); or, by default, built-in
 // ones: dense takes an F-TSDF-like random volume, frustum synthesises --scenes
 // NYU-style scenes (ssc::synth, seed --seed) and cycles through them, so with
 // K >= 2 every run sees a new region and builds a new plan, as a moving
@@ -64,7 +66,7 @@ using Clock = std::chrono::steady_clock;
 
 struct Options {
   std::string model, arch, policy = "dense", precision = "fp32", input, region, depth, bin, json, csv, models_dir;
-  bool synthetic = false, table = false, compute_far_field = false, direct = false;
+  bool synthetic = false, table = false, compute_far_field = false, direct = false, observed = false;
   int threads = 2, runs = 20, warmup = 2, profile_runs = 5, scenes = 2;
   uint64_t seed = 1;
 };
@@ -162,7 +164,7 @@ ssc::TsdfOptions tsdf_options(const ssc::ModelInfo& info, ssc::GridDims grid) {
 
 // A depth frame with its .bin, made into F-TSDF and region as `ssc infer` makes them.
 Frame frame_from_depth(const Loaded& L, const ssc::DepthImage& depth, const ssc::SceneBin& scene, bool frustum,
-                       const std::string& name) {
+                       const std::string& name, bool observed = false) {
   if (L.model.input_channels() != 1)
     throw ssc::Error(name + ": the model takes " + std::to_string(L.model.input_channels()) +
                      " input channels; a depth frame gives one F-TSDF channel");
@@ -182,7 +184,8 @@ Frame frame_from_depth(const Loaded& L, const ssc::DepthImage& depth, const ssc:
     ssc::FrustumOptions fo;
     fo.output_grid = L.model.output_grid(L.grid);
     fo.mask.name = name;
-    ssc::FrustumRegion r = ssc::frustum_region(depth, intr, scene, fo);
+    ssc::FrustumRegion r = observed ? ssc::frustum_region(depth, intr, scene.pose, scene.origin, fo)
+                                    : ssc::frustum_region(depth, intr, scene, fo);
     f.region_fraction = r.active_fraction();
     f.region = std::move(r.mask);
   }
@@ -215,8 +218,9 @@ std::vector<Frame> make_frames(const Options& o, const Loaded& L) {
     frames.push_back(std::move(f));
   } else if (!o.depth.empty()) {
     const ssc::DepthImage depth = ssc::read_depth(o.depth, ssc::guess_depth_encoding(o.depth));
-    const ssc::SceneBin scene = frustum ? ssc::read_scene_bin(o.bin) : ssc::read_scene_bin_header(o.bin);
-    frames.push_back(frame_from_depth(L, depth, scene, frustum, o.depth));
+    const ssc::SceneBin scene = frustum && !o.observed ? ssc::read_scene_bin(o.bin) : ssc::read_scene_bin_header(o.bin);
+    frames.push_back(frame_from_depth(L, depth, scene, frustum, o.depth, o.observed));
+    if (o.observed) frames.back().source += " (region without ground truth: the .bin's pose and origin only)";
   } else if (frustum) {
     ssc::Progress progress("bench: synthesising NYU-style scenes", o.scenes);
     for (int i = 0; i < o.scenes; ++i) {
@@ -632,6 +636,8 @@ void run(const Options& o) {
   const int sources = int(!o.input.empty()) + int(!o.depth.empty()) + int(o.synthetic);
   if (sources > 1) throw ssc::Error("give one of --input, --depth/--bin or --synthetic");
   if (o.depth.empty() != o.bin.empty()) throw ssc::Error("--depth and --bin go together (a frame and its .bin)");
+  if (o.observed && (o.depth.empty() || ssc::parse_policy(o.policy) != ssc::Policy::frustum))
+    throw ssc::Error("--observed is the frustum policy's region of a --depth/--bin frame without its room");
   const bool frustum = ssc::parse_policy(o.policy) == ssc::Policy::frustum;
   if (frustum && !o.input.empty() && o.region.empty())
     throw ssc::Error("--policy frustum with --input needs --region (a uint8 mask .npy at the output grid)");
@@ -657,6 +663,7 @@ ssc::tools::Command reg("bench", "Measure a model's speed and memory on this mac
                           app.add_option("--region", o->region, "frustum with --input: evaluated-region mask (uint8 .npy, output grid)");
                           app.add_option("--depth", o->depth, "a depth frame (e.g. the NYU sample's .png): F-TSDF and region as ssc infer");
                           app.add_option("--bin", o->bin, "the frame's .bin (pose, origin; the room for frustum)");
+                          app.add_flag("--observed", o->observed, "frustum with --depth/--bin: the region without ground truth (the .bin's pose and origin only), as ssc infer --pose/--origin");
                           app.add_option("--scenes", o->scenes, "frustum, built-in input: NYU-style scenes to cycle through (default 2)");
                           app.add_option("--profile-runs", o->profile_runs, "profiled runs for the per-layer table (default 5; 0 = none)");
                           app.add_option("--threads", o->threads, "OpenMP threads (default 2)");

@@ -89,6 +89,23 @@ TEST_CASE("ssc_bench_frustum_runs_on_the_real_nyu_sample") {
   auto p = check_json(json, "assert d['frames']==1 and 0<d['region_fraction']<1 and d['gflop_executed']<d['gflop_dense'], d");
   INFO(p.out << p.err);
   CHECK(p.exit_code == 0);
+  // --observed: the region without ground truth (pose and origin only), which
+  // contains the .bin's (docs/infer.md): a larger fraction, more FLOPs.
+  const std::string json2 = dir + "/observed.json";
+  auto o = ssc::test::run_ssc({"bench", "--arch", "realtime", "--policy", "frustum", "--depth",
+                               *sample + "/NYU0001_0000.png", "--bin", *sample + "/NYU0001_0000.bin", "--observed",
+                               "--runs", "1", "--warmup", "0", "--threads", "1", "--profile-runs", "1", "--json", json2});
+  INFO(o.out << o.err);
+  REQUIRE(o.exit_code == 0);
+  CHECK(o.out.find("without ground truth") != std::string::npos);
+  auto q = check_json(json2, "import json; b=json.load(open('" + json + "')); assert b['region_fraction']<d['region_fraction']<1 and "
+                             "b['gflop_executed']<d['gflop_executed'], (b['region_fraction'], d['region_fraction'])");
+  INFO(q.out << q.err);
+  CHECK(q.exit_code == 0);
+  auto bad = ssc::test::run_ssc({"bench", "--arch", "realtime", "--policy", "dense", "--depth", *sample + "/NYU0001_0000.png",
+                                 "--bin", *sample + "/NYU0001_0000.bin", "--observed", "--runs", "1"});
+  CHECK(bad.exit_code != 0);
+  CHECK(bad.err.find("--observed") != std::string::npos);
 }
 
 TEST_CASE("ssc_bench_refuses_missing_or_conflicting_choices") {
