@@ -331,7 +331,7 @@ TEST_CASE("values_whose_phases_are_their_inputs_share_its_planes_and_outputs_sta
   b.output("fine", b.conv("head", b.maxpool("pool", cat), 12, {.kernel = 1}));
   const GraphDef g = b.finish();
   const WeightMap w = test::random_weights(g, 11);
-  const GridDims d{130, 36, 36};
+  const GridDims d{130, 36, 60};  // 2^18 voxels or more: the executor skips far fields from there on
   const PhasedInput in = phased_input(d, 10);
 
   const auto cm = engine::compile_graph(g, w, {});
@@ -378,6 +378,16 @@ TEST_CASE("values_whose_phases_are_their_inputs_share_its_planes_and_outputs_sta
         CHECK(ws[0].labels().data == ws[1].labels().data);
         CHECK(rows_computed(prof[1]) < rows_computed(prof[0]));
       }
+  // Below 2^18 voxels (the Real-Time models' 60x36x60) everything is
+  // computed: no analysis, the same rows as with the far field off.
+  const GridDims small{130, 36, 36};
+  const PhasedInput in_small = phased_input(small, 10);
+  RunProfile ps[2];
+  Workspace ws_small[2];
+  for (int skip = 0; skip < 2; ++skip)
+    run_far_field(m, in_small.values, small, Policy::dense, region, Precision::fp32, 2, skip, ws_small[skip], ps[skip]);
+  CHECK(ps[1].far_field_s == 0.0);
+  CHECK(rows_computed(ps[1]) == rows_computed(ps[0]));
 }
 
 // required_masks (bit masks, word operations) against

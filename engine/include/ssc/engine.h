@@ -127,7 +127,9 @@ struct RunOptions {
   // Voxels whose value the F-TSDF's exact far field (+0.001 / -0.001) fixes
   // are not computed but written as the constant that computing them gives
   // (bitwise: the same kernel on constant rows). Outputs are identical either
-  // way; false computes everything (for comparison).
+  // way; false computes everything (for comparison). Input grids under 2^18
+  // voxels (the Real-Time models' 60x36x60) compute everything regardless:
+  // the analysis costs more than it saves there.
   bool skip_far_field = true;
   RunProfile* profile = nullptr;  // non-null: per-layer timings and FLOPs of this run
 };

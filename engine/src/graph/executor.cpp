@@ -61,6 +61,12 @@ constexpr int64_t kAlignFloats = 16;
 // Frustum: a value whose needed voxels are at least this fraction of its grid
 // is computed whole (whole lines make whole micro-tiles; no runs to walk).
 constexpr double kFullSetFraction = 0.9;
+// Input grids below this many voxels compute their far field: the analysis
+// (about 0.45 ms at 60x36x60) costs more than it saves there (Real-Time,
+// frustum on the NYU frame and the built-in scenes, five rounds alternated:
+// 10.0 / 9.7 ms computed against 11.1 / 10.3 ms skipped; CGS-Real-Time level).
+// The 240x144x240 inputs of SSCNet and EdgeNet-D are 32x above it.
+constexpr int64_t kFarFieldMinVoxels = int64_t(1) << 18;
 int64_t align_up(int64_t x) { return (x + kAlignFloats - 1) / kAlignFloats * kAlignFloats; }
 
 }  // namespace
@@ -544,7 +550,8 @@ void execute(const CompiledModel& m, std::span<const float> input, const std::ve
   // it runs, valid until the next value's (every value's runs at once would
   // outweigh the phases' bits).
   const size_t nv = m.values.size();
-  const bool far = opt.skip_far_field && m.num_inputs == 1 && m.values[0].channels == 1;
+  const bool far = opt.skip_far_field && m.num_inputs == 1 && m.values[0].channels == 1 &&
+                   grid.count() >= kFarFieldMinVoxels;
   ws.ff_compute.assign(far ? nv : 0, nullptr);
   ws.ff_fill.assign(far ? nv : 0, {});
   if (far) {
