@@ -340,6 +340,7 @@ std::string to_json(const Result& r) {
       << ", \"layer_gflop_dense\": " << fmt(l.flops_dense * 1e-9, 6) << ", \"gflops\": " << fmt(g, 3)
       << ", \"of_peak\": " << fmt(l.of_peak(g, r.peak.wall_gflops), 4) << ", \"gflops_cpu\": " << fmt(gc, 3)
       << ", \"of_peak_cpu\": " << fmt(l.of_peak(gc, r.peak.cpu_gflops), 4)
+      << ", \"of_peak_direct_equivalent\": " << fmt(r.peak.wall_gflops > 0 ? g / r.peak.wall_gflops : 0, 4)
       << ", \"algorithm\": \"" << (l.winograd ? "winograd-f2x2" : "direct") << "\"}";
   }
   s << "]}";
@@ -348,7 +349,8 @@ std::string to_json(const Result& r) {
 
 std::string layers_csv(const Result& r) {
   std::string c = "layer,op,cin,cout,taps,rows_active,rows_dense,active_fraction,map_build_ms,table_ms,move_ms,arith_ms,"
-                  "wall_ms,cpu_ms,gflop_executed,gflop_dense,gflops,of_peak,gflops_cpu,of_peak_cpu,algorithm\n";
+                  "wall_ms,cpu_ms,gflop_executed,gflop_dense,gflops,of_peak,gflops_cpu,of_peak_cpu,algorithm,"
+                  "of_peak_direct_equivalent\n";
   for (const LayerRow& l : r.layers) {
     const double g = l.gflops, gc = l.gflops_cpu;
     c += l.name + "," + l.op + "," + std::to_string(l.cin) + "," + std::to_string(l.cout) + "," +
@@ -357,7 +359,8 @@ std::string layers_csv(const Result& r) {
          fmt(l.move_s * 1e3, 4) + "," + fmt(l.arith_s * 1e3, 4) + "," + fmt(l.wall_s * 1e3, 4) + "," +
          fmt(l.cpu_s * 1e3, 4) + "," + fmt(l.flops_executed * 1e-9, 6) + "," + fmt(l.flops_dense * 1e-9, 6) + "," +
          fmt(g, 3) + "," + fmt(l.of_peak(g, r.peak.wall_gflops), 4) + "," + fmt(gc, 3) + "," +
-         fmt(l.of_peak(gc, r.peak.cpu_gflops), 4) + "," + (l.winograd ? "winograd-f2x2" : "direct") + "\n";
+         fmt(l.of_peak(gc, r.peak.cpu_gflops), 4) + "," + (l.winograd ? "winograd-f2x2" : "direct") + "," +
+         fmt(r.peak.wall_gflops > 0 ? g / r.peak.wall_gflops : 0, 4) + "\n";
   }
   return c;
 }
@@ -519,28 +522,32 @@ void print_result(const Result& r) {
               "outputs + refinement %.2f ms\n\n",
               r.plan_s * 1e3, r.plan_masks_s * 1e3, r.plan_sets_s * 1e3, r.plan_maps_s * 1e3, r.plan_arena_s * 1e3,
               r.far_field_s * 1e3, r.outputs_s * 1e3);
-  std::printf("| layer | op | cin->cout | taps | active | build ms | move ms | arith ms | GFLOP exec | GFLOP/s | of peak | GFLOP/s CPU | of peak CPU |\n");
-  std::printf("|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
+  std::printf("| layer | op | cin->cout | taps | active | build ms | move ms | arith ms | GFLOP exec | GFLOP/s | of peak | as direct | GFLOP/s CPU | of peak CPU |\n");
+  std::printf("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
   for (const LayerRow& l : r.layers) {
     const double g = l.gflops, gc = l.gflops_cpu;
     const bool arith_layer = l.flops_dense > 0;
-    std::printf("| %s | %s | %d->%d | %d | %.1f%% | %.2f | %.2f | %.2f | %s | %s | %s | %s | %s |\n", l.name.c_str(),
+    std::printf("| %s | %s | %d->%d | %d | %.1f%% | %.2f | %.2f | %.2f | %s | %s | %s | %s | %s | %s |\n", l.name.c_str(),
                 (l.op + (l.winograd ? " F(2x2,3x3)" : "")).c_str(), l.cin, l.cout, l.kernel_volume, 100 * l.active_fraction, (l.map_build_s + l.build_s) * 1e3,
                 l.move_s * 1e3, l.arith_s * 1e3, arith_layer ? fmt(l.flops_executed * 1e-9, 3).c_str() : "-",
                 arith_layer ? fmt(g, 1).c_str() : "-",
                 arith_layer && r.peak.wall_gflops > 0 ? (fmt(100 * l.of_peak(g, r.peak.wall_gflops), 0) + "%").c_str() : "-",
+                arith_layer && r.peak.wall_gflops > 0 ? (fmt(100 * g / r.peak.wall_gflops, 0) + "%").c_str() : "-",
                 arith_layer ? fmt(gc, 1).c_str() : "-",
                 arith_layer && r.peak.cpu_gflops > 0 ? (fmt(100 * l.of_peak(gc, r.peak.cpu_gflops), 0) + "%").c_str() : "-");
   }
-  std::printf("| **total** | | | | | %.2f | %.2f | %.2f | %.3f | %s | %s | | |\n", build * 1e3, move * 1e3, arith * 1e3,
+  std::printf("| **total** | | | | | %.2f | %.2f | %.2f | %.3f | %s | %s | %s | | |\n", build * 1e3, move * 1e3, arith * 1e3,
               flops * 1e-9, arith > 0 ? fmt(flops * 1e-9 / arith, 1).c_str() : "-",
               arith > 0 && r.peak.wall_gflops > 0 ? (fmt(100 * fma * 1e-9 / arith / r.peak.wall_gflops, 0) + "%").c_str()
+                                                  : "-",
+              arith > 0 && r.peak.wall_gflops > 0 ? (fmt(100 * flops * 1e-9 / arith / r.peak.wall_gflops, 0) + "%").c_str()
                                                   : "-");
   std::printf("\nbuild = kernel maps built with the plan + neighbour-table rows computed on the fly; move = data "
               "movement; arith = conv kernels (their panel fills included). \"of peak\" by wall time; the CPU columns "
               "divide by the threads' CPU time instead (steadier on a loaded machine). GFLOP counts the direct "
               "convolution's multiply-adds; F(2x2,3x3) layers (Winograd over y and x) issue 4/9 of them, and their \"of peak\" "
-              "is those FMAs' share of the peak.\n");
+              "is those FMAs' share of the peak; \"as direct\" divides the direct count's GFLOP/s by the peak (what a direct "
+              "kernel would need to reach the same time; over 100% for F(2x2,3x3) layers).\n");
 }
 // Minimal reader for the one-line JSON this command writes (numbers and strings only).
 std::string json_field(const std::string& j, const std::string& key) {
