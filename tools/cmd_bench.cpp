@@ -636,6 +636,7 @@ void run_table(const Options& o) {
 void run(const Options& o) {
   if (o.table) {
     if (!o.model.empty() || !o.arch.empty()) throw ssc::Error("--table runs every architecture; drop --model/--arch");
+    if (o.observed) throw ssc::Error("--observed needs a --depth/--bin frame; --table runs the built-in inputs");
     run_table(o);
     return;
   }

@@ -224,6 +224,15 @@ TEST_CASE("frustum_policy_equals_dense_inside_the_evaluated_region") {
   LabelVolume bad(GridDims{od.x + 1, od.y, od.z}, 1);
   fo.region = &bad;
   CHECK_THROWS_WITH_AS(m.run(x, {d.z, d.y, d.x}, fr_ws, fo), doctest::Contains("evaluated region"), ssc::Error);
+  // So is one with the planned region's bytes on another grid (the plan is
+  // not reused for it).
+  REQUIRE(od.x != od.y);
+  LabelVolume swapped(GridDims{od.y, od.x, od.z}, 0);
+  swapped.data = region.data;
+  fo.region = &region;
+  m.run(x, {d.z, d.y, d.x}, fr_ws, fo);
+  fo.region = &swapped;
+  CHECK_THROWS_WITH_AS(m.run(x, {d.z, d.y, d.x}, fr_ws, fo), doctest::Contains("evaluated region"), ssc::Error);
 }
 
 // After a frustum run a workspace writes only the voxels of the old or the

@@ -108,6 +108,9 @@ TEST_CASE("ssc_bench_frustum_runs_on_the_real_nyu_sample") {
                                  "--bin", *sample + "/NYU0001_0000.bin", "--observed", "--runs", "1"});
   CHECK(bad.exit_code != 0);
   CHECK(bad.err.find("--observed") != std::string::npos);
+  auto table = ssc::test::run_ssc({"bench", "--table", "--observed", "--runs", "1"});
+  CHECK(table.exit_code != 0);
+  CHECK(table.err.find("--observed") != std::string::npos);
 }
 
 TEST_CASE("ssc_bench_refuses_missing_or_conflicting_choices") {

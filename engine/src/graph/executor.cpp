@@ -93,7 +93,8 @@ struct Plan {
   uint64_t model_id = 0;
   GridDims input;
   Policy policy = Policy::dense;
-  std::vector<uint8_t> region;  // frustum key
+  std::vector<uint8_t> region;  // frustum key, with its grid
+  GridDims region_dims{};
   std::vector<ValuePlan> values;
   std::vector<KernelMapPtr> maps;  // per value (conv/deconv/pool)
   std::vector<Buffer> buffers;
@@ -252,6 +253,7 @@ static std::unique_ptr<Plan> build_plan(const CompiledModel& m, GridDims input, 
     // whole (a copy; its taps are index arithmetic).
     if (!region) throw Error("frustum policy: no evaluated region given");
     plan->region = region->data;
+    plan->region_dims = region->dims;
     auto& req = scratch.req;
     required_masks(m, dims, *region, req, scratch.full, kFullSetFraction);
     if (times) lap(times->masks);
@@ -393,7 +395,7 @@ static std::unique_ptr<Plan> build_plan(const CompiledModel& m, GridDims input, 
 
 static bool plan_matches(const Plan& p, const CompiledModel& m, GridDims input, Policy policy, const LabelVolume* region) {
   if (p.model_id != m.id || !(p.input == input) || p.policy != policy) return false;
-  if (policy == Policy::frustum) return region && region->data == p.region;
+  if (policy == Policy::frustum) return region && region->dims == p.region_dims && region->data == p.region;
   return true;
 }
 
