@@ -14,6 +14,7 @@
 #include <unistd.h>
 
 #include "engine_test_util.h"
+#include "kernels/cpu_features.h"
 #include "ssc/engine.h"
 #include "ssc/formats/error.h"
 #include "ssc/formats/npy.h"
@@ -340,6 +341,49 @@ TEST_CASE("infer_labels_are_identical_with_one_and_two_threads") {
     CHECK(slurp(work + "/" + policy + "1.npy") == slurp(work + "/" + policy + "2.npy"));
     CHECK(slurp(work + "/l" + policy + "1.npy") == slurp(work + "/l" + policy + "2.npy"));
   }
+}
+
+// Across instruction sets (SSC_ISA: AVX-512 with its Winograd layers, AVX2,
+// the portable path), on the real NYU frame with the shipped models, dense
+// and frustum: the labels are identical; the logits differ only by float
+// summation order (within 1e-5 of the output scale).
+TEST_CASE("infer_labels_are_identical_across_instruction_sets_on_the_nyu_frame") {
+  const auto dir = test::nyu_sample_dir();
+  if (!dir) return;
+  const std::string work = test::temp_dir("infer-isa");
+  std::vector<std::string> isas;
+  for (auto [isa, name] : {std::pair{engine::Isa::avx512, "avx512"}, std::pair{engine::Isa::avx2, "avx2"}})
+    if (engine::isa_supported(isa)) isas.push_back(name);
+  isas.push_back("portable");
+  if (isas.size() < 2) return;
+  for (const std::string model : {"realtime", "cgs-realtime"})
+    for (const std::string policy : {"dense", "frustum"}) {
+      CAPTURE(model);
+      CAPTURE(policy);
+      std::vector<std::string> labels;
+      std::vector<std::vector<float>> logits;
+      for (const std::string& isa : isas) {
+        const std::string out = work + "/" + model + "-" + policy + "-" + isa;
+        const auto r = test::run_shell("SSC_ISA=" + isa + " '" + test::ssc_binary() + "' infer --model '" +
+                                       test::source_dir() + "/models/" + model + ".sscm' --depth '" + *dir +
+                                       "/NYU0001_0000.png' --bin '" + *dir + "/NYU0001_0000.bin' --policy " + policy +
+                                       " --threads 1 --quiet --out '" + out + ".npy' --logits '" + out + "-logits.npy'");
+        REQUIRE_MESSAGE(r.exit_code == 0, r.err);
+        labels.push_back(slurp(out + ".npy"));
+        logits.push_back(floats(read_npy(out + "-logits.npy")));
+      }
+      float scale = 0.f;
+      for (float v : logits[0]) scale = std::max(scale, std::abs(v));
+      REQUIRE(scale > 0.f);
+      for (size_t k = 1; k < isas.size(); ++k) {
+        CAPTURE(isas[k]);
+        CHECK(labels[k] == labels[0]);
+        REQUIRE(logits[k].size() == logits[0].size());
+        float worst = 0.f;
+        for (size_t i = 0; i < logits[0].size(); ++i) worst = std::max(worst, std::abs(logits[k][i] - logits[0][i]));
+        CHECK(worst <= 1e-5f * scale);
+      }
+    }
 }
 
 TEST_CASE("infer_frustum_without_a_bin_uses_the_observed_frustum_and_equals_dense_there") {
