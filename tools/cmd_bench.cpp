@@ -259,6 +259,8 @@ struct LayerRow {
   // The fraction of the FMA peak the layer's multiply-adds used, from a rate of
   // flops_executed (GFLOP/s counts the direct convolution's work).
   double of_peak(double gflops_rate, double peak) const { return peak > 0 ? gflops_rate * fma_share / peak : 0; }
+  // The direct count's rate over the peak ("as direct"; = of_peak for direct layers).
+  static double as_direct(double gflops_rate, double peak) { return peak > 0 ? gflops_rate / peak : 0; }
 };
 
 struct Result {
@@ -340,7 +342,7 @@ std::string to_json(const Result& r) {
       << ", \"layer_gflop_dense\": " << fmt(l.flops_dense * 1e-9, 6) << ", \"gflops\": " << fmt(g, 3)
       << ", \"of_peak\": " << fmt(l.of_peak(g, r.peak.wall_gflops), 4) << ", \"gflops_cpu\": " << fmt(gc, 3)
       << ", \"of_peak_cpu\": " << fmt(l.of_peak(gc, r.peak.cpu_gflops), 4)
-      << ", \"of_peak_direct_equivalent\": " << fmt(r.peak.wall_gflops > 0 ? g / r.peak.wall_gflops : 0, 4)
+      << ", \"of_peak_direct_equivalent\": " << fmt(LayerRow::as_direct(g, r.peak.wall_gflops), 4)
       << ", \"algorithm\": \"" << (l.winograd ? "winograd-f2x2" : "direct") << "\"}";
   }
   s << "]}";
@@ -360,7 +362,7 @@ std::string layers_csv(const Result& r) {
          fmt(l.cpu_s * 1e3, 4) + "," + fmt(l.flops_executed * 1e-9, 6) + "," + fmt(l.flops_dense * 1e-9, 6) + "," +
          fmt(g, 3) + "," + fmt(l.of_peak(g, r.peak.wall_gflops), 4) + "," + fmt(gc, 3) + "," +
          fmt(l.of_peak(gc, r.peak.cpu_gflops), 4) + "," + (l.winograd ? "winograd-f2x2" : "direct") + "," +
-         fmt(r.peak.wall_gflops > 0 ? g / r.peak.wall_gflops : 0, 4) + "\n";
+         fmt(LayerRow::as_direct(g, r.peak.wall_gflops), 4) + "\n";
   }
   return c;
 }
@@ -532,7 +534,7 @@ void print_result(const Result& r) {
                 l.move_s * 1e3, l.arith_s * 1e3, arith_layer ? fmt(l.flops_executed * 1e-9, 3).c_str() : "-",
                 arith_layer ? fmt(g, 1).c_str() : "-",
                 arith_layer && r.peak.wall_gflops > 0 ? (fmt(100 * l.of_peak(g, r.peak.wall_gflops), 0) + "%").c_str() : "-",
-                arith_layer && r.peak.wall_gflops > 0 ? (fmt(100 * g / r.peak.wall_gflops, 0) + "%").c_str() : "-",
+                arith_layer && r.peak.wall_gflops > 0 ? (fmt(100 * LayerRow::as_direct(g, r.peak.wall_gflops), 0) + "%").c_str() : "-",
                 arith_layer ? fmt(gc, 1).c_str() : "-",
                 arith_layer && r.peak.cpu_gflops > 0 ? (fmt(100 * l.of_peak(gc, r.peak.cpu_gflops), 0) + "%").c_str() : "-");
   }
@@ -547,7 +549,7 @@ void print_result(const Result& r) {
               "divide by the threads' CPU time instead (steadier on a loaded machine). GFLOP counts the direct "
               "convolution's multiply-adds; F(2x2,3x3) layers (Winograd over y and x) issue 4/9 of them, and their \"of peak\" "
               "is those FMAs' share of the peak; \"as direct\" divides the direct count's GFLOP/s by the peak (what a direct "
-              "kernel would need to reach the same time; over 100% for F(2x2,3x3) layers).\n");
+              "kernel would need to reach the same time; over 100%% for F(2x2,3x3) layers).\n");
 }
 // Minimal reader for the one-line JSON this command writes (numbers and strings only).
 std::string json_field(const std::string& j, const std::string& key) {

@@ -11,6 +11,7 @@
 
 #include "ssc/formats/error.h"
 #include "ssc/raycast.h"
+#include "tensor/line_bits.h"
 #include "visibility_block.h"
 
 namespace ssc {
@@ -1169,7 +1170,7 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
               } else {
                 // Stopped early: observed, or not free (the verdict either way).
                 seen = detail::block_codes_avx512(geo, quad_table, sx, sy, sz, live, stop, bc);
-                const auto pop = [](uint64_t m) { return int64_t(__builtin_popcountll(m)); };
+                const auto pop = [](uint64_t m) { return engine::popcount(m); };  // SWAR: no libgcc call
                 sum = -4 * pop(outside) - 5 * pop(above) + pop(bc.free_space & live) - pop(bc.occluded & live) -
                       2 * pop(bc.missing & live) - 3 * pop(bc.out_of_view & live);
                 if (!seen)

@@ -351,21 +351,21 @@ void phase_ranges(FarField& ff, size_t v, const LineBits* needed, int64_t block,
     fresh.tile_first.clear();
     *r[k] = std::move(fresh);
   }
-  std::vector<uint64_t> nd(size_t(W), kAllBits), rows(static_cast<size_t>(5 * W));
+  std::vector<uint64_t> all(needed ? 0 : size_t(W), kAllBits), rows(static_cast<size_t>(5 * W));
   uint64_t* runs[3] = {rows.data(), rows.data() + W, rows.data() + 2 * W};
   uint64_t* must[3] = {nullptr, rows.data() + 3 * W, rows.data() + 4 * W};
   for (int64_t l = 0; l < lines; ++l) {
     const int64_t base = l * X;
-    if (needed) std::memcpy(nd.data(), needed->line(l), size_t(W) * sizeof(uint64_t));
+    const uint64_t* nd = needed ? needed->line(l) : all.data();
     const uint64_t* p1 = phase.row(l, 1);
     const uint64_t* p2 = phase.row(l, 2);
     for (int64_t w = 0; w < W; ++w) {
-      const uint64_t line = w + 1 == W ? tail : kAllBits, inside = line & nd[size_t(w)];
+      const uint64_t line = w + 1 == W ? tail : kAllBits, inside = line & nd[w];
       runs[0][w] = whole_blocks(~(p1[w] | p2[w]) & inside, block) & line;
       must[1][w] = p1[w] & inside & ~runs[0][w];
       must[2][w] = p2[w] & inside & ~runs[0][w];
-      runs[1][w] = (p1[w] | ~nd[size_t(w)]) & line;
-      runs[2][w] = (p2[w] | ~nd[size_t(w)]) & line;
+      runs[1][w] = (p1[w] | ~nd[w]) & line;
+      runs[2][w] = (p2[w] | ~nd[w]) & line;
     }
     for_each_run(runs[0], W, [&](int64_t b, int64_t e) { r[0]->append(base + b, base + e); });
     for (size_t q = 1; q <= 2; ++q)

@@ -115,16 +115,7 @@ void dilate_bits(const LineBits& out, const MapGeometry& g, LineBits& in, LineBi
 void dilate_through(const std::vector<uint8_t>& out_mask, GridDims od, const MapGeometry& g, GridDims id,
                     std::vector<uint8_t>& in_mask, int threads) {
   const int s = g.stride, d = g.dilation, p = g.padding, ks = g.kernel;
-  auto tap = [&](int o, int k, int extent) -> int {
-    if (!g.transposed) {
-      const int i = o * s - p + k * d;
-      return (i >= 0 && i < extent) ? i : -1;
-    }
-    const int num = o + p - k * d;
-    if (num < 0 || num % s != 0) return -1;
-    const int i = num / s;
-    return i < extent ? i : -1;
-  };
+  auto tap = [&](int o, int k, int extent) { return map_tap(g, o, k, extent); };
   // The two intermediates keep their storage per calling thread: planning
   // region after region then touches no fresh pages (a page fault costs
   // ~10 us here). The references name the caller's, also inside the loops.
@@ -282,9 +273,9 @@ void required_masks(const CompiledModel& m, const std::vector<GridDims>& dims, c
   LineBits &t1 = t1_storage, &t2 = t2_storage;
   req.resize(size_t(nv));
   for (int64_t i = 0; i < nv; ++i) req[size_t(i)].reset(dims[size_t(i)]);
+  t1.from_bytes(region.dims, region.data.data());  // the region as bits, once for every output
   for (const auto& [role, o] : m.outputs) {
     if (!(region.dims == dims[size_t(o)])) region_mismatch(region.dims, role, dims[size_t(o)]);
-    t1.from_bytes(region.dims, region.data.data());
     req[size_t(o)].or_with(t1);
   }
   // As required_masks_reference: once a value's mask is full, everything it

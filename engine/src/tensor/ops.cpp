@@ -390,6 +390,25 @@ void scatter_dense(ConstFeatureView in, const CoordSet& set, float* dense, float
   }, 4096);
 }
 
+// Voxels voxel(0..n-1) of the dense volume (increasing) get their row's value
+// where keep is set and 0 elsewhere: chunks of the list split over the
+// threads, each channel's plane written in order. Full sets or dense lookups.
+template <class VoxelAt>
+static void scatter_kept_voxels(ConstFeatureView in, const CoordSet& set, const uint8_t* keep, int64_t n, VoxelAt voxel,
+                                float* dense, int threads) {
+  const int64_t plane = set.dims().count();
+  for_tiles(n, threads, [&](int, int64_t begin, int64_t end) {
+    for (int c = 0; c < in.channels; ++c) {
+      float* d = dense + c * plane;
+      for (int64_t k = begin; k < end; ++k) {
+        const int64_t e = voxel(k);
+        const int32_t r = keep[e] ? set.row_of_index(e) : -1;
+        d[e] = r >= 0 ? in.data[r * in.stride + c] : 0.f;
+      }
+    }
+  }, 4096);
+}
+
 void scatter_dense_kept(ConstFeatureView in, const CoordSet& set, const uint8_t* keep, float* dense, int threads) {
   if (!keep) return scatter_dense(in, set, dense, 0.f, threads);
   const int64_t plane = set.dims().count();
@@ -405,32 +424,14 @@ void scatter_dense_kept(ConstFeatureView in, const CoordSet& set, const uint8_t*
     }, 4096);
     return;
   }
-  // Voxel chunks, each channel's plane written contiguously.
-  for_tiles(plane, threads, [&](int, int64_t begin, int64_t end) {
-    for (int c = 0; c < in.channels; ++c) {
-      float* d = dense + c * plane;
-      for (int64_t e = begin; e < end; ++e) {
-        const int32_t r = keep[e] ? set.row_of_index(e) : -1;
-        d[e] = r >= 0 ? in.data[r * in.stride + c] : 0.f;
-      }
-    }
-  }, 4096);
+  scatter_kept_voxels(in, set, keep, plane, [](int64_t k) { return k; }, dense, threads);
 }
 
 void scatter_dense_at(ConstFeatureView in, const CoordSet& set, const uint8_t* keep, const std::vector<int32_t>& voxels,
                       float* dense, int threads) {
   if (!set.is_full() && !set.dense_lookup()) throw Error("scatter_dense_at: the set has no dense lookup");
-  const int64_t plane = set.dims().count();
-  for_tiles(int64_t(voxels.size()), threads, [&](int, int64_t begin, int64_t end) {
-    for (int c = 0; c < in.channels; ++c) {
-      float* d = dense + c * plane;
-      for (int64_t k = begin; k < end; ++k) {
-        const int32_t e = voxels[size_t(k)];
-        const int32_t r = keep[e] ? set.row_of_index(e) : -1;
-        d[e] = r >= 0 ? in.data[r * in.stride + c] : 0.f;
-      }
-    }
-  }, 4096);
+  scatter_kept_voxels(in, set, keep, int64_t(voxels.size()), [&](int64_t k) { return int64_t(voxels[size_t(k)]); },
+                      dense, threads);
 }
 
 }  // namespace ssc::engine
