@@ -156,6 +156,7 @@ int main(int argc, char** argv) {
     // The first call of the process (cold buffers, first Embree use): what a
     // single-frame `ssc infer` pays. Only measured with --warmup >= 1.
     double first_tsdf = 0, first_bin = 0, first_nogt = 0;
+    MaskTimings first_tb{};  // the cold .bin region by stage
     TsdfResult kept;
     FrustumRegion r_bin, r_nogt;
     for (int run = -warmup; run < runs; ++run) {
@@ -173,7 +174,7 @@ int main(int argc, char** argv) {
       fo.mask.timings = &tn;
       r_nogt = frustum_region(depth, intr, scene.pose, scene.origin, fo);
       const double w3 = wall_now(), c3 = cpu_now();
-      if (run == -warmup) first_tsdf = w1 - w0, first_bin = w2 - w1, first_nogt = w3 - w2;
+      if (run == -warmup) first_tsdf = w1 - w0, first_bin = w2 - w1, first_nogt = w3 - w2, first_tb = tb;
       if (run < 0) continue;
       s_tsdf.wall.push_back(w1 - w0), s_tsdf.cpu.push_back(c1 - c0);
       s_bin.wall.push_back(w2 - w1), s_bin.cpu.push_back(c2 - c1);
@@ -265,6 +266,12 @@ int main(int argc, char** argv) {
       std::printf("First call (cold buffers, as a single-frame `ssc infer` pays it): F-TSDF %.3f ms, region .bin %.3f "
                   "ms, region without ground truth %.3f ms.\n",
                   first_tsdf * ms, first_bin * ms, first_nogt * ms);
+    if (warmup > 0) {
+      std::printf("First call's region .bin by stage:");
+      for (size_t k = 0; k < std::size(kParts); ++k)
+        if (first_tb.*(kParts[k].field) > 0) std::printf(" %s %.3f ms;", kParts[k].name, first_tb.*(kParts[k].field) * ms);
+      std::printf("\n");
+    }
     std::printf("Checksums (FNV-1a): F-TSDF %016llx, region .bin %016llx, region no ground truth %016llx.\n",
                 (unsigned long long)h_tsdf, (unsigned long long)h_bin, (unsigned long long)h_nogt);
   } catch (const std::exception& e) {

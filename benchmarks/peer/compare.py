@@ -2,7 +2,7 @@
 
     /usr/bin/python3 benchmarks/peer/compare.py --ssc build/bin/ssc [--arch A ...|--all]
         [--models-dir D] [--rounds 2] [--runs 20] [--threads 2] [--policy dense,frustum] [--precision fp32,bf16]
-        [--profile-runs 1]
+        [--profile-runs 1] [--depth FRAME.png --bin FRAME.bin [--observed]]
         [--format md|json|csv] [--out FILE]
 
 For each round and each model it runs `ssc bench` (once per policy x precision
@@ -16,6 +16,14 @@ memory of each (ssc's VmHWM, the peer's ru_maxrss).
 With --models-dir D, ssc runs D/<arch>.sscm and the peer loads D/<arch>.pt
 (the same weights, e.g. make_golden.py output converted with `ssc convert`);
 without it both sides use random weights (speed does not depend on them).
+
+Input: by default ssc bench's own (a random F-TSDF-like volume for dense, its
+built-in NYU-like scenes for frustum) and the peer's random volume. With
+--depth/--bin (an SSCNet frame, e.g. one of NYUv2's), ssc bench computes that
+frame's F-TSDF (and, for frustum, its evaluated region: the voxels ssc eval
+scores, or with --observed the region without ground truth) as ssc infer does,
+and the peer runs on the same frame's F-TSDF, written by `ssc tsdf` at each
+model's input grid.
 """
 import argparse
 import json
@@ -34,11 +42,32 @@ def run_ssc(args, arch, policy, precision, tmpdir):
     cmd = [args.ssc, "bench", "--threads", str(args.threads), "--runs", str(args.runs), "--policy", policy,
            "--precision", precision, "--profile-runs", str(args.profile_runs), "--json", out]
     cmd += ["--model", os.path.join(args.models_dir, arch + ".sscm")] if args.models_dir else ["--arch", arch]
+    if args.depth:
+        cmd += ["--depth", args.depth, "--bin", args.bin]
+        if args.observed and policy == "frustum":
+            cmd += ["--observed"]
     p = subprocess.run(cmd, capture_output=True, text=True)
     if p.returncode != 0:
         raise SystemExit(f"compare: ssc bench failed for {arch}: {p.stderr.strip()}")
     with open(out) as f:
         return json.loads(f.read())
+
+
+def peer_input(args, arch, tmpdir):
+    """The frame's F-TSDF at the model's input grid (as ssc builds it for that model), or None."""
+    if not args.depth:
+        return None
+    realtime = arch.endswith("realtime")
+    variant = "edgenet" if arch.endswith("edgenet-d") else "sscnet"
+    grid = "60" if realtime else "240"
+    out = os.path.join(tmpdir, f"input-{grid}-{variant}.npy")
+    if not os.path.exists(out):
+        cmd = [args.ssc, "tsdf", "--depth", args.depth, "--bin", args.bin, "--grid", grid, "--variant", variant,
+               "--truncation", "0.24", "--out", out]
+        p = subprocess.run(cmd, capture_output=True, text=True)
+        if p.returncode != 0:
+            raise SystemExit(f"compare: ssc tsdf failed for {arch}: {p.stderr.strip()}")
+    return out
 
 
 def run_peer(args, arch, config, tmpdir):
@@ -48,6 +77,9 @@ def run_peer(args, arch, config, tmpdir):
            "--runs", str(runs), "--json", out]
     if args.models_dir:
         cmd += ["--weights", os.path.join(args.models_dir, arch + ".pt")]
+    inp = peer_input(args, arch, tmpdir)
+    if inp:
+        cmd += ["--input", inp]
     p = subprocess.run(cmd, capture_output=True, text=True)
     if p.returncode != 0:
         raise SystemExit(f"compare: peer failed for {arch} ({config}): {p.stderr.strip()}")
@@ -72,6 +104,10 @@ def main(argv):
     ap.add_argument("--precision", default="fp32", help="ssc's precisions, comma-separated (fp32,bf16)")
     ap.add_argument("--profile-runs", type=int, default=1,
                     help="profiled ssc runs (for the executed GFLOP; 0 = none)")
+    ap.add_argument("--depth", help="an SSCNet depth frame (.png): both sides run on its F-TSDF; frustum in its region")
+    ap.add_argument("--bin", help="the frame's .bin (pose, origin, and the room of the evaluated region)")
+    ap.add_argument("--observed", action="store_true",
+                    help="with --depth/--bin, frustum: the region without ground truth (as ssc infer --pose/--origin)")
     ap.add_argument("--format", choices=["md", "json", "csv"], default="md")
     ap.add_argument("--out", help="write the table in --format to this file")
     ap.add_argument("--md", help="also write the Markdown table here")
@@ -83,6 +119,13 @@ def main(argv):
         ap.error("give --arch A (repeatable) or --all")
     if args.rounds < 1:
         ap.error("--rounds must be >= 1")
+    if bool(args.depth) != bool(args.bin):
+        ap.error("--depth and --bin go together")
+    if args.observed and not args.depth:
+        ap.error("--observed needs --depth/--bin")
+    for path in (args.depth, args.bin):
+        if path and not os.path.isfile(path):
+            ap.error(f"{path}: no such file")
     policies = [p for p in args.policy.split(",") if p]
     precisions = [p for p in args.precision.split(",") if p]
     configs = [(po, pr) for po in policies for pr in precisions]
@@ -119,6 +162,9 @@ def main(argv):
                 # None from an ssc bench that predates the profiling hook.
                 "gflop_executed": d["ssc"][0].get("gflop_executed"),
                 "ssc_region_fraction": d["ssc"][0].get("region_fraction"),
+                "input": (os.path.basename(args.depth) + (" (region without ground truth)"
+                                                          if args.observed and policy == "frustum" else ""))
+                         if args.depth else ("built-in scenes" if policy == "frustum" else "synthetic"),
                 "rounds": args.rounds,
                 "runs": args.runs,
                 "threads": args.threads,
@@ -142,12 +188,12 @@ def render(rows, fmt):
     if fmt == "csv":
         keys = list(rows[0].keys())
         return ",".join(keys) + "\n" + "".join(",".join(str(r[k]) for k in keys) + "\n" for r in rows)
-    text = ("| model | policy | precision | GFLOP | ssc GFLOP executed | ssc FPS | PyTorch best FPS | ratio | PyTorch installed FPS "
+    text = ("| model | policy | precision | input | GFLOP | ssc GFLOP executed | ssc FPS | PyTorch best FPS | ratio | PyTorch installed FPS "
             "| ssc MiB | PyTorch MiB | memory ratio | PyTorch ConvTranspose3d s |\n"
-            "|---|---|---|---|---|---|---|---|---|---|---|---|---|\n")
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n")
     for r in rows:
         gx = "-" if r["gflop_executed"] is None else f"{r['gflop_executed']:.1f}"
-        text += (f"| {r['arch']} | {r['policy']} | {r['precision']} | {r['gflop_dense']:.1f} | {gx} | {r['ssc_fps']:.3f} "
+        text += (f"| {r['arch']} | {r['policy']} | {r['precision']} | {r['input']} | {r['gflop_dense']:.1f} | {gx} | {r['ssc_fps']:.3f} "
                  f"| {r['pytorch_best_fps']:.3f} | {r['ratio_vs_best']:.2f}x | {r['pytorch_installed_fps']:.3f} "
                  f"| {r['ssc_peak_rss_mib']:.0f} | {r['pytorch_best_peak_rss_mib']:.0f} "
                  f"| {r['ssc_peak_rss_mib'] / r['pytorch_best_peak_rss_mib']:.2f} "

@@ -761,7 +761,7 @@ class DepthPyramid {
     float lo, hi;
     uint8_t valid, all;  // valid: any pixel of the tile valid
   };
-  std::vector<Cell> cells_;
+  engine::ScratchVector<Cell> cells_;  // about 1 MiB at 640x480
   std::vector<std::array<int, 2>> dims_;
   std::vector<size_t> offset_;
 };
@@ -805,12 +805,14 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
   // frame).
   // (Plain references, so that the OpenMP threads below use this thread's buffers.)
   struct Buffers {
-    std::vector<int32_t> pixel_voxel;  // each pixel's surface voxel: index in its block, -1 = none
-    std::vector<uint8_t> surface;      // surface bits, block by block (bytes_per_block each)
+    // The buffers of a megabyte and more on huge pages (engine::ScratchAlloc:
+    // a single-frame run touches them once).
+    engine::ScratchVector<int32_t> pixel_voxel;  // each pixel's surface voxel: index in its block, -1 = none
+    engine::ScratchVector<uint8_t> surface;      // surface bits, block by block (bytes_per_block each)
     std::vector<uint8_t> block_surface, quads;
     std::vector<uint16_t> n_outside, n_above;
-    std::vector<float> lattice;  // camera z, u, v of the block corners
-    std::vector<int32_t> block_sum;
+    engine::ScratchVector<float> lattice;  // camera z, u, v of the block corners
+    engine::ScratchVector<int32_t> block_sum;
     std::vector<Ray> rays;
     std::vector<RayHit> hits;
     std::vector<uint32_t> which;
@@ -818,15 +820,15 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
     detail::QuadTable quad_table;
   };
   thread_local Buffers buffers;
-  std::vector<int32_t>& pixel_voxel = buffers.pixel_voxel;
-  std::vector<uint8_t>& surface = buffers.surface;
+  engine::ScratchVector<int32_t>& pixel_voxel = buffers.pixel_voxel;
+  engine::ScratchVector<uint8_t>& surface = buffers.surface;
   std::vector<uint8_t>& block_surface = buffers.block_surface;
   std::vector<uint16_t>& n_outside = buffers.n_outside;
   std::vector<uint16_t>& n_above = buffers.n_above;
-  std::vector<float>& lattice = buffers.lattice;
+  engine::ScratchVector<float>& lattice = buffers.lattice;
   DepthPyramid& pyramid = buffers.pyramid;
   pixel_voxel.resize(size_t(w) * size_t(h));
-  std::vector<int32_t>& pixel_block = buffers.block_sum;  // reused below for the sums
+  engine::ScratchVector<int32_t>& pixel_block = buffers.block_sum;  // reused below for the sums
   pixel_block.resize(std::max(size_t(w) * size_t(h), size_t(bg.count())));
   // One bit per voxel, block-major (a block's bits in bytes_per_block bytes):
   // 1/8 of the grid's bytes, and a block's bits share a cache line.
@@ -1235,7 +1237,7 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
   std::vector<RayHit>& hits = buffers.hits;
   cast_pending(pending_by_slab, total, depth, in, o, geo, buffers.quads, rays, which, hits, laps);
   // Sums of the open blocks (observed: whether a ray gave 1 or -1).
-  std::vector<int32_t>& block_sum = buffers.block_sum;
+  engine::ScratchVector<int32_t>& block_sum = buffers.block_sum;
   for (const auto& list : open_by_slab)
     for (const Open& b : list) block_sum[b.block] = observed ? 0 : b.known;
   for (size_t j = 0; j < total; ++j) {

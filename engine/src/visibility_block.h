@@ -5,6 +5,8 @@
 #include <cstdint>
 #include <vector>
 
+#include "tensor/huge_alloc.h"
+
 namespace ssc::detail {
 
 // Pose (camera-to-world, row-major R and t), grid origin and voxel size,
@@ -39,7 +41,7 @@ struct BlockCodes {
 // v..min(v + 1, h - 1)): the min and max of its valid corner depths (+inf
 // and -inf without any).
 struct QuadTable {
-  std::vector<float> lo, hi;
+  engine::ScratchVector<float> lo, hi;  // 1.2 MiB each at 640x480: huge pages for the first frame
   void build(const float* d, int w, int h);
 };
 

@@ -93,6 +93,7 @@ void windowed_edt(const std::vector<uint8_t>& mask, GridDims dims, int limit, in
   // planes (tmp -> g): each pass reads one buffer whole and writes the other.
   thread_local std::vector<uint16_t> tmp_storage;
   std::vector<uint16_t>& tmp = tmp_storage;
+  detail::reserve_huge(tmp, g.size());
   tmp.resize(g.size());  // every element is written by the y pass
   for (int pass = 0; pass < 2; ++pass) {
     const uint16_t* src = pass == 0 ? g.data() : tmp.data();
@@ -119,6 +120,7 @@ void squared_edt(const std::vector<uint8_t>& mask, GridDims dims, int cap, std::
   const int X = dims.x, Y = dims.y, Z = dims.z;
   const int64_t N = dims.count();
   if (mask.size() != size_t(N)) throw Error("squared_edt: mask size does not match the grid");
+  detail::reserve_huge(g, static_cast<size_t>(N));
   g.resize(static_cast<size_t>(N));  // every element is written by pass 1
   // Pass 1 along x: distance to the nearest mask voxel in the row, by two scans.
   int limit = 0;  // largest 1-D distance whose square is <= cap

@@ -209,7 +209,10 @@ void compute_tsdf_into(TsdfResult& result, const DepthImage& depth, const Intrin
   // the end (a full 8 MB clear per frame costs more than the marking).
   thread_local std::vector<int32_t> marked_storage;
   std::vector<int32_t>& marked = marked_storage;
-  if (surface.size() != static_cast<size_t>(dims.count())) surface.assign(static_cast<size_t>(dims.count()), 0);
+  if (surface.size() != static_cast<size_t>(dims.count())) {
+    detail::reserve_huge(surface, static_cast<size_t>(dims.count()));
+    surface.assign(static_cast<size_t>(dims.count()), 0);
+  }
   marked.clear();
   // A grid smaller than a few bytes per pixel (the 60 grid: 130 KB against
   // 307,200 pixels) is cleared whole, which is faster than visiting the marks.
@@ -228,6 +231,7 @@ void compute_tsdf_into(TsdfResult& result, const DepthImage& depth, const Intrin
   } clear_at_exit{surface, marked};
   // The voxel of every pixel (or -1), rows in parallel (static split), then
   // marked; the per-pixel list doubles as the list of voxels to clear.
+  detail::reserve_huge(marked, size_t(W) * size_t(H));
   marked.resize(size_t(W) * size_t(H));
   int32_t* vox = marked.data();
 #pragma omp parallel for schedule(static)
@@ -250,9 +254,10 @@ void compute_tsdf_into(TsdfResult& result, const DepthImage& depth, const Intrin
   // Every voxel is written below, so existing storage of the right size is reused as is.
   const size_t n = static_cast<size_t>(dims.count());
   result.unflipped.dims = dims;
+  detail::reserve_huge(result.unflipped.data, n);
   result.unflipped.data.resize(n);
   result.tsdf.dims = dims;
-  if (options.flip) result.tsdf.data.resize(n);
+  if (options.flip) detail::reserve_huge(result.tsdf.data, n), result.tsdf.data.resize(n);
   float* out = result.unflipped.data.data();
   float* flipped = options.flip ? result.tsdf.data.data() : nullptr;
   const float search_region = float(T);

@@ -1,12 +1,16 @@
 // Hash grid, coordinate sets and kernel maps.
 #include <doctest/doctest.h>
 
+#include <cstdio>
+#include <fstream>
 #include <random>
 #include <set>
+#include <string>
 
 #include "engine_test_util.h"
 #include "ssc/formats/error.h"
 #include "tensor/coord_set.h"
+#include "tensor/huge_alloc.h"
 #include "tensor/kernel_map.h"
 
 using namespace ssc;
@@ -159,4 +163,61 @@ TEST_CASE("transposed_map_is_the_inverse_of_the_strided_map") {
     for (int k = 0; k < 8; ++k) valid += b[size_t(f * 8 + k)] >= 0;
     CHECK(valid == 1);
   }
+}
+
+// The VmFlags of the mapping of /proc/self/smaps that holds address a, and its end.
+static std::pair<std::string, uintptr_t> smaps_flags(uintptr_t a) {
+  std::ifstream f("/proc/self/smaps");
+  std::string line;
+  bool inside = false;
+  uintptr_t end = 0;
+  while (std::getline(f, line)) {
+    unsigned long lo = 0, hi = 0;
+    if (std::sscanf(line.c_str(), "%lx-%lx ", &lo, &hi) == 2 && line.find(':') > line.find(' ')) {
+      inside = a >= lo && a < hi;
+      end = hi;
+      continue;
+    }
+    if (inside && line.rfind("VmFlags:", 0) == 0) return {line, end};
+  }
+  return {"", 0};
+}
+
+TEST_CASE("huge_page_buffers_advise_whole_2mib_pages_before_their_first_touch") {
+  constexpr uintptr_t kHuge = uintptr_t(2) << 20;
+  // engine::ScratchVector (1 MiB and more): 2 MiB aligned, and the advice
+  // covers the whole 2 MiB page although only 1.2 MB were asked for (advice
+  // on the requested bytes alone splits the mapping inside the page, which
+  // then cannot be huge).
+  ScratchVector<int32_t> v(307200, 7);
+  const uintptr_t p = reinterpret_cast<uintptr_t>(v.data());
+  CHECK(p % kHuge == 0);
+  CHECK(v[0] == 7);
+  CHECK(v[307199] == 7);
+  auto [flags, end] = smaps_flags(p);
+  REQUIRE(!flags.empty());
+  CHECK(flags.find(" hg") != std::string::npos);
+  CHECK(end >= p + kHuge);
+  // Below 1 MiB: plain malloc, no advice needed.
+  ScratchVector<int32_t> small(1000, 1);
+  CHECK(small[999] == 1);
+
+  // ssc::detail::reserve_huge on a plain vector (formats' volumes): the
+  // aligned 2 MiB pages inside the reserved range are advised, the contents
+  // are those of assign, and a range holding no whole page is left alone.
+  std::vector<float> big;
+  detail::reserve_huge(big, size_t(8) << 18);  // 8 MiB
+  big.assign(size_t(8) << 18, 0.5f);
+  const uintptr_t b = reinterpret_cast<uintptr_t>(big.data());
+  const uintptr_t first = (b + kHuge - 1) & ~(kHuge - 1);
+  auto [bflags, bend] = smaps_flags(first);
+  CHECK(bflags.find(" hg") != std::string::npos);
+  CHECK(bend >= first + kHuge);
+  CHECK(big.back() == 0.5f);
+  const LabelVolume labels(kGrid240, 3);
+  CHECK(labels.data.size() == size_t(kGrid240.count()));
+  CHECK(labels.data.front() == 3);
+  CHECK(labels.data.back() == 3);
+  detail::advise_huge_pages(nullptr, 0);
+  detail::advise_huge_pages(big.data(), 100);  // no whole page: nothing to do
 }

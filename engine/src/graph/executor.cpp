@@ -118,9 +118,11 @@ struct WorkspaceState {
   std::unique_ptr<Plan> plan;
   ArenaPtr arena;
   int64_t arena_floats = 0;
-  std::vector<float> scratch;
-  std::vector<int32_t> table;
-  std::map<std::string, std::pair<std::vector<int64_t>, std::vector<float>>> outputs;
+  // Per-run buffers a single-frame run touches once: on huge pages from 1 MiB
+  // (ScratchAlloc; Real-Time's 12-channel output alone is 6 MiB).
+  ScratchVector<float> scratch;
+  ScratchVector<int32_t> table;
+  std::map<std::string, std::pair<std::vector<int64_t>, ScratchVector<float>>> outputs;
   LabelVolume labels;
   int plans_built = 0;
   std::vector<OpTimes> times;  // profiling, one per thread
@@ -665,10 +667,10 @@ void execute(const CompiledModel& m, std::span<const float> input, const std::ve
     const ValuePlan& vp = p.values[size_t(o)];
     auto& slot = ws.outputs[role];
     const int c = m.values[size_t(o)].channels;
-    const std::vector<int64_t> shape{c, vp.dims.z, vp.dims.y, vp.dims.x};
-    const bool same_slot = slot.first == shape && slot.second.size() == size_t(vp.dims.count() * c) &&
+    const std::vector<int64_t> out_shape{c, vp.dims.z, vp.dims.y, vp.dims.x};
+    const bool same_slot = slot.first == out_shape && slot.second.size() == size_t(vp.dims.count() * c) &&
                            std::find(zero_roles.begin(), zero_roles.end(), role) != zero_roles.end();
-    slot.first = shape;
+    slot.first = out_shape;
     slot.second.resize(size_t(vp.dims.count() * c));
     if (incremental && same_slot && (vp.set->is_full() || vp.set->dense_lookup()))
       scatter_dense_at(view(o), *vp.set, keep, ws.touched, slot.second.data(), threads);

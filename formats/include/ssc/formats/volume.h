@@ -21,13 +21,32 @@ struct GridDims {
 inline constexpr GridDims kGrid240{240, 144, 240};  // 0.02 m voxels, the SSCNet input grid
 inline constexpr GridDims kGrid60{60, 36, 60};      // 0.08 m voxels, the label / output grid
 
+namespace detail {
+// Advises the whole 2 MiB pages inside [p, p + bytes) to transparent huge
+// pages; a no-op for ranges that hold none. Done before the first touch, a
+// fresh buffer then faults in one page per 2 MiB instead of one per 4 KiB
+// (about 10 us each on the project's VMs: 8 MiB of labels cost ~20 ms).
+void advise_huge_pages(const void* p, size_t bytes) noexcept;
+// Grows v's capacity to n elements (untouched) and advises it; then resize
+// or assign touch it.
+template <class T>
+void reserve_huge(std::vector<T>& v, size_t n) {
+  if (v.capacity() >= n) return;
+  v.reserve(n);
+  advise_huge_pages(v.data(), n * sizeof(T));
+}
+}  // namespace detail
+
 template <class T>
 struct Volume {
   GridDims dims;
   std::vector<T> data;
 
   Volume() = default;
-  Volume(GridDims d, T fill) : dims(d), data(static_cast<size_t>(d.count()), fill) {}
+  Volume(GridDims d, T fill) : dims(d) {
+    detail::reserve_huge(data, static_cast<size_t>(d.count()));
+    data.assign(static_cast<size_t>(d.count()), fill);
+  }
   T& at(int x, int y, int z) { return data[static_cast<size_t>(dims.index(x, y, z))]; }
   const T& at(int x, int y, int z) const { return data[static_cast<size_t>(dims.index(x, y, z))]; }
 };
