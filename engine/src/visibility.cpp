@@ -286,13 +286,15 @@ DepthMesh triangulate(const DepthImage& depth, const Intrinsics& in, const MaskO
   DepthMesh mesh;
   // Reused across calls on this thread (no fresh pages per frame), all
   // 0xFFFFFFFF between calls: the entries set below are reset at the end.
-  thread_local std::vector<uint32_t> index_storage, touched_storage;
-  std::vector<uint32_t>& index = index_storage;
+  // The index (1.2 MB at 640x480) on huge pages: a single-frame run touches it once.
+  thread_local engine::ScratchVector<uint32_t> index_storage;
+  thread_local std::vector<uint32_t> touched_storage;
+  engine::ScratchVector<uint32_t>& index = index_storage;
   std::vector<uint32_t>& touched = touched_storage;
   if (index.size() != size_t(w) * size_t(h)) index.assign(size_t(w) * size_t(h), 0xFFFFFFFFu);
   touched.clear();
   struct Reset {  // also on an exception
-    std::vector<uint32_t>& index;
+    engine::ScratchVector<uint32_t>& index;
     std::vector<uint32_t>& touched;
     ~Reset() {
       for (uint32_t p : touched) index[p] = 0xFFFFFFFFu;
