@@ -245,6 +245,11 @@ static std::unique_ptr<Plan> build_plan(const CompiledModel& m, GridDims input, 
     plan->values[i].set = it->second;
   }
   if (policy == Policy::frustum) {
+    // Runs widened to blocks of kFrustumRunBlock voxels along x: 4 computes
+    // 2.4% fewer FLOPs than 8 for CGS-SSCNet on the NYU frame and ran the
+    // Real-Time models 5-7% faster (2 gave Real-Time slower runs again;
+    // docs/performance.md, session 9).
+    constexpr int64_t kFrustumRunBlock = 4;
     // Computation: each value only at the voxels it must have for the outputs
     // to be exact on the region (its own mask from required_masks), as runs
     // (RowRanges); a value needed almost everywhere (kFullSetFraction) is
@@ -264,7 +269,7 @@ static std::unique_ptr<Plan> build_plan(const CompiledModel& m, GridDims input, 
     for (int64_t v = 0; v < int64_t(nv); ++v) {
       const size_t i = size_t(v);
       if (scratch.full[i] || (i < size_t(m.num_inputs) && input_read_through_maps_only(m, int(i)))) continue;
-      plan->values[i].ranges = RowRanges::from_bits(req[i]);
+      plan->values[i].ranges = RowRanges::from_bits(req[i], kFrustumRunBlock);
     }
   }
   for (size_t i = 0; i < nv; ++i) plan->values[i].dims = dims[i];
