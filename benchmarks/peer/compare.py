@@ -23,7 +23,10 @@ built-in NYU-like scenes for frustum) and the peer's random volume. With
 frame's F-TSDF (and, for frustum, its evaluated region: the voxels ssc eval
 scores, or with --observed the region without ground truth) as ssc infer does,
 and the peer runs on the same frame's F-TSDF, written by `ssc tsdf` at each
-model's input grid.
+model's input grid with the architecture's default settings (0.24 m
+truncation; EdgeNet's variant for the EdgeNet-D models). A model of
+--models-dir with other F-TSDF settings gets a slightly different peer input;
+PyTorch's dense speed does not depend on the values.
 """
 import argparse
 import json

@@ -27,8 +27,9 @@ namespace detail {
 // fresh buffer then faults in one page per 2 MiB instead of one per 4 KiB
 // (about 10 us each on the project's VMs: 8 MiB of labels cost ~20 ms).
 void advise_huge_pages(const void* p, size_t bytes) noexcept;
-// Grows v's capacity to n elements (untouched) and advises it; then resize
-// or assign touch it.
+// Grows v's capacity to n elements and advises it before resize or assign
+// touch it (a non-empty v's old elements are copied first: those pages are
+// touched before the advice, so it pays off for fresh vectors).
 template <class T>
 void reserve_huge(std::vector<T>& v, size_t n) {
   if (v.capacity() >= n) return;
