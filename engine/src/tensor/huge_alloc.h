@@ -8,12 +8,12 @@
 // single-frame run touches once (outputs, region scratch), where rounding up to
 // 2 MiB costs at most 1 MiB per buffer.
 #pragma once
-#include <sys/mman.h>
-
 #include <cstddef>
 #include <cstdlib>
 #include <new>
 #include <vector>
+
+#include "ssc/formats/volume.h"  // ssc::detail::advise_huge_pages
 
 namespace ssc::engine {
 
@@ -37,7 +37,7 @@ struct HugeAlloc {
       // requested bytes) leaves that page out of the huge-page VMA.
       const size_t rounded = (bytes + kHugePage - 1) / kHugePage * kHugePage;
       p = std::aligned_alloc(kHugePage, rounded);
-      if (p) madvise(p, rounded, MADV_HUGEPAGE);
+      if (p) ssc::detail::advise_huge_pages(p, rounded);  // the one rule (formats/src/huge_pages.cpp)
     } else {
       p = std::malloc(bytes ? bytes : 1);
     }
