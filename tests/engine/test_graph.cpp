@@ -180,6 +180,79 @@ TEST_CASE("one_model_runs_from_several_threads_at_once") {
   for (auto& g : got) CHECK(g == expect);
 }
 
+// A 3x3x3 conv over a concat runs as one partial conv per concat input
+// (compile.cpp, split_concat_convs): the concat is dropped, a concat of it is
+// flattened, and the sums equal the reference's, dense and frustum, with one
+// and two threads alike.
+TEST_CASE("a_3x3x3_conv_over_a_concat_runs_as_partial_convs_equal_to_the_reference") {
+  test::GraphBuilder b;
+  b.g.inputs = {"tsdf"};
+  b.conv("a", "tsdf", 1, 16, 3, 1, 1, true);
+  b.conv("b", "a", 16, 32, 3, 1, 1, true);
+  b.conv("c", "a", 16, 32, 3, 1, 2, false);
+  b.op("cat", "concat", {"a", "b", "c"});                    // 80 channels
+  b.conv("h", "cat", 80, 16, 3, 1, 2, false);                // no F(2x2, 3x3) for 80 -> 16: split in three
+  b.op("hr", "add", {"h", "a"}, {{"relu", int64_t(1)}});     // the first partial's residual
+  b.op("cat2", "concat", {"cat", "hr"});                     // flattened: a, b, c, hr
+  b.conv("fine", "cat2", 96, 12, 1);
+  b.g.outputs = {{"fine", "fine"}};
+  Model m = Model::compile(b.g, b.w);
+  const GridDims d{20, 12, 16};
+  auto x = test::random_values(size_t(d.count()), 17);
+
+  Workspace w1, w2;
+  RunOptions o1, o2;
+  RunProfile prof;
+  o1.threads = 1;
+  o1.profile = &prof;
+  o2.threads = 2;
+  m.run(x, {d.z, d.y, d.x}, w1, o1);
+  m.run(x, {d.z, d.y, d.x}, w2, o2);
+  std::vector<std::string> names;
+  for (const auto& l : prof.layers) names.push_back(l.name);
+  CHECK(names == std::vector<std::string>{"tsdf", "a", "b", "c", "h<a>", "h<b>", "h", "cat2", "fine"});
+  for (const auto& l : prof.layers)
+    if (l.name == "h<a>" || l.name == "h<b>" || l.name == "h") CHECK(l.cout == 16);
+  CHECK(out_values(w1, "fine") == out_values(w2, "fine"));
+
+  // The reference, composed by hand.
+  auto full = [](GridDims g) { return CoordSet::full(g); };
+  SparseTensor in(full(d), 1);
+  in.features = x;
+  auto conv = [&](const SparseTensor& t, const std::string& n, int cout, int k, int dil, bool relu) {
+    return reference::conv3d(t, full(d), wp(b.w, n + ".weight"), wp(b.w, n + ".bias"), cout, k, 1, dil,
+                             dil * (k - 1) / 2, relu);
+  };
+  auto a = conv(in, "a", 16, 3, 1, true);
+  auto bb = conv(a, "b", 32, 3, 1, true);
+  auto c = conv(a, "c", 32, 3, 2, false);
+  auto cat = reference::concat({&a, &bb, &c});
+  auto hr = reference::add(conv(cat, "h", 16, 3, 2, false), a, true);
+  auto cat2 = reference::concat({&cat, &hr});
+  const auto ref = to_dense(conv(cat2, "fine", 12, 1, 1, false));
+  CHECK(test::rel_diff(out_values(w1, "fine"), ref) < 1e-5f);
+
+  // Frustum: equal to dense inside a wedge, bitwise (the same partial sums).
+  LabelVolume region(d, 0);
+  for (int z = 0; z < d.z; ++z)
+    for (int y = 0; y < d.y; ++y)
+      for (int xx = 0; xx < d.x; ++xx) region.at(xx, y, z) = xx <= z && y > 2;
+  RunOptions fo;
+  fo.policy = Policy::frustum;
+  fo.region = &region;
+  Workspace wf;
+  m.run(x, {d.z, d.y, d.x}, wf, fo);
+  const auto dense = out_values(w1, "fine"), fr = out_values(wf, "fine");
+  int64_t inside = 0, differ = 0;
+  for (size_t e = 0; e < dense.size(); ++e)
+    if (region.data[size_t(int64_t(e) % d.count())]) {
+      ++inside;
+      differ += dense[e] != fr[e];
+    }
+  CHECK(inside > 0);
+  CHECK(differ == 0);
+}
+
 TEST_CASE("frustum_policy_equals_dense_inside_the_evaluated_region") {
   auto b = small_net();
   Model m = Model::compile(b.g, b.w, info_with_taxonomy());

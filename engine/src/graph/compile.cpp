@@ -87,6 +87,127 @@ int64_t checked_range(const NodeCtx& c, const std::string& name, std::optional<i
   return v;
 }
 
+// A forward conv's optional weights from its packed fp32 weights: bf16 pairs
+// where the staged kernels serve its input channels, and the F(2x2, 3x3)
+// weights (conv_avx512_wino.cpp) only where the kernel that reads them runs:
+// the rule alone decides, so every call of the layer (frustum runs, far-field
+// constants) takes the same path.
+void pack_optional_weights(CNode& n, int cin) {
+  const MapGeometry& g = n.geom;
+  const int K = g.kernel * g.kernel * g.kernel;
+  n.weights_bf16.clear();
+  n.weights_wino.clear();
+  if (g.kernel > 1 && conv_dense_staged_cin(cin)) n.weights_bf16 = pack_conv_weights_bf16(n.weights.data(), K, cin, n.channels);
+  if (conv_wino_serves(cin, n.channels, g.kernel, g.stride, g.dilation) && selected_isa() == Isa::avx512)
+    n.weights_wino = pack_conv_weights_wino(n.weights.data(), cin, n.channels);
+}
+
+// Concat split. A conv over a concat of node outputs that F(2x2, 3x3) does not
+// serve as a whole (conv_wino_serves) but would serve over each input alone
+// runs as one partial conv per concat input, in the concat's order, each
+// adding the previous partial as its residual (the conv's bias and residual
+// on the first, its ReLU on the last; the partials write in place over each
+// other, executor.cpp): CGS's reshape, 256 -> 16 over SSCNet's concat (four
+// 64 -> 16 layers) and 48 -> 16 over EdgeNet-D's (16 and 32 -> 16). It then
+// never reads the concat's rows, so their copy goes too, and the concat's
+// inputs keep rows of their own width (docs/performance.md, session 10). The
+// same sums in another order: float rounding only. The rule reads the shapes
+// alone, not the CPU, so the graph is the same on every instruction set. A
+// concat reading a concat takes the inner one's inputs first, and a concat
+// that nothing reads any more is dropped.
+void split_concat_convs(CompiledModel& m) {
+  std::vector<CNode>& vals = m.values;
+  const size_t nv = vals.size();
+  auto is_output = [&](int x) {
+    for (auto& [role, o] : m.outputs)
+      if (o == x) return true;
+    return false;
+  };
+  for (CNode& n : vals) {
+    if (n.op != OpKind::concat) continue;
+    std::vector<int> flat;
+    for (int x : n.inputs) {
+      const CNode& src = vals[size_t(x)];
+      if (src.op == OpKind::concat) flat.insert(flat.end(), src.inputs.begin(), src.inputs.end());
+      else flat.push_back(x);
+    }
+    n.inputs = std::move(flat);
+  }
+  std::vector<CNode> out;
+  std::vector<int> remap(nv, -1);
+  for (size_t i = 0; i < nv; ++i) {
+    CNode n = std::move(vals[i]);
+    for (int& x : n.inputs) x = remap[size_t(x)];
+    if (n.residual >= 0) n.residual = remap[size_t(n.residual)];
+    // The concat is read through the new indices: out holds it.
+    const bool split = n.op == OpKind::conv && out[size_t(n.inputs[0])].op == OpKind::concat && [&] {
+      const CNode& c = out[size_t(n.inputs[0])];
+      const MapGeometry& g = n.geom;
+      int cin = 0;
+      for (int x : c.inputs) cin += out[size_t(x)].channels;
+      if (c.inputs.size() < 2 || conv_wino_serves(cin, n.channels, g.kernel, g.stride, g.dilation)) return false;
+      for (int x : c.inputs)
+        if (out[size_t(x)].op == OpKind::input ||
+            !conv_wino_serves(out[size_t(x)].channels, n.channels, g.kernel, g.stride, g.dilation))
+          return false;
+      return true;
+    }();
+    if (!split) {
+      remap[i] = int(out.size());
+      out.push_back(std::move(n));
+      continue;
+    }
+    const std::vector<int> sources = out[size_t(n.inputs[0])].inputs;
+    const int K = n.geom.kernel * n.geom.kernel * n.geom.kernel, cin = [&] {
+      int s = 0;
+      for (int x : sources) s += out[size_t(x)].channels;
+      return s;
+    }();
+    const int cout = n.channels;
+    int c0 = 0, prev = n.residual;
+    for (size_t k = 0; k < sources.size(); ++k) {
+      const int x = sources[k], cs = out[size_t(x)].channels;
+      CNode p;
+      p.name = k + 1 == sources.size() ? n.name : n.name + "<" + out[size_t(x)].name + ">";
+      p.op = OpKind::conv;
+      p.inputs = {x};
+      p.channels = cout;
+      p.geom = n.geom;
+      p.relu = k + 1 == sources.size() && n.relu;
+      p.residual = prev;
+      p.weights.resize(size_t(K) * size_t(cs) * size_t(cout));
+      for (int t = 0; t < K; ++t)
+        std::copy_n(n.weights.begin() + (int64_t(t) * cin + c0) * cout, int64_t(cs) * cout,
+                    p.weights.begin() + int64_t(t) * cs * cout);
+      pack_optional_weights(p, cs);
+      if (k == 0) p.bias = n.bias;
+      prev = int(out.size());
+      out.push_back(std::move(p));
+      c0 += cs;
+    }
+    remap[i] = prev;
+  }
+  for (auto& [role, o] : m.outputs) o = remap[size_t(o)];
+  // Drop the concats that nothing reads any more (the last use is always later).
+  std::vector<int> uses(out.size(), 0);
+  for (const CNode& n : out) {
+    for (int x : n.inputs) ++uses[size_t(x)];
+    if (n.residual >= 0) ++uses[size_t(n.residual)];
+  }
+  std::vector<int> keep(out.size(), -1);
+  vals.clear();
+  for (size_t i = 0; i < out.size(); ++i) {
+    if (out[i].op == OpKind::concat && uses[i] == 0 && !is_output(int(i))) continue;
+    keep[i] = int(vals.size());
+    vals.push_back(std::move(out[i]));
+  }
+  for (CNode& n : vals) {
+    for (int& x : n.inputs) x = keep[size_t(x)];
+    if (n.residual >= 0) n.residual = keep[size_t(n.residual)];
+  }
+  for (auto& [role, o] : m.outputs) o = keep[size_t(o)];
+}
+
 }  // namespace
 
 std::shared_ptr<CompiledModel> compile_graph(const GraphDef& graph, const WeightMap& weights, ModelInfo info) {
@@ -157,13 +278,7 @@ std::shared_ptr<CompiledModel> compile_graph(const GraphDef& graph, const Weight
       const HostTensor& w = de ? c.param(weights, "weight", {cin, cout, k, k, k})
                                : c.param(weights, "weight", {cout, cin, k, k, k});
       n.weights = de ? pack_deconv_weights(w.values.data(), cin, cout, k) : pack_conv_weights(w.values.data(), cout, cin, k);
-      if (!de && k > 1 && conv_dense_staged_cin(cin))
-        n.weights_bf16 = pack_conv_weights_bf16(n.weights.data(), k * k * k, cin, cout);
-      // Winograd F(2x2, 3x3) (conv_avx512_wino.cpp), only where the kernel
-      // that reads them runs: the rule alone decides, so every call of the
-      // layer (frustum runs, far-field constants) takes the same path.
-      if (!de && conv_wino_serves(cin, cout, k, s, d) && selected_isa() == Isa::avx512)
-        n.weights_wino = pack_conv_weights_wino(n.weights.data(), cin, cout);
+      if (!de) pack_optional_weights(n, cin);
       if (has_bias) n.bias = c.param(weights, "bias", {cout}).values;
     } else if (op == "maxpool3d") {
       one_input();
@@ -325,6 +440,7 @@ std::shared_ptr<CompiledModel> compile_graph(const GraphDef& graph, const Weight
     if (n.residual >= 0) n.residual = remap[size_t(resolve(n.residual))];
   }
   for (auto& [role, o] : outputs) m->outputs[role] = remap[size_t(resolve(o))];
+  split_concat_convs(*m);
 
   for (int r = 1; r <= 3; ++r) {
     auto it = m->outputs.find("rank" + std::to_string(r));

@@ -303,25 +303,29 @@ static std::unique_ptr<Plan> build_plan(const CompiledModel& m, GridDims input, 
   for (auto& [role, o] : m.outputs) last[size_t(o)] = int(nv);
 
   // Concat by slices: an input written straight into the concat's rows when it
-  // is a node (not a graph input), not already a slice, feeds no other concat
-  // and appears once.
+  // is a node (not a graph input, not a concat), read once by this concat and
+  // by no other concat or conv. An input that convs read too keeps rows of its
+  // own width and the concat copies it: SSCNet's conv3 layers, which write and
+  // read the residual chain the concat takes, ran about a fifth slower on
+  // 256-float rows (docs/performance.md, sessions 9 and 10).
+  std::vector<int> concat_uses(nv, 0), conv_uses(nv, 0);
+  for (size_t i = 0; i < nv; ++i) {
+    const CNode& n = m.values[i];
+    for (int x : n.inputs) {
+      if (n.op == OpKind::concat) ++concat_uses[size_t(x)];
+      if (n.op == OpKind::conv || n.op == OpKind::deconv) ++conv_uses[size_t(x)];
+    }
+    if (n.residual >= 0) ++conv_uses[size_t(n.residual)];
+  }
   std::vector<int> concat_of(nv, -1);
   for (size_t i = 0; i < nv; ++i) {
     const CNode& n = m.values[i];
     if (n.op != OpKind::concat) continue;
-    bool ok = true;
-    std::set<int> seen;
     for (int x : n.inputs) {
       const CNode& src = m.values[size_t(x)];
-      if (src.op == OpKind::input || src.op == OpKind::concat || concat_of[size_t(x)] >= 0 || !seen.insert(x).second) ok = false;
+      if (src.op != OpKind::input && src.op != OpKind::concat && concat_uses[size_t(x)] == 1 && conv_uses[size_t(x)] == 0)
+        concat_of[size_t(x)] = int(i);
     }
-    // Another concat reading the same input later must copy; checked as we go.
-    for (size_t j = i + 1; j < nv && ok; ++j)
-      if (m.values[j].op == OpKind::concat)
-        for (int x : m.values[j].inputs)
-          if (seen.count(x)) ok = false;
-    if (!ok) continue;
-    for (int x : n.inputs) concat_of[size_t(x)] = int(i);
   }
 
   // A conv whose residual it reads last writes its output over the residual's
@@ -355,17 +359,19 @@ static std::unique_ptr<Plan> build_plan(const CompiledModel& m, GridDims input, 
     b.first = int(i);
     b.last = last[i];
     vp.buffer = int(plan->buffers.size());
-    if (n.op == OpKind::concat && concat_of[size_t(n.inputs[0])] == int(i)) {
+    if (n.op == OpKind::concat) {
       int64_t col = 0;
       for (int x : n.inputs) {
-        ValuePlan& sp = plan->values[size_t(x)];
-        sp.buffer = vp.buffer;
-        sp.col = col;
-        sp.stride = n.channels;
-        sp.in_concat = true;
+        if (concat_of[size_t(x)] == int(i)) {
+          ValuePlan& sp = plan->values[size_t(x)];
+          sp.buffer = vp.buffer;
+          sp.col = col;
+          sp.stride = n.channels;
+          sp.in_concat = true;
+          b.first = std::min(b.first, x);
+          b.last = std::max(b.last, last[size_t(x)]);
+        }
         col += m.values[size_t(x)].channels;
-        b.first = std::min(b.first, x);
-        b.last = std::max(b.last, last[size_t(x)]);
       }
     }
     plan->buffers.push_back(b);
