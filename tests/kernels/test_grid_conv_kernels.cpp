@@ -378,6 +378,65 @@ TEST_CASE("x_vectorised_dense_path_for_few_output_channels_matches_the_table_pat
 // and the far field rely on); a constant window gives the same bits at every
 // member of a tile and through the far field's one-voxel geometry; calls over
 // line pairs (wino_pair) give both lines the whole call's bits.
+// Uniform random input rows (grid `in`), weights and bias of a 3x3x3
+// cin -> cout layer, its F(2x2, 3x3) weights and the kernel's scratch.
+struct WinoData {
+  std::vector<float> x, w, bias, ww;
+  AlignedFloats scratch;
+  WinoData(const Grid& in, int cin, int cout, uint64_t seed)
+      : x(size_t(in.count()) * cin), w(size_t(27) * cin * cout), bias(size_t(cout)),
+        scratch(conv_kernel_scratch_floats(cin, 27, cout)) {
+    std::mt19937_64 rng(seed);
+    std::uniform_real_distribution<float> uni(-1.f, 1.f);
+    for (auto* v : {&x, &w, &bias})
+      for (float& f : *v) f = uni(rng);
+    ww = pack_conv_weights_wino(w.data(), cin, cout);
+  }
+  // A call over packed rows of x (no residual, no ReLU); dense, out and rows left to the caller.
+  ConvKernelArgs args(int cin, int cout) {
+    ConvKernelArgs a;
+    a.in = x.data();
+    a.in_stride = a.cin = cin;
+    a.K = 27;
+    a.weights = w.data();
+    a.weights_wino = ww.data();
+    a.bias = bias.data();
+    a.cout = a.out_stride = cout;
+    a.scratch = scratch.get();
+    return a;
+  }
+};
+
+// The F(2x2, 3x3) kernel runs a chunk's GEMMs component by component over
+// the planes, or plane by plane (wino_chunk: wide weights or long chunks);
+// both are the same FMA chains. A 32 -> 32 layer on 120-voxel lines takes
+// the plane order for a call of whole lines (60 tiles a chunk) and the
+// component order for calls of 30-voxel segments (15 tiles): same bits.
+TEST_CASE("winograd_plane_and_component_orders_give_the_same_bits") {
+  if (!isa_supported(Isa::avx512)) return;
+  for (const int d : {1, 2}) {
+    const Grid in{120, 6, 4};
+    const Geometry g{3, 1, d, d};
+    const Grid out = output_grid(in, g);
+    const int cin = 32, cout = 32;
+    INFO("dilation " << d);
+    WinoData data(in, cin, cout, uint64_t(501 + d));
+    auto run = [&](int64_t row0, int64_t n, float* dst) {
+      DenseConvGeometry dg{in.x, in.y, in.z, out.x, out.y, out.z, 3, 1, d, d, row0};
+      ConvKernelArgs a = data.args(cin, cout);
+      a.out = dst + row0 * cout;
+      a.dense = &dg;
+      a.n_out = n;
+      REQUIRE(conv_avx512_has_wino_path(a));
+      conv_kernel_for(Isa::avx512)(a);
+    };
+    std::vector<float> whole(size_t(out.count()) * cout), cut(whole.size());
+    run(0, out.count(), whole.data());
+    for (int64_t r = 0; r < out.count(); r += 30) run(r, std::min<int64_t>(30, out.count() - r), cut.data());
+    CHECK(std::memcmp(whole.data(), cut.data(), whole.size() * sizeof(float)) == 0);
+  }
+}
+
 TEST_CASE("winograd_dense_path_matches_reference_and_depends_only_on_each_outputs_own_taps") {
   uint64_t seed = 900;
   const Case cases[] = {
@@ -406,14 +465,8 @@ TEST_CASE("winograd_dense_path_matches_reference_and_depends_only_on_each_output
     const Grid out = output_grid(in, g);
     const int cin = 32, cout = 32, K = 27;
     INFO("dilation " << g.dilation);
-    std::mt19937_64 rng(uint64_t(77 + g.dilation));
-    std::uniform_real_distribution<float> uni(-1.f, 1.f);
-    std::vector<float> x(size_t(in.count()) * cin), w(size_t(K) * cin * cout), bias(static_cast<size_t>(cout));
-    for (float& v : x) v = uni(rng);
-    for (float& v : w) v = uni(rng);
-    for (float& v : bias) v = uni(rng);
-    const std::vector<float> ww = pack_conv_weights_wino(w.data(), cin, cout);
-    AlignedFloats scratch(conv_kernel_scratch_floats(cin, K, cout));
+    WinoData data(in, cin, cout, uint64_t(77 + g.dilation));
+    auto& [x, w, bias, ww, scratch] = data;
     DenseConvGeometry dg{in.x, in.y, in.z, out.x, out.y, out.z, 3, 1, g.dilation, g.padding, 0};
     const int oy = 3, oz = 3;
     for (auto [x0, x1] : {std::pair{5, 6}, std::pair{6, 7}, std::pair{3, 12}, std::pair{0, 1}, std::pair{25, 26}}) {
@@ -462,15 +515,8 @@ TEST_CASE("winograd_dense_path_matches_reference_and_depends_only_on_each_output
     std::vector<float> xc(x.size());
     for (int64_t r = 0; r < in.count(); ++r) std::copy_n(x.begin(), cin, xc.begin() + r * cin);
     std::vector<float> all(size_t(out.count()) * cout);
-    ConvKernelArgs a;
+    ConvKernelArgs a = data.args(cin, cout);
     a.in = xc.data();
-    a.in_stride = a.cin = cin;
-    a.K = K;
-    a.weights = w.data();
-    a.weights_wino = ww.data();
-    a.bias = bias.data();
-    a.cout = a.out_stride = cout;
-    a.scratch = scratch.get();
     dg.row0 = 0;
     a.dense = &dg;
     a.n_out = out.count();
@@ -502,6 +548,8 @@ TEST_CASE("winograd_dense_path_matches_reference_and_depends_only_on_each_output
     const Grid pin{19, 2 * g.dilation + 5, 2 * g.dilation + 3};
     const Grid pout = output_grid(pin, g);
     std::vector<float> xq(size_t(pin.count()) * cin), whole(size_t(pout.count()) * cout);
+    std::mt19937_64 rng(uint64_t(177 + g.dilation));
+    std::uniform_real_distribution<float> uni(-1.f, 1.f);
     for (float& v : xq) v = uni(rng);
     DenseConvGeometry pg{pin.x, pin.y, pin.z, pout.x, pout.y, pout.z, 3, 1, g.dilation, g.padding, 0};
     a.in = xq.data();

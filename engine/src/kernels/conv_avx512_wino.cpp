@@ -65,6 +65,18 @@ namespace {
 
 inline int64_t min64(int64_t x, int64_t y) { return x < y ? x : y; }
 
+// Whether a chunk runs its GEMMs plane by plane (wino_chunk): a component's
+// weights for one plane are `plane_bytes` (CIN x the block's output
+// channels), nT the chunk's tiles. Measured (docs/performance.md, session
+// 10): 64 -> 64 (16 KiB a plane, three planes the size of L1) 13-22% faster at
+// 60x36x60 (bench_conv k3_c64_wino), 32 -> 32 on 120-voxel lines (4 KiB, 60
+// tiles) 15% faster in SSCNet's conv2_2; 32 -> 32 and 32 -> 64 on 60-voxel
+// lines and 16 -> 32 on 120-voxel ones no faster or up to 7% slower, so they
+// keep the component order.
+inline bool plane_outer(int64_t plane_bytes, int64_t nT) {
+  return plane_bytes >= 16384 || (plane_bytes >= 4096 && nT >= 48);
+}
+
 // Output x of tile T's member k (0 or 1), dilation d.
 inline int64_t tile_x(int64_t T, int k, int d) { return 2 * d * (T / d) + T % d + k * d; }
 
@@ -113,9 +125,11 @@ void stage_plane(const float* const rows[4], int64_t in_stride, int64_t in_x, in
 }
 
 // M[(c*nT + t)*64 + channel] for component c of MR tiles (chunk tiles t0..)
-// x one channel block (c0, width): one chain over the valid planes.
+// x one channel block (c0, width): the chain over the valid planes
+// [p0, p1), continued from M when p0 > 0 (a float stored and loaded is the
+// same float, so over [0, 1), [1, 2), [2, 3) it is the chain over [0, 3)).
 template <int MR, int NV, int CIN>
-void wino_component(const ConvKernelArgs& a, const float* U, int64_t nT, const int* kz, int nplanes, int c,
+void wino_component(const ConvKernelArgs& a, const float* U, int64_t nT, const int* kz, int p0, int p1, int c,
                     int64_t t0, int c0, __mmask16 m, float* M) {
   const int64_t cout = a.cout;
   float* dst = M + (int64_t(c) * nT + t0) * 64;
@@ -123,8 +137,8 @@ void wino_component(const ConvKernelArgs& a, const float* U, int64_t nT, const i
 #pragma GCC unroll 32
   for (int t = 0; t < MR; ++t)
 #pragma GCC unroll 8
-    for (int v = 0; v < NV; ++v) acc[t][v] = _mm512_setzero_ps();
-  for (int p = 0; p < nplanes; ++p)
+    for (int v = 0; v < NV; ++v) acc[t][v] = p0 == 0 ? _mm512_setzero_ps() : _mm512_loadu_ps(dst + t * 64 + 16 * v);
+  for (int p = p0; p < p1; ++p)
     fma_terms<MR, NV, CIN>(U + ((int64_t(p) * 16 + c) * nT + t0) * CIN,
                            a.weights_wino + ((int64_t(kz[p]) * 16 + c) * CIN) * cout + c0, CIN, cout, m, acc);
 #pragma GCC unroll 32
@@ -191,10 +205,22 @@ template <int MR, int NV, int CIN>
 void wino_chunk(const ConvKernelArgs& a, const float* U, int64_t nT, const int* kz, int nplanes, int64_t T0,
                 const Segment& seg, int c0, int width, float* M) {
   const __mmask16 m = low_mask(width - 16 * (NV - 1));
+  // Component by component, each micro-tile's chain over all the planes; or,
+  // where plane_outer says so, each plane over all the chunk's micro-tiles
+  // before the next (its weights stay in L1 across them), the chains
+  // continued through M: the same FMAs in the same order.
+  constexpr int64_t kPlaneBytes = int64_t(CIN) * 16 * NV * 4;
   for (int c = 0; c < 16; ++c) {
-    for_micro_tiles<MR>(nT, [&](auto r, int64_t t) {
-      wino_component<decltype(r)::value, NV, CIN>(a, U, nT, kz, nplanes, c, t, c0, m, M);
-    });
+    if (plane_outer(kPlaneBytes, nT)) {
+      for (int p = 0; p < nplanes; ++p)
+        for_micro_tiles<MR>(nT, [&](auto r, int64_t t) {
+          wino_component<decltype(r)::value, NV, CIN>(a, U, nT, kz, p, p + 1, c, t, c0, m, M);
+        });
+    } else {
+      for_micro_tiles<MR>(nT, [&](auto r, int64_t t) {
+        wino_component<decltype(r)::value, NV, CIN>(a, U, nT, kz, 0, nplanes, c, t, c0, m, M);
+      });
+    }
   }
   wino_store<NV>(a, M, nT, T0, seg, c0, m);
 }
