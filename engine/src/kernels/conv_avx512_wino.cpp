@@ -68,10 +68,10 @@ inline int64_t min64(int64_t x, int64_t y) { return x < y ? x : y; }
 // Whether a chunk runs its GEMMs plane by plane (wino_chunk): a component's
 // weights for one plane are `plane_bytes` (CIN x the block's output
 // channels), nT the chunk's tiles. Measured (docs/performance.md, session
-// 10): 64 -> 64 (16 KiB a plane, three planes the size of L1) 13-22% faster at
+// 10): 64 -> 64 (16 KiB a plane, three planes the size of L1) 13-25% less time at
 // 60x36x60 (bench_conv k3_c64_wino), 32 -> 32 on 120-voxel lines (4 KiB, 60
-// tiles) 15% faster in SSCNet's conv2_2; 32 -> 32 and 32 -> 64 on 60-voxel
-// lines and 16 -> 32 on 120-voxel ones no faster or up to 7% slower, so they
+// tiles) 12-20% less in SSCNet's conv2_2; 32 -> 32 and 32 -> 64 on 60-voxel
+// lines and 16 -> 32 on 120-voxel ones 2-12% slower in plane order, so they
 // keep the component order.
 inline bool plane_outer(int64_t plane_bytes, int64_t nT) {
   return plane_bytes >= 16384 || (plane_bytes >= 4096 && nT >= 48);
