@@ -142,7 +142,9 @@ inline constexpr int64_t conv_xvec_stage_floats(int cin, int K) {
 // than 16 output channels, or 16 over up to 64 input channels (the CGS
 // decoder's 16->16 layers: 1.1-1.4x faster than the direct path; 256->16 measured
 // no faster, its 8-tile chunks leave the micro-tiles short, and fewer than 16,
-// half the lanes idle, stay direct: docs/performance.md). The engine packs
+// half the lanes idle, stay direct: docs/performance.md; CGS's 256 -> 16
+// reshape runs as 64 -> 16 partial convs instead, compile.cpp's
+// split_concat_convs). The engine packs
 // the transformed weights for such layers and the kernel takes the path on
 // this rule alone (never on the grid or the rows of a call), so every call of
 // a layer, the frustum's runs and the far field's constant rows, sums alike.
