@@ -180,8 +180,9 @@ TEST_CASE("one_model_runs_from_several_threads_at_once") {
   for (auto& g : got) CHECK(g == expect);
 }
 
-// A 3x3x3 conv over a concat runs as one partial conv per concat input
-// (compile.cpp, split_concat_convs): the concat is dropped, a concat of it is
+// A 3x3x3 conv over a concat that F(2x2, 3x3) serves per input but not whole
+// runs as one partial conv per concat input (compile.cpp,
+// split_concat_convs): the concat is dropped, a concat of it is
 // flattened, and the sums equal the reference's, dense and frustum, with one
 // and two threads alike.
 TEST_CASE("a_3x3x3_conv_over_a_concat_runs_as_partial_convs_equal_to_the_reference") {

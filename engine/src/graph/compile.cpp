@@ -140,29 +140,20 @@ void split_concat_convs(CompiledModel& m) {
     for (int& x : n.inputs) x = remap[size_t(x)];
     if (n.residual >= 0) n.residual = remap[size_t(n.residual)];
     // The concat is read through the new indices: out holds it.
-    const bool split = n.op == OpKind::conv && out[size_t(n.inputs[0])].op == OpKind::concat && [&] {
-      const CNode& c = out[size_t(n.inputs[0])];
-      const MapGeometry& g = n.geom;
-      int cin = 0;
-      for (int x : c.inputs) cin += out[size_t(x)].channels;
-      if (c.inputs.size() < 2 || conv_wino_serves(cin, n.channels, g.kernel, g.stride, g.dilation)) return false;
-      for (int x : c.inputs)
-        if (out[size_t(x)].op == OpKind::input ||
-            !conv_wino_serves(out[size_t(x)].channels, n.channels, g.kernel, g.stride, g.dilation))
-          return false;
-      return true;
-    }();
+    std::vector<int> sources;
+    int cin = 0;
+    if (n.op == OpKind::conv && out[size_t(n.inputs[0])].op == OpKind::concat) sources = out[size_t(n.inputs[0])].inputs;
+    for (int x : sources) cin += out[size_t(x)].channels;
+    const MapGeometry& g = n.geom;
+    auto serves = [&](int ch) { return conv_wino_serves(ch, n.channels, g.kernel, g.stride, g.dilation); };
+    bool split = sources.size() >= 2 && !serves(cin);
+    for (int x : sources) split = split && out[size_t(x)].op != OpKind::input && serves(out[size_t(x)].channels);
     if (!split) {
       remap[i] = int(out.size());
       out.push_back(std::move(n));
       continue;
     }
-    const std::vector<int> sources = out[size_t(n.inputs[0])].inputs;
-    const int K = n.geom.kernel * n.geom.kernel * n.geom.kernel, cin = [&] {
-      int s = 0;
-      for (int x : sources) s += out[size_t(x)].channels;
-      return s;
-    }();
+    const int K = g.kernel * g.kernel * g.kernel;
     const int cout = n.channels;
     int c0 = 0, prev = n.residual;
     for (size_t k = 0; k < sources.size(); ++k) {

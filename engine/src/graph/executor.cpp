@@ -16,7 +16,6 @@
 #include <cmath>
 #include <cstdlib>
 #include <cstring>
-#include <set>
 
 #include "graph/compiled.h"
 #include "graph/far_field.h"

@@ -209,9 +209,9 @@ void wino_chunk(const ConvKernelArgs& a, const float* U, int64_t nT, const int* 
   // where plane_outer says so, each plane over all the chunk's micro-tiles
   // before the next (its weights stay in L1 across them), the chains
   // continued through M: the same FMAs in the same order.
-  constexpr int64_t kPlaneBytes = int64_t(CIN) * 16 * NV * 4;
+  const bool by_plane = plane_outer(int64_t(CIN) * 16 * NV * 4, nT);
   for (int c = 0; c < 16; ++c) {
-    if (plane_outer(kPlaneBytes, nT)) {
+    if (by_plane) {
       for (int p = 0; p < nplanes; ++p)
         for_micro_tiles<MR>(nT, [&](auto r, int64_t t) {
           wino_component<decltype(r)::value, NV, CIN>(a, U, nT, kz, p, p + 1, c, t, c0, m, M);
