@@ -87,6 +87,7 @@ struct Layer {
   bool use_dense = false, fill_per_tile = false;  // give the geometry / build the table per tile
   bool bf16 = false;                               // pass bf16 weights (bf16 mode)
   bool wino = false;                               // pass Winograd F(2x2, 3x3) weights (weights_wino)
+  int64_t run = 0, gap = 0;  // > 0: calls of `run` rows, `gap` rows skipped after each (frustum-like runs)
   DenseConvGeometry dense;
   int64_t n_out = 0, n_in = 0;
   std::vector<int32_t> nbr;  // empty = identity
@@ -183,12 +184,25 @@ struct Buffers {
 
 constexpr int64_t kTile = 256;  // rows per call, as the engine's kOpTileRows
 
+// Rows computed: all of them, or with L.run the runs only.
+int64_t computed_rows(const Layer& L) {
+  if (L.run <= 0) return L.n_out;
+  const int64_t period = L.run + L.gap, whole = L.n_out / period;
+  return whole * L.run + std::min(L.run, L.n_out - whole * period);
+}
+
 void run_layer(const Layer& L, Buffers& b, ConvKernelFn fn, int threads) {
-  const int64_t tile = L.use_dense ? dense_call_rows(L.dense, kTile, L.wino) : kTile;  // whole lines (pairs), as the engine
-  const int64_t tiles = (L.n_out + tile - 1) / tile;
+  // Calls: whole lines (pairs) of about kTile rows, as the engine's dense
+  // calls; with L.run, runs of L.run rows L.run + L.gap apart, as the
+  // engine's frustum and far-field runs (about kTile rows of runs a thread's
+  // tile, as for_rows).
+  const int64_t tile = L.run > 0 ? L.run + L.gap : L.use_dense ? dense_call_rows(L.dense, kTile, L.wino) : kTile;
+  const int64_t per_tile = L.run > 0 ? std::max<int64_t>(1, kTile / L.run) : 1;
+  const int64_t calls = (L.n_out + tile - 1) / tile, tiles = (calls + per_tile - 1) / per_tile;
 #pragma omp parallel for schedule(static) num_threads(threads)
-  for (int64_t t = 0; t < tiles; ++t) {
-    const int64_t begin = t * tile, end = std::min(L.n_out, begin + tile);
+  for (int64_t tt = 0; tt < tiles; ++tt)
+  for (int64_t t = tt * per_tile; t < std::min(calls, (tt + 1) * per_tile); ++t) {
+    const int64_t begin = t * tile, end = std::min(L.n_out, begin + (L.run > 0 ? L.run : tile));
     DenseConvGeometry g = L.dense;
     g.row0 += begin;
     int32_t* table = b.tables.empty() ? nullptr : b.tables[size_t(omp_get_thread_num())].data();
@@ -370,6 +384,19 @@ int run_main(int argc, char** argv) {
     L.use_dense = true;
     if (want(L.name)) layers.push_back(L);
   }
+  // Frustum-like runs (24 rows, 24 skipped: half the rows, in runs as long as
+  // SSCNet's frustum runs on the NYU frame) through the dense-geometry paths:
+  // conv1_1 on its slab and reduction2_1 (1x1, 16 -> 32) on a 120-grid slab,
+  // against the same layers called on whole lines.
+  for (int64_t run : {int64_t(0), int64_t(24)}) {
+    const std::string sfx = run ? "_runs24" : "";
+    Layer L = dense_layer("conv1_1_dense" + sfx, 240, 144, 240, 7, 2, 3, 1, 16, 56, 8);
+    L.run = L.gap = run;
+    if (!sfx.empty() && want(L.name)) layers.push_back(L);
+    Layer R = dense_layer("k1_16_32_120" + sfx, 120, 72, 120, 1, 1, 0, 16, 32, 56, 8);
+    R.run = R.gap = run;
+    if (want(R.name)) layers.push_back(R);
+  }
   if (want("conv1_1_full")) layers.push_back(dense_layer("conv1_1_full", 240, 144, 240, 7, 2, 3, 1, 16, 0, 120));
   if (want("e_conv1_dense")) layers.push_back(dense_layer("e_conv1_dense", 240, 144, 240, 3, 1, 1, 1, 8, 112, 8));
   // EdgeNet-D's 240-grid 8 -> 8 layers and CGS's 256 -> 16 reshape (few output
@@ -405,7 +432,7 @@ int run_main(int argc, char** argv) {
       std::memset(p, 0, sf * sizeof(float));
       b.scratch.push_back(p);
     }
-    const double gflop = 2.0 * double(L.n_out) * L.K * L.cin * L.cout * 1e-9;
+    const double gflop = 2.0 * double(computed_rows(L)) * L.K * L.cin * L.cout * 1e-9;
     for (Isa isa : isas) {
       const ConvKernelFn fn = conv_kernel_for(isa);
       for (int th : thread_counts) {
@@ -415,12 +442,12 @@ int run_main(int argc, char** argv) {
         const double gf = gflop / r.median_s, gfc = gflop / r.cpu_median_s;
         const double frac = pk.wall > 0 ? gf / pk.wall : 0.0, fracc = pk.cpu > 0 ? gfc / pk.cpu : 0.0;
         std::printf("| %s | %s | %d | %lld | %.2f | %.2f | %.2f..%.2f | %.1f (%.1f) | %.0f%% (%.0f%%) |\n",
-                    L.name.c_str(), isa_name(isa), th, static_cast<long long>(L.n_out), gflop, r.median_s * 1e3,
+                    L.name.c_str(), isa_name(isa), th, static_cast<long long>(computed_rows(L)), gflop, r.median_s * 1e3,
                     r.min_s * 1e3, r.max_s * 1e3, gf, gfc, frac * 100, fracc * 100);
         std::fflush(stdout);
         char line[512];
         std::snprintf(line, sizeof line, "%s,%s,%d,%lld,%.4f,%.4f,%.4f,%.4f,%.2f,%.4f,%.4f,%.2f,%.4f\n",
-                      L.name.c_str(), isa_name(isa), th, static_cast<long long>(L.n_out), gflop, r.median_s * 1e3,
+                      L.name.c_str(), isa_name(isa), th, static_cast<long long>(computed_rows(L)), gflop, r.median_s * 1e3,
                       r.min_s * 1e3, r.max_s * 1e3, gf, frac, r.cpu_median_s * 1e3, gfc, fracc);
         csv_text += line;
       }

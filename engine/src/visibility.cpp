@@ -39,6 +39,18 @@ void check_inputs(const DepthImage& depth, const Intrinsics& in, const Pose& pos
 
 inline bool valid_depth(float d) { return d > 0.0f && std::isfinite(d); }
 
+// Refuses a depth frame of which fewer than `least` of the valid pixels fall
+// into the ground truth's room (MaskOptions::min_room_agreement).
+void check_room_agreement(const std::string& who, double share, double least) {
+  if (share >= least) return;
+  char buf[200];
+  std::snprintf(buf, sizeof buf,
+                "depth does not match the ground truth: only %.1f%% of its valid pixels fall inside the room "
+                "(at least %.0f%% expected)",
+                100.0 * share, 100.0 * least);
+  fail(who, buf);
+}
+
 // Adds the wall time since the last lap to one MaskTimings field; reads no
 // clock when no timings are asked for.
 class Laps {
@@ -777,116 +789,85 @@ int decide_sum(BlockRule rule, int64_t lo, int64_t hi, int64_t n3) {
   return -1;
 }
 
-}  // namespace
+// block_region's per-call buffers (one set per calling thread, kept between
+// calls).
+struct RegionBuffers {
+  // The buffers of a megabyte and more on huge pages (engine::ScratchAlloc:
+  // a single-frame run touches them once).
+  engine::ScratchVector<int32_t> pixel_voxel;  // each pixel's surface voxel: index in its block, -1 = none
+  engine::ScratchVector<uint8_t> surface;      // surface bits, block by block (bytes_per_block each)
+  std::vector<uint8_t> block_surface, quads;
+  std::vector<uint16_t> n_outside, n_above;
+  engine::ScratchVector<float> lattice;  // camera z, u, v of the block corners
+  engine::ScratchVector<int32_t> block_sum;
+  std::vector<Ray> rays;
+  std::vector<RayHit> hits;
+  std::vector<uint32_t> which;
+  DepthPyramid pyramid;
+  detail::QuadTable quad_table;
+};
 
-LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Pose& pose,
-                         const std::array<float, 3>& origin, const LabelVolume* labels, int factor, BlockRule rule,
-                         const MaskOptions& o) {
-  Laps laps(o.timings);
-  check_inputs(depth, in, pose, origin, o);
-  const std::string who = label_for(o);
-  const GridDims g = o.dims;
-  if (labels && (!(labels->dims == g) || labels->data.size() != size_t(g.count())))
-    fail(who, "ground truth is " + std::to_string(labels->dims.x) + "x" + std::to_string(labels->dims.y) + "x" +
-                  std::to_string(labels->dims.z) + ", expected " + std::to_string(g.x) + "x" + std::to_string(g.y) +
-                  "x" + std::to_string(g.z));
-  const int f = factor;
-  if ((f != 1 && f != 2 && f != 4 && f != 8) || g.x % f || g.y % f || g.z % f)
-    fail(who, "cannot decide " + std::to_string(f) + "^3 blocks of a " + std::to_string(g.x) + "x" +
-                  std::to_string(g.y) + "x" + std::to_string(g.z) + " grid (the factor must be 1, 2, 4 or 8 and "
-                  "divide every side)");
-  const GridDims bg{g.x / f, g.y / f, g.z / f};
-  const int64_t n3 = int64_t(f) * f * f;
-  const bool observed = rule == BlockRule::observed;
-  const int w = depth.width, h = depth.height;
-  const float unit = o.voxel_size;
-  const VoxelGeometry geo(depth, in, pose, origin, unit);
-  laps.lap(&MaskTimings::checks);
-
-  // Per-call buffers, kept by this thread between calls (no fresh pages per
-  // frame).
-  // (Plain references, so that the OpenMP threads below use this thread's buffers.)
-  struct Buffers {
-    // The buffers of a megabyte and more on huge pages (engine::ScratchAlloc:
-    // a single-frame run touches them once).
-    engine::ScratchVector<int32_t> pixel_voxel;  // each pixel's surface voxel: index in its block, -1 = none
-    engine::ScratchVector<uint8_t> surface;      // surface bits, block by block (bytes_per_block each)
-    std::vector<uint8_t> block_surface, quads;
-    std::vector<uint16_t> n_outside, n_above;
-    engine::ScratchVector<float> lattice;  // camera z, u, v of the block corners
-    engine::ScratchVector<int32_t> block_sum;
-    std::vector<Ray> rays;
-    std::vector<RayHit> hits;
-    std::vector<uint32_t> which;
-    DepthPyramid pyramid;
-    detail::QuadTable quad_table;
-  };
-  thread_local Buffers buffers;
-  engine::ScratchVector<int32_t>& pixel_voxel = buffers.pixel_voxel;
-  engine::ScratchVector<uint8_t>& surface = buffers.surface;
-  std::vector<uint8_t>& block_surface = buffers.block_surface;
-  std::vector<uint16_t>& n_outside = buffers.n_outside;
-  std::vector<uint16_t>& n_above = buffers.n_above;
-  engine::ScratchVector<float>& lattice = buffers.lattice;
-  DepthPyramid& pyramid = buffers.pyramid;
-  pixel_voxel.resize(size_t(w) * size_t(h));
-  engine::ScratchVector<int32_t>& pixel_block = buffers.block_sum;  // reused below for the sums
-  pixel_block.resize(std::max(size_t(w) * size_t(h), size_t(bg.count())));
-  // One bit per voxel, block-major (a block's bits in bytes_per_block bytes):
-  // 1/8 of the grid's bytes, and a block's bits share a cache line.
-  const int64_t bytes_per_block = std::max<int64_t>(1, n3 / 8);
-  surface.assign(size_t(bg.count() * bytes_per_block), 0);
-  block_surface.assign(size_t(bg.count()), 0);
-  laps.lap(&MaskTimings::buffers);
-
-  // The room: the ceiling row, and per block the voxels outside the room (-4)
-  // and inside it above the ceiling (-5).
-  const int ceil_y = labels ? ceiling_row(*labels) : g.y - 1;
-  n_outside.assign(size_t(bg.count()), 0);
-  n_above.assign(size_t(bg.count()), 0);
-  if (labels) {
-    const uint8_t* L = labels->data.data();
+// Per block of f^3 voxels of the room's grid: its voxels outside the room
+// (label 255, code -4) and those inside it above the ceiling row (-5).
+void count_room_voxels(const LabelVolume& labels, int f, GridDims bg, int ceil_y, std::vector<uint16_t>& n_outside,
+                       std::vector<uint16_t>& n_above) {
+  const GridDims g = labels.dims;
+  const uint8_t* L = labels.data.data();
 #pragma omp parallel
-    {
-      std::vector<uint8_t> c255(size_t(g.x)), cab(size_t(g.x));
+  {
+    std::vector<uint8_t> c255(size_t(g.x)), cab(size_t(g.x));
 #pragma omp for schedule(static)
-      for (int bz = 0; bz < bg.z; ++bz)
-        for (int by = 0; by < bg.y; ++by) {
-          std::fill(c255.begin(), c255.end(), 0);
-          std::fill(cab.begin(), cab.end(), 0);
-          bool any_above = false;
-          for (int dz = 0; dz < f; ++dz)
-            for (int dy = 0; dy < f; ++dy) {
-              const int y = by * f + dy;
-              const uint8_t* row = L + g.index(0, y, bz * f + dz);
-              if (y > ceil_y) {
-                any_above = true;
-                for (int x = 0; x < g.x; ++x) {
-                  const uint8_t out = row[x] == 255;
-                  c255[size_t(x)] += out;
-                  cab[size_t(x)] += uint8_t(1 - out);
-                }
-              } else {
-                for (int x = 0; x < g.x; ++x) c255[size_t(x)] += uint8_t(row[x] == 255);
+    for (int bz = 0; bz < bg.z; ++bz)
+      for (int by = 0; by < bg.y; ++by) {
+        std::fill(c255.begin(), c255.end(), 0);
+        std::fill(cab.begin(), cab.end(), 0);
+        bool any_above = false;
+        for (int dz = 0; dz < f; ++dz)
+          for (int dy = 0; dy < f; ++dy) {
+            const int y = by * f + dy;
+            const uint8_t* row = L + g.index(0, y, bz * f + dz);
+            if (y > ceil_y) {
+              any_above = true;
+              for (int x = 0; x < g.x; ++x) {
+                const uint8_t out = row[x] == 255;
+                c255[size_t(x)] += out;
+                cab[size_t(x)] += uint8_t(1 - out);
               }
+            } else {
+              for (int x = 0; x < g.x; ++x) c255[size_t(x)] += uint8_t(row[x] == 255);
             }
-          for (int bx = 0; bx < bg.x; ++bx) {
-            int a = 0, b = 0;
-            for (int dx = 0; dx < f; ++dx) {
-              a += c255[size_t(bx * f + dx)];
-              b += cab[size_t(bx * f + dx)];
-            }
-            const size_t bi = size_t(bg.index(bx, by, bz));
-            n_outside[bi] = uint16_t(a);
-            n_above[bi] = uint16_t(any_above ? b : 0);
           }
+        for (int bx = 0; bx < bg.x; ++bx) {
+          int a = 0, b = 0;
+          for (int dx = 0; dx < f; ++dx) {
+            a += c255[size_t(bx * f + dx)];
+            b += cab[size_t(bx * f + dx)];
+          }
+          const size_t bi = size_t(bg.index(bx, by, bz));
+          n_outside[bi] = uint16_t(a);
+          n_above[bi] = uint16_t(any_above ? b : 0);
         }
-    }
+      }
   }
-  laps.lap(&MaskTimings::room);
+}
 
-  // Surface voxels (as compute_mask_codes: the same float operations), and the
-  // room-agreement check of compute_eval_codes on the same points.
+struct SurfaceCounts {
+  int64_t valid = 0;   // pixels with a valid depth
+  int64_t inside = 0;  // of them, those whose surface voxel lies in the room (with labels)
+};
+
+// The surface voxel of every pixel as a bit (block by block, bytes_per_block
+// bytes a block of f^3 voxels) and per block whether it holds one: the same
+// float operations as compute_mask_codes; and the counts of the room
+// agreement check (compute_eval_codes') on the same points.
+SurfaceCounts mark_surface_voxels(const DepthImage& depth, const Intrinsics& in, const Pose& pose,
+                                  const std::array<float, 3>& origin, float unit, GridDims g, int f,
+                                  const LabelVolume* labels, const std::vector<uint16_t>& n_outside,
+                                  engine::ScratchVector<int32_t>& pixel_voxel, engine::ScratchVector<int32_t>& pixel_block,
+                                  engine::ScratchVector<uint8_t>& surface, std::vector<uint8_t>& block_surface) {
+  const int w = depth.width, h = depth.height;
+  const GridDims bg{g.x / f, g.y / f, g.z / f};
+  const int64_t n3 = int64_t(f) * f * f, bytes_per_block = std::max<int64_t>(1, n3 / 8);
   int64_t valid = 0, inside = 0;
   int n3_shift = 0;  // n3 = 2^n3_shift (f is 1, 2, 4 or 8)
   while ((int64_t(1) << n3_shift) < n3) ++n3_shift;
@@ -939,59 +920,25 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
       }
     }
   }
-  laps.lap(&MaskTimings::surface);
-  if (labels && o.min_room_agreement > 0) {
-    const double share = valid > 0 ? double(inside) / double(valid) : 0.0;
-    if (share < o.min_room_agreement) {
-      char buf[200];
-      std::snprintf(buf, sizeof buf,
-                    "depth does not match the ground truth: only %.1f%% of its valid pixels fall inside the room "
-                    "(at least %.0f%% expected)",
-                    100.0 * share, 100.0 * o.min_room_agreement);
-      fail(who, buf);
-    }
-  }
+  return SurfaceCounts{valid, inside};
+}
 
-
-  // Block corners in the camera (double precision; the tests below keep
-  // margins far above the float error of the per-voxel arithmetic).
-  const int lx = bg.x + 1, ly = bg.y + 1, lz = bg.z + 1;
-  lattice.resize(size_t(lx) * size_t(ly) * size_t(lz) * 3);
-#pragma omp parallel for schedule(static)
-  for (int k = 0; k < lz; ++k)
-    for (int j = 0; j < ly; ++j)
-      lattice_row(k, j, lx, f, unit, pose.data(), origin.data(), in,
-                  lattice.data() + (size_t(k) * size_t(ly) + size_t(j)) * size_t(lx) * 3);
-  pyramid.build(depth);
-  laps.lap(&MaskTimings::classify);
-
-  // Every block: decided from bounds where possible, else voxel by voxel
-  // (compute_mask_codes' pass 1); what is still open then waits for its rays.
-  struct Open {
-    uint32_t block;
-    int32_t known;  // sum of the codes decided so far
-  };
-  thread_local std::vector<std::vector<Open>> open_storage;
-  thread_local std::vector<std::vector<PendingRay>> pending_storage;
-  std::vector<std::vector<Open>>& open_by_slab = open_storage;
-  std::vector<std::vector<PendingRay>>& pending_by_slab = pending_storage;
-  open_by_slab.resize(size_t(bg.z));
-  pending_by_slab.resize(size_t(bg.z));
-  LabelVolume mask(bg, 0);
-  const float margin_px = 0.05f;
-  const uint8_t* L = labels ? labels->data.data() : nullptr;
-  // Whether every voxel centre inside the box with these 8 corners (camera z,
-  // u, v each) gets one code c from compute_mask_codes' pass 1 or from a ray
-  // (surface and room aside): all behind the camera or out of the image (-3),
-  // all nearer than every valid depth around their projections with no pixel
-  // missing there (1), all farther (-1), or no valid pixel near them at all
-  // (-2: no triangle can be hit, since every quad containing a projected
-  // point has its corners within one pixel of it, and the nearest pixel has
-  // no depth). The corners bound the centres (linear-fractional projection:
-  // extremes at vertices); the margins are far above the float error.
-  // all_valid: the centres are in front of the camera and project inside the
-  // image next to valid pixels only, so that each gets 0, 1 or -1.
-  const auto uniform = [&](const float* const* cs, float& c, bool& all_valid) {
+// Whether every voxel centre inside the box with these 8 corners (camera z,
+// u, v each) gets one code c from compute_mask_codes' pass 1 or from a ray
+// (surface and room aside): all behind the camera or out of the image (-3),
+// all nearer than every valid depth around their projections with no pixel
+// missing there (1), all farther (-1), or no valid pixel near them at all
+// (-2: no triangle can be hit, since every quad containing a projected
+// point has its corners within one pixel of it, and the nearest pixel has
+// no depth). The corners bound the centres (linear-fractional projection:
+// extremes at vertices); the margins are far above the float error.
+// all_valid: the centres are in front of the camera and project inside the
+// image next to valid pixels only, so that each gets 0, 1 or -1.
+struct BoundsTest {
+  const DepthPyramid& pyramid;
+  int w, h;
+  float margin_px = 0.05f;
+  bool operator()(const float* const* cs, float& c, bool& all_valid) const {
     all_valid = false;
     float zlo = std::numeric_limits<float>::infinity(), zhi = -zlo, ulo = zlo, uhi = -zlo, vlo = zlo, vhi = -zlo;
     for (int k = 0; k < 8; ++k) {
@@ -1035,7 +982,101 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
       }
     }
     return false;
+  }
+};
+
+}  // namespace
+
+LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Pose& pose,
+                         const std::array<float, 3>& origin, const LabelVolume* labels, int factor, BlockRule rule,
+                         const MaskOptions& o) {
+  Laps laps(o.timings);
+  check_inputs(depth, in, pose, origin, o);
+  const std::string who = label_for(o);
+  const GridDims g = o.dims;
+  if (labels && (!(labels->dims == g) || labels->data.size() != size_t(g.count())))
+    fail(who, "ground truth is " + std::to_string(labels->dims.x) + "x" + std::to_string(labels->dims.y) + "x" +
+                  std::to_string(labels->dims.z) + ", expected " + std::to_string(g.x) + "x" + std::to_string(g.y) +
+                  "x" + std::to_string(g.z));
+  const int f = factor;
+  if ((f != 1 && f != 2 && f != 4 && f != 8) || g.x % f || g.y % f || g.z % f)
+    fail(who, "cannot decide " + std::to_string(f) + "^3 blocks of a " + std::to_string(g.x) + "x" +
+                  std::to_string(g.y) + "x" + std::to_string(g.z) + " grid (the factor must be 1, 2, 4 or 8 and "
+                  "divide every side)");
+  const GridDims bg{g.x / f, g.y / f, g.z / f};
+  const int64_t n3 = int64_t(f) * f * f;
+  const bool observed = rule == BlockRule::observed;
+  const int w = depth.width, h = depth.height;
+  const float unit = o.voxel_size;
+  const VoxelGeometry geo(depth, in, pose, origin, unit);
+  laps.lap(&MaskTimings::checks);
+
+  // Per-call buffers, kept by this thread between calls (no fresh pages per
+  // frame). (Plain references, so that the OpenMP threads below use this
+  // thread's buffers.)
+  thread_local RegionBuffers buffers;
+  engine::ScratchVector<int32_t>& pixel_voxel = buffers.pixel_voxel;
+  engine::ScratchVector<uint8_t>& surface = buffers.surface;
+  std::vector<uint8_t>& block_surface = buffers.block_surface;
+  std::vector<uint16_t>& n_outside = buffers.n_outside;
+  std::vector<uint16_t>& n_above = buffers.n_above;
+  engine::ScratchVector<float>& lattice = buffers.lattice;
+  DepthPyramid& pyramid = buffers.pyramid;
+  pixel_voxel.resize(size_t(w) * size_t(h));
+  engine::ScratchVector<int32_t>& pixel_block = buffers.block_sum;  // reused below for the sums
+  pixel_block.resize(std::max(size_t(w) * size_t(h), size_t(bg.count())));
+  // One bit per voxel, block-major (a block's bits in bytes_per_block bytes):
+  // 1/8 of the grid's bytes, and a block's bits share a cache line.
+  const int64_t bytes_per_block = std::max<int64_t>(1, n3 / 8);
+  surface.assign(size_t(bg.count() * bytes_per_block), 0);
+  block_surface.assign(size_t(bg.count()), 0);
+  laps.lap(&MaskTimings::buffers);
+
+  // The room: the ceiling row, and per block the voxels outside the room (-4)
+  // and inside it above the ceiling (-5).
+  const int ceil_y = labels ? ceiling_row(*labels) : g.y - 1;
+  n_outside.assign(size_t(bg.count()), 0);
+  n_above.assign(size_t(bg.count()), 0);
+  if (labels) count_room_voxels(*labels, f, bg, ceil_y, n_outside, n_above);
+  laps.lap(&MaskTimings::room);
+
+  // Surface voxels (as compute_mask_codes: the same float operations), and the
+  // room-agreement check of compute_eval_codes on the same points.
+  const SurfaceCounts sc = mark_surface_voxels(depth, in, pose, origin, unit, g, f, labels, n_outside, pixel_voxel,
+                                               pixel_block, surface, block_surface);
+  laps.lap(&MaskTimings::surface);
+  if (labels && o.min_room_agreement > 0) {
+    check_room_agreement(who, sc.valid > 0 ? double(sc.inside) / double(sc.valid) : 0.0, o.min_room_agreement);
+  }
+
+  // Block corners in the camera (double precision; the tests below keep
+  // margins far above the float error of the per-voxel arithmetic).
+  const int lx = bg.x + 1, ly = bg.y + 1, lz = bg.z + 1;
+  lattice.resize(size_t(lx) * size_t(ly) * size_t(lz) * 3);
+#pragma omp parallel for schedule(static)
+  for (int k = 0; k < lz; ++k)
+    for (int j = 0; j < ly; ++j)
+      lattice_row(k, j, lx, f, unit, pose.data(), origin.data(), in,
+                  lattice.data() + (size_t(k) * size_t(ly) + size_t(j)) * size_t(lx) * 3);
+  pyramid.build(depth);
+  laps.lap(&MaskTimings::classify);
+
+  // Every block: decided from bounds where possible, else voxel by voxel
+  // (compute_mask_codes' pass 1); what is still open then waits for its rays.
+  struct Open {
+    uint32_t block;
+    int32_t known;  // sum of the codes decided so far
   };
+  thread_local std::vector<std::vector<Open>> open_storage;
+  thread_local std::vector<std::vector<PendingRay>> pending_storage;
+  std::vector<std::vector<Open>>& open_by_slab = open_storage;
+  std::vector<std::vector<PendingRay>>& pending_by_slab = pending_storage;
+  open_by_slab.resize(size_t(bg.z));
+  pending_by_slab.resize(size_t(bg.z));
+  LabelVolume mask(bg, 0);
+  const uint8_t* L = labels ? labels->data.data() : nullptr;
+  // The bounds test of a box of blocks (BoundsTest above).
+  const BoundsTest uniform{pyramid, w, h};
   // Groups of kGroup^3 blocks are tested as one box first. Where the box gets
   // one code, so does every block in it: a block's voxel centres are among
   // the box's, its bounds lie inside the box's, and the pyramid reads a
@@ -1288,15 +1329,9 @@ FloatVolume compute_eval_codes(const DepthImage& depth, const Intrinsics& in, co
     fail(label_for(o), "resolution " + std::to_string(resolution) + " does not divide the grid width " + std::to_string(o.dims.x));
   check_inputs(depth, in, scene.pose, scene.origin, o);
   if (o.min_room_agreement > 0) {
-    const double share = depth_room_agreement(depth, in, scene.pose, scene.origin, scene.labels, o.voxel_size);
-    if (share < o.min_room_agreement) {
-      char buf[200];
-      std::snprintf(buf, sizeof buf,
-                    "depth does not match the ground truth: only %.1f%% of its valid pixels fall inside the room "
-                    "(at least %.0f%% expected)",
-                    100.0 * share, 100.0 * o.min_room_agreement);
-      fail(label_for(o), buf);
-    }
+    check_room_agreement(label_for(o),
+                         depth_room_agreement(depth, in, scene.pose, scene.origin, scene.labels, o.voxel_size),
+                         o.min_room_agreement);
   }
   laps.lap(&MaskTimings::checks);
   FloatVolume full = compute_mask_codes(depth, in, scene.pose, scene.origin, scene.labels, o);
