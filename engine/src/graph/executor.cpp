@@ -7,7 +7,6 @@
 // memory; concat inputs are written straight into their slice of the concat).
 // Steady-state runs allocate nothing.
 #include <omp.h>
-#include <sys/mman.h>
 
 #include <time.h>
 
@@ -21,6 +20,7 @@
 #include "graph/far_field.h"
 #include "kernels/cpu_features.h"
 #include "ssc/formats/error.h"
+#include "ssc/formats/volume.h"  // ssc::detail::advise_huge_pages
 #include "tensor/ops.h"
 
 namespace ssc::engine {
@@ -38,8 +38,9 @@ ArenaPtr alloc_arena(size_t floats) {
   const size_t rounded = (bytes + align - 1) / align * align;
   void* p = std::aligned_alloc(align, rounded);
   if (!p) throw std::bad_alloc();
-  // First touch of fresh pages is slow on these machines; huge pages help.
-  if (align > 64) madvise(p, rounded, MADV_HUGEPAGE);
+  // First touch of fresh pages is slow on these machines; huge pages help
+  // (the one advice rule, formats/src/huge_pages.cpp).
+  if (align > 64) ssc::detail::advise_huge_pages(p, rounded);
   return ArenaPtr(static_cast<float*>(p));
 }
 
