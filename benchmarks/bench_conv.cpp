@@ -22,6 +22,11 @@
 //   conv1_1_dense: the same slab described by its geometry (no table at all,
 //            ConvKernelArgs::dense)
 //   conv1_1_full:  the whole 120x72x120 output (1,036,800 rows), geometry
+//   conv1_1_dense_runs24: conv1_1_dense called on runs of 24 rows with 24
+//            rows skipped after each (half the rows, as long as SSCNet's
+//            frustum runs on the NYU frame; FLOPs and rows count the runs)
+//   k1_16_32_120, k1_16_32_120_runs24: reduction2_1 (1x1, 16 -> 32) on an
+//            8-slice slab of the 120x72x120 grid, geometry; whole lines / runs
 //   e_conv1_dense: EdgeNet-D's conv1 (3x3x3, 1 -> 8, stride 1) on an 8-slice
 //            slab of the 240x144x240 grid, geometry
 // Rows are split over threads statically in 256-row tiles (whole output lines
