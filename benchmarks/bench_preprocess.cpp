@@ -220,7 +220,10 @@ int main(int argc, char** argv) {
           if (k) std::printf(", ");
           std::printf("\"%s\": %.4f", key.c_str(), median(parts[k]) * ms);
         }
-        std::printf(", \"rays_cast\": %lld, \"triangles\": %lld}", (long long)lt.rays_cast, (long long)lt.triangles);
+        std::printf(", \"rays_cast\": %lld, \"triangles\": %lld, \"blocks_tested\": %lld, \"blocks_by_voxel\": %lld, "
+                    "\"voxels_analytic\": %lld}",
+                    (long long)lt.rays_cast, (long long)lt.triangles, (long long)lt.blocks_tested,
+                    (long long)lt.blocks_by_voxel, (long long)lt.voxels_analytic);
       }
       std::printf(", \"active_bin\": %lld, \"active_nogt\": %lld, \"tsdf_fnv\": \"%016llx\", \"region_bin_fnv\": "
                   "\"%016llx\", \"region_nogt_fnv\": \"%016llx\"}\n",
@@ -262,6 +265,11 @@ int main(int argc, char** argv) {
                 (long long)last_bin.rays_cast, (long long)last_nogt.rays_cast, (long long)last_bin.triangles,
                 (long long)last_nogt.triangles, (long long)r_bin.active, (long long)r_nogt.active,
                 (long long)out_grid.count());
+    std::printf("Blocks bounds-tested one by one: %lld (.bin), %lld (no ground truth); evaluated voxel by voxel: %lld, "
+                "%lld; voxels left to the scalar analytic test: %lld, %lld.\n",
+                (long long)last_bin.blocks_tested, (long long)last_nogt.blocks_tested,
+                (long long)last_bin.blocks_by_voxel, (long long)last_nogt.blocks_by_voxel,
+                (long long)last_bin.voxels_analytic, (long long)last_nogt.voxels_analytic);
     if (warmup > 0)
       std::printf("First call (cold buffers, as a single-frame `ssc infer` pays it): F-TSDF %.3f ms, region .bin %.3f "
                   "ms, region without ground truth %.3f ms.\n",

@@ -1110,6 +1110,7 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
   const bool simd = f == 4 && detail::block_codes_available();
   const detail::QuadTable& quad_table = buffers.quad_table;  // this thread's, also in the threads below
   if (simd && !observed) buffers.quad_table.build(depth.metres.data(), w, h);  // observed: not read
+  int64_t n_tested = 0, n_by_voxel = 0, n_analytic = 0;  // MaskTimings' block counts
 #pragma omp parallel
   {
     std::vector<PendingRay> mine;
@@ -1117,7 +1118,7 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
     // Slabs handed out one at a time (the near-surface work clusters in
     // depth); each block's result depends on that block alone and the slabs'
     // lists are read in slab order, so nothing depends on the schedule.
-#pragma omp for schedule(dynamic, 1)
+#pragma omp for schedule(dynamic, 1) reduction(+ : n_tested, n_by_voxel, n_analytic)
     for (int bz = 0; bz < bg.z; ++bz) {
       std::vector<Open>& opens = open_by_slab[size_t(bz)];
       std::vector<PendingRay>& pend = pending_by_slab[size_t(bz)];
@@ -1148,7 +1149,7 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
             const GroupTest& gt = groups[size_t(gg.index(bx / kGroup, by / kGroup, bz / kGroup))];
             bool one;
             if (gt.one || (observed && gt.all_valid)) one = gt.one, c = gt.code, all_valid = gt.all_valid;
-            else one = uniform(cs, c, all_valid);
+            else one = uniform(cs, c, all_valid), ++n_tested;
             if (one && !block_surface[bi]) {
               if (observed) verdict = (c == mask_code::free_space || c == mask_code::occluded) ? 1 : 0;
               else verdict = decide_sum(rule, known + int64_t(c) * nact, known + int64_t(c) * nact, n3);
@@ -1165,6 +1166,7 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
           }
           if (verdict < 0) {
             // Voxel by voxel.
+            ++n_by_voxel;
             int64_t sum = 0, pv = 0, pi = 0;
             bool seen = false;
             mine.clear();
@@ -1222,6 +1224,7 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
                   for (uint64_t m = bc.pending & live; m; m &= m - 1) {
                     const int li = __builtin_ctzll(m);
                     const PendingRay p{uint32_t(bi), {bc.x[li], bc.y[li], bc.z[li]}};
+                    ++n_analytic;
                     take(geo.analytic(p.dir, o.edge_relative, o.edge_absolute), (bc.pending_valid >> li) & 1, p);
                   }
               }
@@ -1248,7 +1251,8 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
                   PendingRay p{uint32_t(bi), {0, 0, 0}};
                   bool dn_valid = false;
                   float code = geo.code_from(rx[dx], ry[dx], rz[dx], ru[dx], rv[dx], p.dir, dn_valid);
-                  if (code == VoxelGeometry::kPending) code = geo.analytic(p.dir, o.edge_relative, o.edge_absolute);
+                  if (code == VoxelGeometry::kPending)
+                    code = geo.analytic(p.dir, o.edge_relative, o.edge_absolute), ++n_analytic;
                   take(code, dn_valid, p);
                 }
               }
@@ -1263,6 +1267,11 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
           if (verdict >= 0) mask.data[bi] = uint8_t(verdict);
         }
     }
+  }
+  if (o.timings) {
+    o.timings->blocks_tested += n_tested;
+    o.timings->blocks_by_voxel += n_by_voxel;
+    o.timings->voxels_analytic += n_analytic;
   }
   laps.lap(&MaskTimings::classify);
 

@@ -177,6 +177,39 @@ TEST_CASE("fast_region_is_identical_with_one_and_two_threads_and_on_reuse") {
   CHECK(a.mask.data == c.mask.data);
 }
 
+// MaskTimings' block counts (bench_preprocess prints them): they add up over
+// calls and do not depend on the thread count or on the timings being read.
+TEST_CASE("block_region_counts_its_blocks_by_path_the_same_with_one_and_two_threads") {
+  const synth::Scene sc = synth::generate_scene(3, 1, synth::Style::nyu);
+  const int before = omp_get_max_threads();
+  MaskTimings t[2];
+  FrustumRegion r[2];
+  for (int k = 0; k < 2; ++k) {
+    omp_set_num_threads(k + 1);
+    FrustumOptions fo;
+    fo.mask.timings = &t[k];
+    r[k] = frustum_region(sc.depth, Intrinsics{}, sc.bin, fo);
+  }
+  omp_set_num_threads(before);
+  const int64_t blocks = kGrid60.count();
+  CHECK(t[0].blocks_tested > 0);
+  CHECK(t[0].blocks_tested <= blocks);
+  CHECK(t[0].blocks_by_voxel > 0);
+  CHECK(t[0].blocks_by_voxel <= blocks);
+  CHECK(t[0].voxels_analytic <= 64 * t[0].blocks_by_voxel);
+  CHECK(t[1].blocks_tested == t[0].blocks_tested);
+  CHECK(t[1].blocks_by_voxel == t[0].blocks_by_voxel);
+  CHECK(t[1].voxels_analytic == t[0].voxels_analytic);
+  CHECK(r[1].mask.data == r[0].mask.data);
+  const FrustumRegion plain = frustum_region(sc.depth, Intrinsics{}, sc.bin, {});
+  CHECK(plain.mask.data == r[0].mask.data);
+  // A second call adds its counts.
+  FrustumOptions fo;
+  fo.mask.timings = &t[0];
+  (void)frustum_region(sc.depth, Intrinsics{}, sc.bin, fo);
+  CHECK(t[0].blocks_by_voxel == 2 * t[1].blocks_by_voxel);
+}
+
 TEST_CASE("block_region_refuses_bad_factors_and_grids") {
   const synth::Scene sc = synth::generate_scene(3, 1, synth::Style::nyu);
   CHECK_THROWS_AS(block_region(sc.depth, Intrinsics{}, sc.bin.pose, sc.bin.origin, nullptr, 7, BlockRule::observed),

@@ -43,6 +43,12 @@ struct MaskTimings {
   double downsample = 0;  // block means and the region mask at the output grid
   int64_t rays_cast = 0;  // rays given to Embree
   int64_t triangles = 0;  // triangles in the BVH
+  // block_region's blocks by path: bounds-tested one by one (not settled by
+  // their group's test), evaluated voxel by voxel, and the voxels of those
+  // left to the scalar analytic test (the AVX-512 codes leave them pending).
+  int64_t blocks_tested = 0;
+  int64_t blocks_by_voxel = 0;
+  int64_t voxels_analytic = 0;
 };
 
 struct MaskOptions {
