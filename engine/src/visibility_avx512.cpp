@@ -50,18 +50,22 @@ inline __m512 gather(__mmask16 m, __m512i u, __m512i v, __m512i w, const float* 
   return _mm512_mask_i32gather_ps(_mm512_setzero_ps(), m, idx, d, 4);
 }
 
+// The same from a table of two floats a pixel (QuadTable::lohi): d + 2 * index.
+inline __m512 gather_pair(__mmask16 m, __m512i u, __m512i v, __m512i w, const float* d) {
+  const __m512i idx = _mm512_add_epi32(_mm512_mullo_epi32(v, w), u);
+  return _mm512_mask_i32gather_ps(_mm512_setzero_ps(), m, idx, d, 8);
+}
+
 }  // namespace
 
 void QuadTable::build(const float* d, int w, int h) {
-  lo.resize(size_t(w) * size_t(h));
-  hi.resize(size_t(w) * size_t(h));
+  lohi.resize(2 * size_t(w) * size_t(h));
   const __m512 inf = _mm512_set1_ps(__builtin_inff()), ninf = _mm512_set1_ps(-__builtin_inff());
 #pragma omp parallel for schedule(static)
   for (int v = 0; v < h; ++v) {
     const float* r0 = d + size_t(v) * size_t(w);
     const float* r1 = d + size_t(v + 1 < h ? v + 1 : h - 1) * size_t(w);
-    float* L = lo.data() + size_t(v) * size_t(w);
-    float* H = hi.data() + size_t(v) * size_t(w);
+    float* LH = lohi.data() + 2 * size_t(v) * size_t(w);
     for (int u = 0; u < w; u += 16) {
       // Lanes u .. u + 15 (masked at the row's end); the right corner of the
       // last column is the column itself.
@@ -78,8 +82,15 @@ void QuadTable::build(const float* d, int w, int h) {
       mn = _mm512_mask_min_ps(mn, vb, mn, b), mx = _mm512_mask_max_ps(mx, vb, mx, b);
       mn = _mm512_mask_min_ps(mn, vc, mn, c), mx = _mm512_mask_max_ps(mx, vc, mx, c);
       mn = _mm512_mask_min_ps(mn, ve, mn, e), mx = _mm512_mask_max_ps(mx, ve, mx, e);
-      _mm512_mask_storeu_ps(L + u, all, mn);
-      _mm512_mask_storeu_ps(H + u, all, mx);
+      // Interleaved: lo, hi of lane 0, then lane 1, ...
+      const __m512i first = _mm512_setr_epi32(0, 16, 1, 17, 2, 18, 3, 19, 4, 20, 5, 21, 6, 22, 7, 23);
+      const __m512i second = _mm512_setr_epi32(8, 24, 9, 25, 10, 26, 11, 27, 12, 28, 13, 29, 14, 30, 15, 31);
+      const int n2 = 2 * n;
+      _mm512_mask_storeu_ps(LH + 2 * u, __mmask16(n2 >= 16 ? 0xffff : (1u << n2) - 1),
+                            _mm512_permutex2var_ps(mn, first, mx));
+      if (n2 > 16)
+        _mm512_mask_storeu_ps(LH + 2 * u + 16, __mmask16(n2 >= 32 ? 0xffff : (1u << (n2 - 16)) - 1),
+                              _mm512_permutex2var_ps(mn, second, mx));
     }
   }
 }
@@ -149,7 +160,8 @@ bool block_codes_avx512(const VoxelCamera& G, const QuadTable& Q, int sx, int sy
     if (stop == BlockStop::observed) {
       pend_valid = dn_valid;  // free, occluded or decided by a ray: observed in every case
     } else if (dn_valid) {
-      const __m512 qlo = gather(dn_valid, u0, v0, wi, Q.lo.data()), qhi = gather(dn_valid, u0, v0, wi, Q.hi.data());
+      const __m512 qlo = gather_pair(dn_valid, u0, v0, wi, Q.lohi.data()),
+                   qhi = gather_pair(dn_valid, u0, v0, wi, Q.lohi.data() + 1);
       const __m512 lo = _mm512_min_ps(dn, qlo), hi = _mm512_max_ps(dn, qhi);
       fr = _mm512_mask_cmp_ps_mask(dn_valid, ccz, lo, _CMP_LT_OQ);
       oc = _mm512_mask_cmp_ps_mask(__mmask16(dn_valid & ~fr), ccz, hi, _CMP_GT_OQ);
