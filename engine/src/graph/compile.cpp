@@ -112,27 +112,12 @@ void pack_optional_weights(CNode& n, int cin) {
 // never reads the concat's rows, so their copy goes too, and the concat's
 // inputs keep rows of their own width (docs/performance.md, session 10). The
 // same sums in another order: float rounding only. The rule reads the shapes
-// alone, not the CPU, so the graph is the same on every instruction set. A
-// concat reading a concat takes the inner one's inputs first, and a concat
-// that nothing reads any more is dropped.
+// alone, not the CPU, so the graph is the same on every instruction set. It
+// runs after flatten_concats (a concat of a concat holds the inner one's
+// inputs) and before drop_unread_concats (the concats it left unread).
 void split_concat_convs(CompiledModel& m) {
   std::vector<CNode>& vals = m.values;
   const size_t nv = vals.size();
-  auto is_output = [&](int x) {
-    for (auto& [role, o] : m.outputs)
-      if (o == x) return true;
-    return false;
-  };
-  for (CNode& n : vals) {
-    if (n.op != OpKind::concat) continue;
-    std::vector<int> flat;
-    for (int x : n.inputs) {
-      const CNode& src = vals[size_t(x)];
-      if (src.op == OpKind::concat) flat.insert(flat.end(), src.inputs.begin(), src.inputs.end());
-      else flat.push_back(x);
-    }
-    n.inputs = std::move(flat);
-  }
   std::vector<CNode> out;
   std::vector<int> remap(nv, -1);
   for (size_t i = 0; i < nv; ++i) {
@@ -179,7 +164,34 @@ void split_concat_convs(CompiledModel& m) {
     remap[i] = prev;
   }
   for (auto& [role, o] : m.outputs) o = remap[size_t(o)];
-  // Drop the concats that nothing reads any more (the last use is always later).
+  vals = std::move(out);
+}
+
+// A concat that reads a concat takes the inner one's inputs in its place (the
+// same columns in the same order); the inner one stays for its other readers.
+void flatten_concats(CompiledModel& m) {
+  for (CNode& n : m.values) {
+    if (n.op != OpKind::concat) continue;
+    std::vector<int> flat;
+    for (int x : n.inputs) {
+      const CNode& src = m.values[size_t(x)];
+      if (src.op == OpKind::concat) flat.insert(flat.end(), src.inputs.begin(), src.inputs.end());
+      else flat.push_back(x);
+    }
+    n.inputs = std::move(flat);
+  }
+}
+
+// Drops the concats that nothing reads (graph outputs stay); values are in
+// topological order, so every use of a value comes after it.
+void drop_unread_concats(CompiledModel& m) {
+  std::vector<CNode>& vals = m.values;
+  std::vector<CNode> out = std::move(vals);
+  auto is_output = [&](int x) {
+    for (auto& [role, o] : m.outputs)
+      if (o == x) return true;
+    return false;
+  };
   std::vector<int> uses(out.size(), 0);
   for (const CNode& n : out) {
     for (int x : n.inputs) ++uses[size_t(x)];
@@ -431,7 +443,9 @@ std::shared_ptr<CompiledModel> compile_graph(const GraphDef& graph, const Weight
     if (n.residual >= 0) n.residual = remap[size_t(resolve(n.residual))];
   }
   for (auto& [role, o] : outputs) m->outputs[role] = remap[size_t(resolve(o))];
+  flatten_concats(*m);
   split_concat_convs(*m);
+  drop_unread_concats(*m);
 
   for (int r = 1; r <= 3; ++r) {
     auto it = m->outputs.find("rank" + std::to_string(r));
