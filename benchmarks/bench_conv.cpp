@@ -92,7 +92,7 @@ struct Layer {
   bool use_dense = false, fill_per_tile = false;  // give the geometry / build the table per tile
   bool bf16 = false;                               // pass bf16 weights (bf16 mode)
   bool wino = false;                               // pass Winograd F(2x2, 3x3) weights (weights_wino)
-  int64_t run = 0, gap = 0;  // > 0: calls of `run` rows, `gap` rows skipped after each (frustum-like runs)
+  int64_t run = 0;  // > 0: calls of `run` rows with `run` rows skipped after each (frustum-like runs)
   DenseConvGeometry dense;
   int64_t n_out = 0, n_in = 0;
   std::vector<int32_t> nbr;  // empty = identity
@@ -192,22 +192,22 @@ constexpr int64_t kTile = 256;  // rows per call, as the engine's kOpTileRows
 // Rows computed: all of them, or with L.run the runs only.
 int64_t computed_rows(const Layer& L) {
   if (L.run <= 0) return L.n_out;
-  const int64_t period = L.run + L.gap, whole = L.n_out / period;
+  const int64_t period = 2 * L.run, whole = L.n_out / period;
   return whole * L.run + std::min(L.run, L.n_out - whole * period);
 }
 
 void run_layer(const Layer& L, Buffers& b, ConvKernelFn fn, int threads) {
   // Calls: whole lines (pairs) of about kTile rows, as the engine's dense
-  // calls; with L.run, runs of L.run rows L.run + L.gap apart, as the
-  // engine's frustum and far-field runs (about kTile rows of runs a thread's
-  // tile, as for_rows).
-  const int64_t tile = L.run > 0 ? L.run + L.gap : L.use_dense ? dense_call_rows(L.dense, kTile, L.wino) : kTile;
+  // calls; with L.run, one call per run, the runs 2 * L.run rows apart (a
+  // thread's tile holds about kTile rows of runs, as the engine's for_rows).
+  const int64_t step = L.run > 0 ? 2 * L.run : L.use_dense ? dense_call_rows(L.dense, kTile, L.wino) : kTile;
+  const int64_t call_rows = L.run > 0 ? L.run : step;
   const int64_t per_tile = L.run > 0 ? std::max<int64_t>(1, kTile / L.run) : 1;
-  const int64_t calls = (L.n_out + tile - 1) / tile, tiles = (calls + per_tile - 1) / per_tile;
+  const int64_t calls = (L.n_out + step - 1) / step, tiles = (calls + per_tile - 1) / per_tile;
 #pragma omp parallel for schedule(static) num_threads(threads)
   for (int64_t tt = 0; tt < tiles; ++tt)
   for (int64_t t = tt * per_tile; t < std::min(calls, (tt + 1) * per_tile); ++t) {
-    const int64_t begin = t * tile, end = std::min(L.n_out, begin + (L.run > 0 ? L.run : tile));
+    const int64_t begin = t * step, end = std::min(L.n_out, begin + call_rows);
     DenseConvGeometry g = L.dense;
     g.row0 += begin;
     int32_t* table = b.tables.empty() ? nullptr : b.tables[size_t(omp_get_thread_num())].data();
@@ -393,13 +393,14 @@ int run_main(int argc, char** argv) {
   // SSCNet's frustum runs on the NYU frame) through the dense-geometry paths:
   // conv1_1 on its slab and reduction2_1 (1x1, 16 -> 32) on a 120-grid slab,
   // against the same layers called on whole lines.
-  for (int64_t run : {int64_t(0), int64_t(24)}) {
-    const std::string sfx = run ? "_runs24" : "";
-    Layer L = dense_layer("conv1_1_dense" + sfx, 240, 144, 240, 7, 2, 3, 1, 16, 56, 8);
-    L.run = L.gap = run;
-    if (!sfx.empty() && want(L.name)) layers.push_back(L);
-    Layer R = dense_layer("k1_16_32_120" + sfx, 120, 72, 120, 1, 1, 0, 16, 32, 56, 8);
-    R.run = R.gap = run;
+  {
+    Layer L = dense_layer("conv1_1_dense_runs24", 240, 144, 240, 7, 2, 3, 1, 16, 56, 8);
+    L.run = 24;
+    if (want(L.name)) layers.push_back(L);
+    Layer R = dense_layer("k1_16_32_120", 120, 72, 120, 1, 1, 0, 16, 32, 56, 8);
+    if (want(R.name)) layers.push_back(R);
+    R.name += "_runs24";
+    R.run = 24;
     if (want(R.name)) layers.push_back(R);
   }
   if (want("conv1_1_full")) layers.push_back(dense_layer("conv1_1_full", 240, 144, 240, 7, 2, 3, 1, 16, 0, 120));

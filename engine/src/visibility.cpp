@@ -789,6 +789,10 @@ int decide_sum(BlockRule rule, int64_t lo, int64_t hi, int64_t n3) {
   return -1;
 }
 
+// Bytes of surface bits a block of n3 voxels holds (RegionBuffers::surface):
+// one bit per voxel, at least a byte.
+constexpr int64_t surface_bytes_per_block(int64_t n3) { return n3 / 8 > 1 ? n3 / 8 : 1; }
+
 // block_region's per-call buffers (one set per calling thread, kept between
 // calls).
 struct RegionBuffers {
@@ -867,7 +871,7 @@ SurfaceCounts mark_surface_voxels(const DepthImage& depth, const Intrinsics& in,
                                   engine::ScratchVector<uint8_t>& surface, std::vector<uint8_t>& block_surface) {
   const int w = depth.width, h = depth.height;
   const GridDims bg{g.x / f, g.y / f, g.z / f};
-  const int64_t n3 = int64_t(f) * f * f, bytes_per_block = std::max<int64_t>(1, n3 / 8);
+  const int64_t n3 = int64_t(f) * f * f, bytes_per_block = surface_bytes_per_block(n3);
   int64_t valid = 0, inside = 0;
   int n3_shift = 0;  // n3 = 2^n3_shift (f is 1, 2, 4 or 8)
   while ((int64_t(1) << n3_shift) < n3) ++n3_shift;
@@ -1027,7 +1031,7 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
   pixel_block.resize(std::max(size_t(w) * size_t(h), size_t(bg.count())));
   // One bit per voxel, block-major (a block's bits in bytes_per_block bytes):
   // 1/8 of the grid's bytes, and a block's bits share a cache line.
-  const int64_t bytes_per_block = std::max<int64_t>(1, n3 / 8);
+  const int64_t bytes_per_block = surface_bytes_per_block(n3);
   surface.assign(size_t(bg.count() * bytes_per_block), 0);
   block_surface.assign(size_t(bg.count()), 0);
   laps.lap(&MaskTimings::buffers);

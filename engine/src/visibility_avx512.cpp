@@ -45,15 +45,12 @@ inline __mmask16 valid_lanes(__mmask16 m, __m512 d) {
                                  _mm512_set1_ps(FLT_MAX), _CMP_LE_OQ);
 }
 
+// d[STRIDE * (v * w + u)] on the lanes of m: STRIDE 1 for a float a pixel,
+// 2 for QuadTable::lohi's pairs.
+template <int STRIDE = 1>
 inline __m512 gather(__mmask16 m, __m512i u, __m512i v, __m512i w, const float* d) {
   const __m512i idx = _mm512_add_epi32(_mm512_mullo_epi32(v, w), u);
-  return _mm512_mask_i32gather_ps(_mm512_setzero_ps(), m, idx, d, 4);
-}
-
-// The same from a table of two floats a pixel (QuadTable::lohi): d + 2 * index.
-inline __m512 gather_pair(__mmask16 m, __m512i u, __m512i v, __m512i w, const float* d) {
-  const __m512i idx = _mm512_add_epi32(_mm512_mullo_epi32(v, w), u);
-  return _mm512_mask_i32gather_ps(_mm512_setzero_ps(), m, idx, d, 8);
+  return _mm512_mask_i32gather_ps(_mm512_setzero_ps(), m, idx, d, 4 * STRIDE);
 }
 
 }  // namespace
@@ -160,8 +157,8 @@ bool block_codes_avx512(const VoxelCamera& G, const QuadTable& Q, int sx, int sy
     if (stop == BlockStop::observed) {
       pend_valid = dn_valid;  // free, occluded or decided by a ray: observed in every case
     } else if (dn_valid) {
-      const __m512 qlo = gather_pair(dn_valid, u0, v0, wi, Q.lohi.data()),
-                   qhi = gather_pair(dn_valid, u0, v0, wi, Q.lohi.data() + 1);
+      const __m512 qlo = gather<2>(dn_valid, u0, v0, wi, Q.lohi.data()),
+                   qhi = gather<2>(dn_valid, u0, v0, wi, Q.lohi.data() + 1);
       const __m512 lo = _mm512_min_ps(dn, qlo), hi = _mm512_max_ps(dn, qhi);
       fr = _mm512_mask_cmp_ps_mask(dn_valid, ccz, lo, _CMP_LT_OQ);
       oc = _mm512_mask_cmp_ps_mask(__mmask16(dn_valid & ~fr), ccz, hi, _CMP_GT_OQ);

@@ -20,7 +20,7 @@
 #include "graph/far_field.h"
 #include "kernels/cpu_features.h"
 #include "ssc/formats/error.h"
-#include "ssc/formats/volume.h"  // ssc::detail::advise_huge_pages
+#include "tensor/huge_alloc.h"
 #include "tensor/ops.h"
 
 namespace ssc::engine {
@@ -33,15 +33,9 @@ struct AlignedFree {
 using ArenaPtr = std::unique_ptr<float[], AlignedFree>;
 
 ArenaPtr alloc_arena(size_t floats) {
-  const size_t bytes = std::max<size_t>(floats * sizeof(float), 64);
-  const size_t align = bytes >= (size_t(8) << 20) ? (size_t(2) << 20) : 64;
-  const size_t rounded = (bytes + align - 1) / align * align;
-  void* p = std::aligned_alloc(align, rounded);
-  if (!p) throw std::bad_alloc();
-  // First touch of fresh pages is slow on these machines; huge pages help
-  // (the one advice rule, formats/src/huge_pages.cpp).
-  if (align > 64) ssc::detail::advise_huge_pages(p, rounded);
-  return ArenaPtr(static_cast<float*>(p));
+  // From 8 MiB 2 MiB-aligned and advised to huge pages (first touch of fresh
+  // pages is slow on these machines), cache-line aligned below: HugeAlloc.
+  return ArenaPtr(HugeAlloc<float, (size_t(8) << 20)>().allocate(std::max<size_t>(floats, 16)));
 }
 
 using Clock = std::chrono::steady_clock;

@@ -2,7 +2,8 @@
 // aligned and advised to transparent huge pages, so that their first touch
 // faults in one page per 2 MiB instead of one per 4 KiB (~10 us each on these
 // machines: a fresh 1 MiB buffer costs 3-4 ms, as a huge page 0.2-0.4 ms).
-// Smaller blocks are plain malloc. Stateless: all instances are equal.
+// Smaller blocks are 64-byte (cache-line) aligned. Stateless: all instances
+// are equal; every block is released with std::free.
 // The per-plan arrays (neighbour tables, row lookups, voxel lists) use the
 // 4 MiB default; ScratchAlloc (1 MiB) serves the per-frame buffers a
 // single-frame run touches once (outputs, region scratch), where rounding up to
@@ -39,7 +40,7 @@ struct HugeAlloc {
       p = std::aligned_alloc(kHugePage, rounded);
       if (p) ssc::detail::advise_huge_pages(p, rounded);  // the one rule (formats/src/huge_pages.cpp)
     } else {
-      p = std::malloc(bytes ? bytes : 1);
+      p = std::aligned_alloc(64, (bytes + 63) / 64 * 64 + (bytes ? 0 : 64));
     }
     if (!p) throw std::bad_alloc();
     return static_cast<T*>(p);
