@@ -812,46 +812,54 @@ struct RegionBuffers {
 };
 
 // Per block of f^3 voxels of the room's grid: its voxels outside the room
-// (label 255, code -4) and those inside it above the ceiling row (-5).
+// (label 255, code -4) and those inside it above the ceiling row (-5). The
+// labels are read plane by plane (a z plane is contiguous: one sequential
+// stream per slab of blocks, which the prefetchers follow; block by block the
+// reads were 16 short streams), counted per voxel column x into a slab's
+// table of block rows, then summed over each block's f columns.
 void count_room_voxels(const LabelVolume& labels, int f, GridDims bg, int ceil_y, std::vector<uint16_t>& n_outside,
                        std::vector<uint16_t>& n_above) {
   const GridDims g = labels.dims;
   const uint8_t* L = labels.data.data();
 #pragma omp parallel
   {
-    std::vector<uint8_t> c255(size_t(g.x)), cab(size_t(g.x));
+    // Per block row by and voxel column x: the slab's counts so far (at most
+    // f^2 <= 64 each: bytes).
+    std::vector<uint8_t> c255(size_t(bg.y) * size_t(g.x)), cab(size_t(bg.y) * size_t(g.x));
 #pragma omp for schedule(static)
-    for (int bz = 0; bz < bg.z; ++bz)
-      for (int by = 0; by < bg.y; ++by) {
-        std::fill(c255.begin(), c255.end(), 0);
-        std::fill(cab.begin(), cab.end(), 0);
-        bool any_above = false;
-        for (int dz = 0; dz < f; ++dz)
-          for (int dy = 0; dy < f; ++dy) {
-            const int y = by * f + dy;
-            const uint8_t* row = L + g.index(0, y, bz * f + dz);
-            if (y > ceil_y) {
-              any_above = true;
-              for (int x = 0; x < g.x; ++x) {
-                const uint8_t out = row[x] == 255;
-                c255[size_t(x)] += out;
-                cab[size_t(x)] += uint8_t(1 - out);
-              }
-            } else {
-              for (int x = 0; x < g.x; ++x) c255[size_t(x)] += uint8_t(row[x] == 255);
+    for (int bz = 0; bz < bg.z; ++bz) {
+      std::fill(c255.begin(), c255.end(), 0);
+      std::fill(cab.begin(), cab.end(), 0);
+      for (int dz = 0; dz < f; ++dz)
+        for (int y = 0; y < g.y; ++y) {
+          const uint8_t* row = L + g.index(0, y, bz * f + dz);
+          uint8_t* a = c255.data() + size_t(y / f) * size_t(g.x);
+          if (y > ceil_y) {
+            uint8_t* b = cab.data() + size_t(y / f) * size_t(g.x);
+            for (int x = 0; x < g.x; ++x) {
+              const uint8_t out = row[x] == 255;
+              a[x] += out;
+              b[x] += uint8_t(1 - out);
             }
+          } else {
+            for (int x = 0; x < g.x; ++x) a[x] += uint8_t(row[x] == 255);
           }
+        }
+      for (int by = 0; by < bg.y; ++by) {
+        const uint8_t* a = c255.data() + size_t(by) * size_t(g.x);
+        const uint8_t* b = cab.data() + size_t(by) * size_t(g.x);
         for (int bx = 0; bx < bg.x; ++bx) {
-          int a = 0, b = 0;
+          int na = 0, nb = 0;
           for (int dx = 0; dx < f; ++dx) {
-            a += c255[size_t(bx * f + dx)];
-            b += cab[size_t(bx * f + dx)];
+            na += a[bx * f + dx];
+            nb += b[bx * f + dx];
           }
           const size_t bi = size_t(bg.index(bx, by, bz));
-          n_outside[bi] = uint16_t(a);
-          n_above[bi] = uint16_t(any_above ? b : 0);
+          n_outside[bi] = uint16_t(na);
+          n_above[bi] = uint16_t(nb);
         }
       }
+    }
   }
 }
 

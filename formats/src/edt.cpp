@@ -56,7 +56,7 @@ constexpr int kWindowLimit = 4;
 
 // out[x] = min over |d| <= limit, 0 <= j + d < n, of src[(j + d) * stride + x]
 // + d^2 (kEdtFar entries absent), kEdtFar above cap; x = 0 .. len-1.
-void window_min_row(const uint16_t* src, int64_t stride, int n, int j, int limit, int cap, int64_t len,
+__attribute__((target_clones("arch=x86-64-v4", "default"))) void window_min_row(const uint16_t* src, int64_t stride, int n, int j, int limit, int cap, int64_t len,
                     uint16_t* __restrict out) {
   const int d0 = std::max(-limit, -j), d1 = std::min(limit, n - 1 - j);
   for (int64_t x = 0; x < len; ++x) out[x] = kEdtFar;
@@ -73,22 +73,23 @@ void window_min_row(const uint16_t* src, int64_t stride, int n, int j, int limit
   for (int64_t x = 0; x < len; ++x) out[x] = int(out[x]) > cap ? kEdtFar : out[x];
 }
 
+// Along x for one row: d^2 to the nearest mask voxel within the window.
+__attribute__((target_clones("arch=x86-64-v4", "default"))) void window_row_x(const uint8_t* __restrict m, int X,
+                                                                              int limit, uint16_t* __restrict o) {
+  for (int x = 0; x < X; ++x) o[x] = kEdtFar;
+  for (int d = -limit; d <= limit; ++d) {
+    const int x0 = std::max(0, -d), x1 = std::min(X, X - d);
+    const uint16_t dd = uint16_t(d * d);
+#pragma omp simd
+    for (int x = x0; x < x1; ++x) o[x] = m[x + d] && dd < o[x] ? dd : o[x];
+  }
+}
+
 void windowed_edt(const std::vector<uint8_t>& mask, GridDims dims, int limit, int cap, std::vector<uint16_t>& g) {
   const int X = dims.x, Y = dims.y, Z = dims.z;
   const int64_t plane = int64_t(X) * Y;
-  // Along x: d^2 to the nearest mask voxel within the window.
 #pragma omp parallel for schedule(static)
-  for (int64_t row = 0; row < int64_t(Y) * Z; ++row) {
-    const uint8_t* m = mask.data() + row * X;
-    uint16_t* o = g.data() + row * X;
-    for (int x = 0; x < X; ++x) o[x] = kEdtFar;
-    for (int d = -limit; d <= limit; ++d) {
-      const int x0 = std::max(0, -d), x1 = std::min(X, X - d);
-      const uint16_t dd = uint16_t(d * d);
-#pragma omp simd
-      for (int x = x0; x < x1; ++x) o[x] = m[x + d] && dd < o[x] ? dd : o[x];
-    }
-  }
+  for (int64_t row = 0; row < int64_t(Y) * Z; ++row) window_row_x(mask.data() + row * X, X, limit, g.data() + row * X);
   // Along y within each z slice (g -> tmp), then along z, rows of whole
   // planes (tmp -> g): each pass reads one buffer whole and writes the other.
   thread_local std::vector<uint16_t> tmp_storage;

@@ -113,6 +113,7 @@ __attribute__((target_clones("arch=x86-64-v4", "default"), optimize("no-trapping
 tsdf_row(int X, const uint8_t* __restrict surface, const int32_t* __restrict pix, const float* __restrict czs,
          const uint16_t* __restrict d2, const float* __restrict dm, float min_depth, float max_depth, float untouched,
          float search_region, bool clamp, float* __restrict out, float* __restrict flipped) {
+#pragma omp simd
   for (int x = 0; x < X; ++x) {
     const int32_t p = pix[x];
     const float pd = dm[p >= 0 ? p : 0];
