@@ -45,12 +45,10 @@ inline __mmask16 valid_lanes(__mmask16 m, __m512 d) {
                                  _mm512_set1_ps(FLT_MAX), _CMP_LE_OQ);
 }
 
-// d[STRIDE * (v * w + u)] on the lanes of m: STRIDE 1 for a float a pixel,
-// 2 for QuadTable::lohi's pairs.
-template <int STRIDE = 1>
+// d[v * w + u] on the lanes of m.
 inline __m512 gather(__mmask16 m, __m512i u, __m512i v, __m512i w, const float* d) {
   const __m512i idx = _mm512_add_epi32(_mm512_mullo_epi32(v, w), u);
-  return _mm512_mask_i32gather_ps(_mm512_setzero_ps(), m, idx, d, 4 * STRIDE);
+  return _mm512_mask_i32gather_ps(_mm512_setzero_ps(), m, idx, d, 4);
 }
 
 }  // namespace
@@ -157,8 +155,18 @@ bool block_codes_avx512(const VoxelCamera& G, const QuadTable& Q, int sx, int sy
     if (stop == BlockStop::observed) {
       pend_valid = dn_valid;  // free, occluded or decided by a ray: observed in every case
     } else if (dn_valid) {
-      const __m512 qlo = gather<2>(dn_valid, u0, v0, wi, Q.lohi.data()),
-                   qhi = gather<2>(dn_valid, u0, v0, wi, Q.lohi.data() + 1);
+      // Each pixel's (lo, hi) pair as one 64-bit element: two 8-lane gathers
+      // instead of two 16-lane ones, then split into lo and hi.
+      const __m512i idx = _mm512_add_epi32(_mm512_mullo_epi32(v0, wi), u0);
+      const double* pairs = reinterpret_cast<const double*>(Q.lohi.data());
+      const __m512 p0 = _mm512_castpd_ps(_mm512_mask_i32gather_pd(_mm512_setzero_pd(), __mmask8(dn_valid),
+                                                                  _mm512_castsi512_si256(idx), pairs, 8));
+      const __m512 p1 = _mm512_castpd_ps(_mm512_mask_i32gather_pd(_mm512_setzero_pd(), __mmask8(dn_valid >> 8),
+                                                                  _mm512_extracti64x4_epi64(idx, 1), pairs, 8));
+      const __m512 qlo = _mm512_permutex2var_ps(
+          p0, _mm512_setr_epi32(0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30), p1);
+      const __m512 qhi = _mm512_permutex2var_ps(
+          p0, _mm512_setr_epi32(1, 3, 5, 7, 9, 11, 13, 15, 17, 19, 21, 23, 25, 27, 29, 31), p1);
       const __m512 lo = _mm512_min_ps(dn, qlo), hi = _mm512_max_ps(dn, qhi);
       fr = _mm512_mask_cmp_ps_mask(dn_valid, ccz, lo, _CMP_LT_OQ);
       oc = _mm512_mask_cmp_ps_mask(__mmask16(dn_valid & ~fr), ccz, hi, _CMP_GT_OQ);

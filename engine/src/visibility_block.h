@@ -41,8 +41,9 @@ struct BlockCodes {
 // v..min(v + 1, h - 1)): the min and max of its valid corner depths (+inf
 // and -inf without any).
 struct QuadTable {
-  // Per pixel its quad's lo and hi, side by side (one cache line holds both
-  // for the gathers below): 2.4 MiB at 640x480, huge pages for the first frame.
+  // Per pixel its quad's lo and hi, side by side (one 64-bit element, which
+  // block_codes_avx512 gathers as one): 2.4 MiB at 640x480, huge pages for
+  // the first frame.
   engine::ScratchVector<float> lohi;
   void build(const float* d, int w, int h);
 };
