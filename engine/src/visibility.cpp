@@ -439,21 +439,34 @@ DepthMesh build_depth_mesh(const DepthImage& depth, const Intrinsics& in, const 
 }
 
 int ceiling_row(const LabelVolume& labels) {
-  // Top row down, so that the first row found is the highest: the highest
-  // ceiling voxel, else the highest occupied voxel, else the top row.
+  // The highest row holding a ceiling voxel, else the highest holding an
+  // occupied voxel, else the top row. Each z plane (contiguous) is scanned
+  // from its top row down to the highest row found so far, the planes in
+  // parallel: a plane stops below the shared maximum, which only grows, so
+  // the result is that maximum whatever the threads' order.
   const GridDims d = labels.dims;
   const auto row = [&](int y, int z) { return labels.data.data() + d.index(0, y, z); };
-  for (int y = d.y - 1; y >= 0; --y)
+  const auto highest = [&](auto&& holds) {
+    int best = -1;
+#pragma omp parallel for schedule(static)
     for (int z = 0; z < d.z; ++z)
-      if (std::memchr(row(y, z), 1, size_t(d.x))) return y;
-  for (int y = d.y - 1; y >= 0; --y)
-    for (int z = 0; z < d.z; ++z) {
-      const uint8_t* r = row(y, z);
+      for (int y = d.y - 1; y > __atomic_load_n(&best, __ATOMIC_RELAXED); --y)
+        if (holds(row(y, z))) {
+          int seen = __atomic_load_n(&best, __ATOMIC_RELAXED);
+          while (y > seen && !__atomic_compare_exchange_n(&best, &seen, y, true, __ATOMIC_RELAXED, __ATOMIC_RELAXED)) {
+          }
+          break;
+        }
+    return best;
+  };
+  int y = highest([&](const uint8_t* r) { return std::memchr(r, 1, size_t(d.x)) != nullptr; });
+  if (y < 0)
+    y = highest([&](const uint8_t* r) {
       int occupied = 0;
       for (int x = 0; x < d.x; ++x) occupied |= int(r[x] != 0 && r[x] != 255);
-      if (occupied) return y;
-    }
-  return d.y - 1;
+      return occupied != 0;
+    });
+  return y < 0 ? d.y - 1 : y;
 }
 
 FloatVolume compute_mask_codes(const DepthImage& depth, const Intrinsics& in, const Pose& pose,
@@ -816,7 +829,8 @@ struct RegionBuffers {
 // labels are read plane by plane (a z plane is contiguous: one sequential
 // stream per slab of blocks, which the prefetchers follow; block by block the
 // reads were 16 short streams), counted per voxel column x into a slab's
-// table of block rows, then summed over each block's f columns.
+// table of block rows, then summed over each block's f columns. This is
+// bound by reading the labels: AVX-512 rows and sums measured no faster.
 void count_room_voxels(const LabelVolume& labels, int f, GridDims bg, int ceil_y, std::vector<uint16_t>& n_outside,
                        std::vector<uint16_t>& n_above) {
   const GridDims g = labels.dims;
@@ -825,7 +839,8 @@ void count_room_voxels(const LabelVolume& labels, int f, GridDims bg, int ceil_y
   {
     // Per block row by and voxel column x: the slab's counts so far (at most
     // f^2 <= 64 each: bytes).
-    std::vector<uint8_t> c255(size_t(bg.y) * size_t(g.x)), cab(size_t(bg.y) * size_t(g.x));
+    const size_t stride = size_t(g.x);
+    std::vector<uint8_t> c255(size_t(bg.y) * stride), cab(size_t(bg.y) * stride);
 #pragma omp for schedule(static)
     for (int bz = 0; bz < bg.z; ++bz) {
       std::fill(c255.begin(), c255.end(), 0);
@@ -833,9 +848,9 @@ void count_room_voxels(const LabelVolume& labels, int f, GridDims bg, int ceil_y
       for (int dz = 0; dz < f; ++dz)
         for (int y = 0; y < g.y; ++y) {
           const uint8_t* row = L + g.index(0, y, bz * f + dz);
-          uint8_t* a = c255.data() + size_t(y / f) * size_t(g.x);
+          uint8_t* a = c255.data() + size_t(y / f) * stride;
           if (y > ceil_y) {
-            uint8_t* b = cab.data() + size_t(y / f) * size_t(g.x);
+            uint8_t* b = cab.data() + size_t(y / f) * stride;
             for (int x = 0; x < g.x; ++x) {
               const uint8_t out = row[x] == 255;
               a[x] += out;
@@ -846,8 +861,8 @@ void count_room_voxels(const LabelVolume& labels, int f, GridDims bg, int ceil_y
           }
         }
       for (int by = 0; by < bg.y; ++by) {
-        const uint8_t* a = c255.data() + size_t(by) * size_t(g.x);
-        const uint8_t* b = cab.data() + size_t(by) * size_t(g.x);
+        const uint8_t* a = c255.data() + size_t(by) * stride;
+        const uint8_t* b = cab.data() + size_t(by) * stride;
         for (int bx = 0; bx < bg.x; ++bx) {
           int na = 0, nb = 0;
           for (int dx = 0; dx < f; ++dx) {

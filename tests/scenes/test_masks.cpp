@@ -85,6 +85,31 @@ TEST_CASE("codes_of_a_wall_in_front_of_the_camera_are_free_before_occluded_behin
   CHECK(checked_out > 1000);
 }
 
+TEST_CASE("ceiling_row_takes_the_highest_ceiling_row_else_occupied_else_the_top_with_any_thread_count") {
+  // A volume with its planes scanned in parallel: the highest row wins
+  // whichever plane holds it and whichever thread sees it first.
+  const int before = omp_get_max_threads();
+  for (int threads : {1, 2, 3}) {
+    omp_set_num_threads(threads);
+    CAPTURE(threads);
+    LabelVolume v(GridDims{12, 20, 37}, 0);
+    CHECK(ceiling_row(v) == 19);  // nothing occupied: the top row
+    for (int z = 0; z < 37; ++z) v.at(5, 19, z) = 255;  // outside the room is not occupied
+    CHECK(ceiling_row(v) == 19);
+    v.at(3, 7, 36) = 4;  // occupied, last plane
+    v.at(1, 9, 2) = 11;  // occupied, higher, an early plane
+    CHECK(ceiling_row(v) == 9);
+    v.at(0, 4, 30) = 1;  // a ceiling voxel: it decides, though lower
+    CHECK(ceiling_row(v) == 4);
+    v.at(11, 6, 0) = 1;
+    v.at(2, 5, 20) = 1;
+    CHECK(ceiling_row(v) == 6);
+    v.at(7, 18, 36) = 1;  // the highest, in the last plane
+    CHECK(ceiling_row(v) == 18);
+  }
+  omp_set_num_threads(before);
+}
+
 TEST_CASE("codes_mark_missing_depth_outside_room_and_above_ceiling") {
   Analytic a;
   // A hole of missing depth in the middle of the image.
