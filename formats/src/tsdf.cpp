@@ -22,7 +22,9 @@ namespace {
 __attribute__((optimize("no-trapping-math", "fp-contract=off"), always_inline)) inline float round_half_away(float v) {
   const bool small = __builtin_fabsf(v) < 8388608.0f;  // else an integer, inf or NaN: stays
   const float vv = small ? v : 0.0f;
-  const float t = static_cast<float>(static_cast<int32_t>(vv));
+  // truncf, not an int round trip: the same value (up to the sign of a zero,
+  // which no caller distinguishes) and, from SSE4.1 on, one vector instruction.
+  const float t = __builtin_truncf(vv);
   const float frac = vv - t;
   // Every operation unconditional, selects only (lets GCC vectorise under -ftrapping-math).
   const float up = t + 1.0f, down = t - 1.0f;
@@ -35,8 +37,12 @@ __attribute__((optimize("no-trapping-math", "fp-contract=off"), always_inline)) 
 // image) and its camera z. The same IEEE operations per lane as SSCNet's
 // scalar code: no reassociation and no contraction. no-trapping-math only lets
 // GCC evaluate both sides of the selects, which changes no value; with it the
-// loop vectorises (SSE2, 4 lanes). fp-contract=off: no FMA under any -march.
-__attribute__((optimize("no-trapping-math", "fp-contract=off"))) void project_row(
+// loop vectorises (16 lanes on x86-64-v4, 8 on v3, 4 on v2; the baseline clone,
+// without SSE4.1's round instruction, runs scalar). fp-contract=off: no FMA
+// under any -march.
+__attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "arch=x86-64-v2", "default"),
+               optimize("no-trapping-math", "fp-contract=off"))) void
+project_row(
     int X, const float* __restrict bx, float a0, float a1, float a2, float e0, float e1, float e2, float p4, float p5,
     float p6, float fx, float fy, float cx, float cy, int W, int H, int32_t* __restrict pix_out,
     float* __restrict cz_out) {
