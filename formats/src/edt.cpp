@@ -55,9 +55,11 @@ void envelope_line(const uint16_t* f, int n, uint16_t* out, int cap, int* v, dou
 constexpr int kWindowLimit = 4;
 
 // out[x] = min over |d| <= limit, 0 <= j + d < n, of src[(j + d) * stride + x]
-// + d^2 (kEdtFar entries absent), kEdtFar above cap; x = 0 .. len-1.
-__attribute__((target_clones("arch=x86-64-v4", "default"))) void window_min_row(const uint16_t* src, int64_t stride, int n, int j, int limit, int cap, int64_t len,
-                    uint16_t* __restrict out) {
+// + d^2 (kEdtFar entries absent), kEdtFar above cap; x = 0 .. len-1. Also
+// built for x86-64-v4 (target_clones: integers, the same values).
+__attribute__((target_clones("arch=x86-64-v4", "default"))) void window_min_row(const uint16_t* src, int64_t stride,
+                                                                                int n, int j, int limit, int cap,
+                                                                                int64_t len, uint16_t* __restrict out) {
   const int d0 = std::max(-limit, -j), d1 = std::min(limit, n - 1 - j);
   for (int64_t x = 0; x < len; ++x) out[x] = kEdtFar;
   for (int d = d0; d <= d1; ++d) {
