@@ -439,34 +439,21 @@ DepthMesh build_depth_mesh(const DepthImage& depth, const Intrinsics& in, const 
 }
 
 int ceiling_row(const LabelVolume& labels) {
-  // The highest row holding a ceiling voxel, else the highest holding an
-  // occupied voxel, else the top row. Each z plane (contiguous) is scanned
-  // from its top row down to the highest row found so far, the planes in
-  // parallel: a plane stops below the shared maximum, which only grows, so
-  // the result is that maximum whatever the threads' order.
+  // Top row down, so that the first row found is the highest: the highest
+  // ceiling voxel, else the highest occupied voxel, else the top row.
   const GridDims d = labels.dims;
   const auto row = [&](int y, int z) { return labels.data.data() + d.index(0, y, z); };
-  const auto highest = [&](auto&& holds) {
-    int best = -1;
-#pragma omp parallel for schedule(static)
+  for (int y = d.y - 1; y >= 0; --y)
     for (int z = 0; z < d.z; ++z)
-      for (int y = d.y - 1; y > __atomic_load_n(&best, __ATOMIC_RELAXED); --y)
-        if (holds(row(y, z))) {
-          int seen = __atomic_load_n(&best, __ATOMIC_RELAXED);
-          while (y > seen && !__atomic_compare_exchange_n(&best, &seen, y, true, __ATOMIC_RELAXED, __ATOMIC_RELAXED)) {
-          }
-          break;
-        }
-    return best;
-  };
-  int y = highest([&](const uint8_t* r) { return std::memchr(r, 1, size_t(d.x)) != nullptr; });
-  if (y < 0)
-    y = highest([&](const uint8_t* r) {
+      if (std::memchr(row(y, z), 1, size_t(d.x))) return y;
+  for (int y = d.y - 1; y >= 0; --y)
+    for (int z = 0; z < d.z; ++z) {
+      const uint8_t* r = row(y, z);
       int occupied = 0;
       for (int x = 0; x < d.x; ++x) occupied |= int(r[x] != 0 && r[x] != 255);
-      return occupied != 0;
-    });
-  return y < 0 ? d.y - 1 : y;
+      if (occupied) return y;
+    }
+  return d.y - 1;
 }
 
 FloatVolume compute_mask_codes(const DepthImage& depth, const Intrinsics& in, const Pose& pose,
@@ -839,7 +826,7 @@ void count_room_voxels(const LabelVolume& labels, int f, GridDims bg, int ceil_y
   {
     // Per block row by and voxel column x: the slab's counts so far (at most
     // f^2 <= 64 each: bytes).
-    const size_t stride = size_t(g.x);
+    const size_t stride = size_t(g.x);  // a block row's columns
     std::vector<uint8_t> c255(size_t(bg.y) * stride), cab(size_t(bg.y) * stride);
 #pragma omp for schedule(static)
     for (int bz = 0; bz < bg.z; ++bz) {

@@ -45,10 +45,12 @@ inline __mmask16 valid_lanes(__mmask16 m, __m512 d) {
                                  _mm512_set1_ps(FLT_MAX), _CMP_LE_OQ);
 }
 
+// The pixel index v * w + u of each lane.
+inline __m512i pixel_index(__m512i u, __m512i v, __m512i w) { return _mm512_add_epi32(_mm512_mullo_epi32(v, w), u); }
+
 // d[v * w + u] on the lanes of m.
 inline __m512 gather(__mmask16 m, __m512i u, __m512i v, __m512i w, const float* d) {
-  const __m512i idx = _mm512_add_epi32(_mm512_mullo_epi32(v, w), u);
-  return _mm512_mask_i32gather_ps(_mm512_setzero_ps(), m, idx, d, 4);
+  return _mm512_mask_i32gather_ps(_mm512_setzero_ps(), m, pixel_index(u, v, w), d, 4);
 }
 
 }  // namespace
@@ -157,7 +159,7 @@ bool block_codes_avx512(const VoxelCamera& G, const QuadTable& Q, int sx, int sy
     } else if (dn_valid) {
       // Each pixel's (lo, hi) pair as one 64-bit element: two 8-lane gathers
       // instead of two 16-lane ones, then split into lo and hi.
-      const __m512i idx = _mm512_add_epi32(_mm512_mullo_epi32(v0, wi), u0);
+      const __m512i idx = pixel_index(u0, v0, wi);
       const double* pairs = reinterpret_cast<const double*>(Q.lohi.data());
       const __m512 p0 = _mm512_castpd_ps(_mm512_mask_i32gather_pd(_mm512_setzero_pd(), __mmask8(dn_valid),
                                                                   _mm512_castsi512_si256(idx), pairs, 8));

@@ -222,17 +222,20 @@ void compute_tsdf_into(TsdfResult& result, const DepthImage& depth, const Intrin
   }
   marked.clear();
   // A grid smaller than a few bytes per pixel (the 60 grid: 130 KB against
-  // 307,200 pixels) is cleared whole, which is faster than visiting the marks;
-  // then no list of marks is kept either: each row marks its voxels as soon as
-  // they are known (no 1.2 MB per-pixel buffer to write, read and, on a
-  // first call, fault in).
+  // 307,200 pixels) is cleared whole, which is faster than visiting the marks,
+  // and keeps no list of them (no 1.2 MB per-pixel buffer to write and, on a
+  // first call, fault in). On a larger grid the per-pixel voxels double as
+  // the list of marks to clear.
   const bool by_list = surface.size() > 4 * size_t(W) * size_t(H);
+  if (by_list) {
+    detail::reserve_huge(marked, size_t(W) * size_t(H));
+    marked.resize(size_t(W) * size_t(H));
+  }
   struct Clear {  // also on an exception
     std::vector<uint8_t>& s;
     std::vector<int32_t>& m;
-    bool by_list;
     ~Clear() {
-      if (!by_list) {
+      if (m.empty()) {
         std::memset(s.data(), 0, s.size());
       } else {
         for (int32_t i : m)
@@ -240,34 +243,20 @@ void compute_tsdf_into(TsdfResult& result, const DepthImage& depth, const Intrin
       }
       m.clear();
     }
-  } clear_at_exit{surface, marked, by_list};
-  // The voxel of every pixel (or -1), rows in parallel (static split), then
-  // marked. Only ones are stored (relaxed atomic byte stores), so the order of
-  // the marks does not matter.
+  } clear_at_exit{surface, marked};
+  // The voxel of every pixel (or -1), rows in parallel (static split), each
+  // row marked as soon as it is known. Only ones are stored (relaxed atomic
+  // byte stores), so the order of the marks does not matter.
   uint8_t* surf = surface.data();
-  if (by_list) {
-    // The per-pixel list doubles as the list of voxels to clear.
-    detail::reserve_huge(marked, size_t(W) * size_t(H));
-    marked.resize(size_t(W) * size_t(H));
-    int32_t* vox = marked.data();
-#pragma omp parallel for schedule(static)
-    for (int py = 0; py < H; ++py)
-      backproject_row(W, py, dm + size_t(py) * size_t(W), fx, fy, cx, cy, P, origin.data(), unit, dims,
-                      vox + size_t(py) * size_t(W));
-    const int64_t npix = int64_t(marked.size());
-#pragma omp parallel for schedule(static)
-    for (int64_t i = 0; i < npix; ++i)
-      if (vox[i] >= 0) __atomic_store_n(&surf[size_t(vox[i])], uint8_t(1), __ATOMIC_RELAXED);
-  } else {
 #pragma omp parallel
-    {
-      std::vector<int32_t> vox(size_t(W), -1);
+  {
+    std::vector<int32_t> row_voxels(by_list ? 0 : size_t(W));
 #pragma omp for schedule(static)
-      for (int py = 0; py < H; ++py) {
-        backproject_row(W, py, dm + size_t(py) * size_t(W), fx, fy, cx, cy, P, origin.data(), unit, dims, vox.data());
-        for (int px = 0; px < W; ++px)
-          if (vox[size_t(px)] >= 0) __atomic_store_n(&surf[size_t(vox[size_t(px)])], uint8_t(1), __ATOMIC_RELAXED);
-      }
+    for (int py = 0; py < H; ++py) {
+      int32_t* vox = by_list ? marked.data() + size_t(py) * size_t(W) : row_voxels.data();
+      backproject_row(W, py, dm + size_t(py) * size_t(W), fx, fy, cx, cy, P, origin.data(), unit, dims, vox);
+      for (int px = 0; px < W; ++px)
+        if (vox[px] >= 0) __atomic_store_n(&surf[size_t(vox[px])], uint8_t(1), __ATOMIC_RELAXED);
     }
   }
 
