@@ -91,7 +91,7 @@ struct Layer {
   int cin = 0, cout = 0, K = 1;
   bool use_dense = false, fill_per_tile = false;  // give the geometry / build the table per tile
   bool bf16 = false;                               // pass bf16 weights (bf16 mode)
-  bool wino = false;                               // pass Winograd F(2x2, 3x3) weights (weights_wino)
+  bool wino = false;                               // pass Winograd F(2x2x2, 3x3x3) weights (weights_wino)
   int64_t run = 0;  // > 0: calls of `run` rows with `run` rows skipped after each (frustum-like runs)
   DenseConvGeometry dense;
   int64_t n_out = 0, n_in = 0;
@@ -348,7 +348,7 @@ int run_main(int argc, char** argv) {
         L.bf16 = true;
         layers.push_back(L);
       }
-  // Winograd F(2x2, 3x3) (conv_avx512_wino.cpp), and the dilated 64-channel
+  // Winograd F(2x2x2, 3x3x3) (conv_avx512_wino.cpp), and the dilated 64-channel
   // layers (SSCNet's conv3_5..conv3_8) both ways; FLOPs stay the direct count
   // (16 output channels keep the direct path: conv_wino_serves)
   for (int ch : {32, 64})

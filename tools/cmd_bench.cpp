@@ -254,7 +254,7 @@ struct LayerRow {
   double map_build_s = 0, build_s = 0, move_s = 0, arith_s = 0, wall_s = 0, cpu_s = 0;
   double flops_executed = 0, flops_dense = 0;
   double gflops = 0, gflops_cpu = 0;  // medians of the per-run rates
-  bool winograd = false;  // F(2x2,3x3): the FMA units ran fma_share of flops_executed
+  bool winograd = false;  // F(2x2x2,3x3x3): the FMA units ran fma_share of flops_executed
   double fma_share = 1;
   // The fraction of the FMA peak the layer's multiply-adds used, from a rate of
   // flops_executed (GFLOP/s counts the direct convolution's work).
@@ -343,7 +343,7 @@ std::string to_json(const Result& r) {
       << ", \"of_peak\": " << fmt(l.of_peak(g, r.peak.wall_gflops), 4) << ", \"gflops_cpu\": " << fmt(gc, 3)
       << ", \"of_peak_cpu\": " << fmt(l.of_peak(gc, r.peak.cpu_gflops), 4)
       << ", \"of_peak_direct_equivalent\": " << fmt(LayerRow::as_direct(g, r.peak.wall_gflops), 4)
-      << ", \"algorithm\": \"" << (l.winograd ? "winograd-f2x2" : "direct") << "\"}";
+      << ", \"algorithm\": \"" << (l.winograd ? "winograd-f2x2x2" : "direct") << "\"}";
   }
   s << "]}";
   return s.str();
@@ -361,7 +361,7 @@ std::string layers_csv(const Result& r) {
          fmt(l.move_s * 1e3, 4) + "," + fmt(l.arith_s * 1e3, 4) + "," + fmt(l.wall_s * 1e3, 4) + "," +
          fmt(l.cpu_s * 1e3, 4) + "," + fmt(l.flops_executed * 1e-9, 6) + "," + fmt(l.flops_dense * 1e-9, 6) + "," +
          fmt(g, 3) + "," + fmt(l.of_peak(g, r.peak.wall_gflops), 4) + "," + fmt(gc, 3) + "," +
-         fmt(l.of_peak(gc, r.peak.cpu_gflops), 4) + "," + (l.winograd ? "winograd-f2x2" : "direct") + "," +
+         fmt(l.of_peak(gc, r.peak.cpu_gflops), 4) + "," + (l.winograd ? "winograd-f2x2x2" : "direct") + "," +
          fmt(LayerRow::as_direct(g, r.peak.wall_gflops), 4) + "\n";
   }
   return c;
@@ -530,7 +530,7 @@ void print_result(const Result& r) {
     const double g = l.gflops, gc = l.gflops_cpu;
     const bool arith_layer = l.flops_dense > 0;
     std::printf("| %s | %s | %d->%d | %d | %.1f%% | %.2f | %.2f | %.2f | %s | %s | %s | %s | %s | %s |\n", l.name.c_str(),
-                (l.op + (l.winograd ? " F(2x2,3x3)" : "")).c_str(), l.cin, l.cout, l.kernel_volume, 100 * l.active_fraction, (l.map_build_s + l.build_s) * 1e3,
+                (l.op + (l.winograd ? " F(2x2x2,3x3x3)" : "")).c_str(), l.cin, l.cout, l.kernel_volume, 100 * l.active_fraction, (l.map_build_s + l.build_s) * 1e3,
                 l.move_s * 1e3, l.arith_s * 1e3, arith_layer ? fmt(l.flops_executed * 1e-9, 3).c_str() : "-",
                 arith_layer ? fmt(g, 1).c_str() : "-",
                 arith_layer && r.peak.wall_gflops > 0 ? (fmt(100 * l.of_peak(g, r.peak.wall_gflops), 0) + "%").c_str() : "-",
@@ -547,9 +547,9 @@ void print_result(const Result& r) {
   std::printf("\nbuild = kernel maps built with the plan + neighbour-table rows computed on the fly; move = data "
               "movement; arith = conv kernels (their panel fills included). \"of peak\" by wall time; the CPU columns "
               "divide by the threads' CPU time instead (steadier on a loaded machine). GFLOP counts the direct "
-              "convolution's multiply-adds; F(2x2,3x3) layers (Winograd over y and x) issue 4/9 of them, and their \"of peak\" "
+              "convolution's multiply-adds; F(2x2x2,3x3x3) layers (Winograd over z, y and x) issue 8/27 of them, and their \"of peak\" "
               "is those FMAs' share of the peak; \"as direct\" divides the direct count's GFLOP/s by the peak (what a direct "
-              "kernel would need to reach the same time; over 100%% for F(2x2,3x3) layers).\n");
+              "kernel would need to reach the same time; over 100%% for Winograd layers).\n");
 }
 // Minimal reader for the one-line JSON this command writes (numbers and strings only).
 std::string json_field(const std::string& j, const std::string& key) {
@@ -669,7 +669,7 @@ ssc::tools::Command reg("bench", "Measure a model's speed and memory on this mac
                           app.add_option("--seed", o->seed, "seed of --arch weights and --synthetic input");
                           app.add_option("--policy", o->policy, "dense | frustum");
                           app.add_option("--precision", o->precision, "fp32 (default) | bf16 (AVX512_BF16 convs, see docs/performance.md)");
-                          app.add_flag("--direct", o->direct, "fp32 3x3x3 convs summed directly, not as Winograd F(2x2,3x3) (RunOptions::winograd)");
+                          app.add_flag("--direct", o->direct, "fp32 3x3x3 convs summed directly, not as Winograd F(2x2x2,3x3x3) (RunOptions::winograd)");
                           app.add_option("--region", o->region, "frustum with --input: evaluated-region mask (uint8 .npy, output grid)");
                           app.add_option("--depth", o->depth, "a depth frame (e.g. the NYU sample's .png): F-TSDF and region as ssc infer");
                           app.add_option("--bin", o->bin, "the frame's .bin (pose, origin; the room for frustum)");

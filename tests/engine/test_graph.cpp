@@ -499,9 +499,9 @@ TEST_CASE("relu_of_relu_outputs_is_dropped_and_changes_no_bits") {
   CHECK(test::rel_diff(out_values(ws, "fine"), to_dense(fine)) < 1e-5f);
 }
 
-// RunOptions::winograd: the 3x3x3 stride-1 convs the F(2x2, 3x3) rule serves
-// (more than 16 output channels, or 16 over up to 64 inputs) run as F(2x2,
-// 3x3) on AVX-512 (flagged in the profile, 4/9 of the direct FMAs) and give
+// RunOptions::winograd: the 3x3x3 stride-1 convs the Winograd rule serves
+// (more than 16 output channels, or 16 over up to 64 inputs) run as F(2x2x2,
+// 3x3x3) on AVX-512 (flagged in the profile, 8/27 of the direct FMAs) and give
 // the direct sums' outputs within float rounding; winograd = false runs them
 // direct.
 TEST_CASE("winograd_convs_match_the_direct_ones_and_the_profile_says_which_ran") {
@@ -531,7 +531,7 @@ TEST_CASE("winograd_convs_match_the_direct_ones_and_the_profile_says_which_ran")
       INFO(l.name);
       const bool wino = direct == 0 && avx512 && (l.name == "c" || l.name == "e" || l.name == "f");
       CHECK(l.winograd == wino);
-      CHECK(l.flops_fma == (wino ? l.flops_executed / 9 * 4 : l.flops_executed));
+      CHECK(l.flops_fma == (wino ? l.flops_executed / 27 * 8 : l.flops_executed));
     }
   }
   float scale = 1e-3f, worst = 0.f;

@@ -86,53 +86,64 @@ TEST_CASE("row_ranges_from_bits_equal_row_ranges_from_the_same_mask_in_bytes") {
   CHECK_THROWS_AS(RowRanges::from_bits(bits, 3), ssc::Error);
 }
 
-// pair_lines: the runs as line pairs for the F(2x2, 3x3) path. Every row of
-// the input runs is covered exactly once (its own line's run, or its lower
-// line's paired run shifted by dil lines); paired runs lie on lower lines
-// whose partner is inside the grid, unpaired runs on lower lines without
-// one; a paired run's rows are needed on one of the two lines (the union,
-// nothing more); the tiles partition the runs in order.
-TEST_CASE("pair_lines_covers_every_run_row_once_on_lower_lines_of_each_pair") {
+// pair_lines: the runs as tile groups for the F(2x2x2, 3x3x3) path. Every
+// row of the input runs is covered exactly once (its own line's run, or its
+// group's base-line run shifted to it); paired runs lie on base lines whose
+// group has another line inside the grid and cover exactly those lines,
+// unpaired runs on base lines without one; a paired run's rows are needed on
+// one of the group's lines (the union, nothing more); with no runs given,
+// every row once; the tiles partition the runs in order.
+TEST_CASE("pair_lines_covers_every_run_row_once_on_base_lines_of_each_tile_group") {
   RowRanges paired;  // reused across calls, as the executor does
-  for (GridDims d : {GridDims{60, 36, 5}, GridDims{120, 7, 3}, GridDims{9, 5, 2}, GridDims{13, 1, 2}}) {
+  for (GridDims d : {GridDims{60, 36, 5}, GridDims{120, 7, 3}, GridDims{9, 5, 2}, GridDims{13, 1, 2},
+                     GridDims{7, 6, 7}, GridDims{5, 3, 1}}) {
     for (int dil : {1, 2, 3}) {
       CAPTURE(d.x);
       CAPTURE(d.y);
+      CAPTURE(d.z);
       CAPTURE(dil);
-      std::mt19937 rng(uint32_t(d.x * 7 + dil));
-      for (double p : {0.0, 0.05, 0.4, 1.0}) {
+      std::mt19937 rng(uint32_t(d.x * 7 + d.z * 3 + dil));
+      for (double p : {0.0, 0.05, 0.4, 1.0, -1.0}) {  // -1: no runs given (every row)
         CAPTURE(p);
-        std::bernoulli_distribution on(p);
+        std::bernoulli_distribution on(p < 0 ? 1.0 : p);
         std::vector<uint8_t> mask(size_t(d.count()));
         for (auto& m : mask) m = on(rng);
         const auto r = RowRanges::from_mask(d, mask.data(), 4);
         std::vector<uint8_t> want(mask.size(), 0);
         for (const auto& [b, e] : r->runs)
           for (int64_t v = b; v < e; ++v) want[size_t(v)] = 1;
-        pair_lines(*r, d, dil, paired);
-        const int64_t off = int64_t(dil) * d.x;  // the partner line, dil lines further
+        pair_lines(p < 0 ? nullptr : r.get(), d, dil, paired);
         REQUIRE((paired.paired.empty() || paired.paired.size() == paired.runs.size()));
         std::vector<int> covered(mask.size(), 0);
-        int64_t extra = 0;
+        int64_t extra = 0, rows = 0;
         for (size_t k = 0; k < paired.runs.size(); ++k) {
           const auto [b, e] = paired.runs[k];
           const bool pr = !paired.paired.empty() && paired.paired[k];
           REQUIRE(b < e);
           CHECK(b / d.x == (e - 1) / d.x);
-          const int64_t y = (b / d.x) % d.y;
-          CHECK(y % (2 * dil) < dil);                // a lower line
-          CHECK(pr == (y + dil < d.y));              // paired exactly when the partner exists
+          const int64_t y = (b / d.x) % d.y, z = (b / d.x) / d.y;
+          CHECK(y % (2 * dil) < dil);  // a base line
+          CHECK(z % (2 * dil) < dil);
+          const bool hy = y + dil < d.y, hz = z + dil < d.z;
+          CHECK(pr == (hy || hz));  // paired exactly when another member exists
+          std::vector<int64_t> offs{0};
+          if (pr) {
+            if (hy) offs.push_back(int64_t(dil) * d.x);
+            if (hz) offs.push_back(int64_t(dil) * d.x * d.y);
+            if (hy && hz) offs.push_back(int64_t(dil) * d.x * (1 + d.y));
+          }
           for (int64_t v = b; v < e; ++v) {
-            ++covered[size_t(v)];
-            if (pr) {
+            bool needed = false;
+            for (int64_t off : offs) {
               ++covered[size_t(v + off)];
-              CHECK((want[size_t(v)] || want[size_t(v + off)]));  // the union only
-              extra += !want[size_t(v)] + !want[size_t(v + off)];
-            } else {
-              CHECK(want[size_t(v)]);
+              needed |= want[size_t(v + off)] != 0;
+              extra += !want[size_t(v + off)];
+              ++rows;
             }
+            CHECK(needed);  // the union only
           }
         }
+        CHECK(rows == paired.rows);
         int64_t missed = 0, twice = 0;
         for (size_t v = 0; v < mask.size(); ++v) {
           missed += want[v] && covered[v] == 0;
@@ -140,7 +151,7 @@ TEST_CASE("pair_lines_covers_every_run_row_once_on_lower_lines_of_each_pair") {
         }
         CHECK(missed == 0);
         CHECK(twice == 0);
-        if (p == 1.0) CHECK(extra == 0);
+        if (p == 1.0 || p < 0) CHECK(extra == 0);
         check_tiles_partition_runs(paired);
       }
     }

@@ -38,8 +38,8 @@ TEST_CASE("ssc_bench_runs_a_model_and_writes_json_with_the_per_layer_table") {
                       "c=[l for l in L if l['layer_gflop_dense']>0]; "
                       "assert all(l['arith_ms']>0 and l['gflops']>0 and l['active_fraction']==1 for l in c), c; "
                       "assert all(abs(l['table_ms']+l['move_ms']+l['arith_ms']-l['wall_ms'])<1e-2 for l in L), L; "
-                      "assert d['winograd'] is True and all(l['algorithm'] in ('direct','winograd-f2x2') for l in L), L; "
-                      "assert all(abs(l['of_peak_direct_equivalent']-l['of_peak']*(9/4 if l['algorithm']=='winograd-f2x2' else 1))"
+                      "assert d['winograd'] is True and all(l['algorithm'] in ('direct','winograd-f2x2x2') for l in L), L; "
+                      "assert all(abs(l['of_peak_direct_equivalent']-l['of_peak']*(27/8 if l['algorithm']=='winograd-f2x2x2' else 1))"
                       "<2e-3+1e-3*l['of_peak_direct_equivalent'] for l in c), c");
   INFO(p.out << p.err);
   CHECK(p.exit_code == 0);

@@ -80,7 +80,7 @@ struct Layer {
   double p_active = 1.0;  // fraction of active input voxels
   int in_pad = 0;         // extra input columns (a slice of a wider matrix)
   bool bias = true, residual = false, relu = true;
-  bool wino = false;  // the dense geometry also gets Winograd F(2x2, 3x3) weights (weights_wino)
+  bool wino = false;  // the dense geometry also gets Winograd F(2x2x2, 3x3x3) weights (weights_wino)
   uint64_t seed = 1;
 };
 
@@ -370,16 +370,16 @@ TEST_CASE("x_vectorised_dense_path_for_few_output_channels_matches_the_table_pat
   }
 }
 
-// Winograd F(2x2, 3x3) (conv_avx512_wino.cpp): within float rounding of the
+// Winograd F(2x2x2, 3x3x3) (conv_avx512_wino.cpp): within float rounding of the
 // reference on awkward shapes (odd lines, borders, dilation 1-3, slices,
 // 16-256 input channels, channel tails), bitwise the same in odd pieces (whole
-// line pairs, lone lines, partial lines); an output depends only on its own
+// tile groups, lone lines, partial lines); an output depends only on its own
 // taps (NaN anywhere else changes no bit: what the frustum's uncomputed voxels
 // and the far field rely on); a constant window gives the same bits at every
 // member of a tile and through the far field's one-voxel geometry; calls over
-// line pairs (wino_pair) give both lines the whole call's bits.
+// tile groups (wino_pair) give every line of the group the whole call's bits.
 // Uniform random input rows (grid `in`), weights and bias of a 3x3x3
-// cin -> cout layer, its F(2x2, 3x3) weights and the kernel's scratch.
+// cin -> cout layer, its F(2x2x2, 3x3x3) weights and the kernel's scratch.
 struct WinoData {
   std::vector<float> x, w, bias, ww;
   AlignedFloats scratch;
@@ -407,12 +407,11 @@ struct WinoData {
   }
 };
 
-// The F(2x2, 3x3) kernel runs a chunk's GEMMs component by component over
-// the planes, or plane by plane (wino_chunk: wide weights or long chunks);
-// both are the same FMA chains. A 32 -> 32 layer on 120-voxel lines takes
-// the plane order for a call of whole lines (60 tiles a chunk) and the
-// component order for calls of 30-voxel segments (15 tiles): same bits.
-TEST_CASE("winograd_plane_and_component_orders_give_the_same_bits") {
+// The F(2x2x2, 3x3x3) kernel computes a tile group once in a call that holds
+// its lines whole, and a tile per line in calls of pieces of lines; the
+// chunks differ too (a 120-voxel line: 60 tiles in chunks of 32, a 30-voxel
+// piece: 15). Both are the same FMA chains: same bits.
+TEST_CASE("winograd_whole_calls_and_pieces_of_lines_give_the_same_bits") {
   if (!isa_supported(Isa::avx512)) return;
   for (const int d : {1, 2}) {
     const Grid in{120, 6, 4};
@@ -449,7 +448,7 @@ TEST_CASE("winograd_dense_path_matches_reference_and_depends_only_on_each_output
   };
   for (const Case& c : cases) {
     const Layer L = case_layer(c, ++seed, true);
-    if (isa_supported(Isa::avx512)) {  // F(2x2, 3x3) for more than 16 output channels (16 up to 64 inputs), the direct paths below
+    if (isa_supported(Isa::avx512)) {  // F(2x2x2, 3x3x3) for more than 16 output channels (16 up to 64 inputs), the direct paths below
       INFO(describe(L));
       const float any = 0.f;  // only whether weights_wino is set matters here
       CHECK(takes_path(c, &any, conv_avx512_has_wino_path) == (c.cout > 16 || (c.cout == 16 && c.cin <= 64)));
@@ -541,10 +540,11 @@ TEST_CASE("winograd_dense_path_matches_reference_and_depends_only_on_each_output
     CHECK(interior > 0);
     CHECK(differ == 0);
 
-    // Line pairs (ConvKernelArgs::wino_pair): a call over x0..x1 of a lower
-    // line that also computes its partner line gives both lines the bits of
-    // the whole-grid call (which pairs whole lines itself); out.y = 5 leaves
-    // some lower lines without a partner (not paired).
+    // Tile groups (ConvKernelArgs::wino_pair): a call over x0..x1 of a base
+    // line that also computes its group's other lines gives all of them the
+    // bits of the whole-grid call (which groups whole lines itself); the
+    // grid leaves some base lines without a y partner, some without a z
+    // partner, and some with neither (not paired).
     const Grid pin{19, 2 * g.dilation + 5, 2 * g.dilation + 3};
     const Grid pout = output_grid(pin, g);
     std::vector<float> xq(size_t(pin.count()) * cin), whole(size_t(pout.count()) * cout);
@@ -558,12 +558,15 @@ TEST_CASE("winograd_dense_path_matches_reference_and_depends_only_on_each_output
     a.out = whole.data();
     a.wino_pair = false;
     conv_kernel_for(Isa::avx512)(a);
-    const int64_t partner = wino_pair_offset(pg);
-    CHECK(partner == int64_t(g.dilation) * pout.x);
-    int64_t calls = 0;
+    CHECK(wino_member_offset(pg, 1, 0) == int64_t(g.dilation) * pout.x);
+    CHECK(wino_member_offset(pg, 0, 1) == int64_t(g.dilation) * pout.x * pout.y);
+    int64_t calls = 0, no_y = 0, no_z = 0;
     for (int z = 0; z < pout.z; ++z)
       for (int y = 0; y < pout.y; ++y) {
-        if (y % (2 * g.dilation) >= g.dilation || y + g.dilation >= pout.y) continue;
+        const WinoGroup grp = wino_group(pg, int64_t(z) * pout.y + y);
+        if (grp.my != 0 || grp.mz != 0 || grp.present == 1u) continue;
+        no_y += !(grp.present & 2u);
+        no_z += !(grp.present & 4u);
         for (auto [x0, x1] : {std::pair{0, 19}, std::pair{3, 4}, std::pair{5, 13}}) {
           std::vector<float> got(whole.size(), -7.f);
           pg.row0 = (int64_t(z) * pout.y + y) * pout.x + x0;
@@ -572,18 +575,30 @@ TEST_CASE("winograd_dense_path_matches_reference_and_depends_only_on_each_output
           a.wino_pair = true;
           conv_kernel_for(Isa::avx512)(a);
           ++calls;
-          for (int64_t r : {pg.row0, pg.row0 + partner}) {
+          for (int b = 0; b < 4; ++b) {
+            const int64_t r = pg.row0 + wino_member_offset(pg, b & 1, b >> 1);
+            if (!(grp.present >> b & 1u)) continue;
             CHECK(std::memcmp(got.data() + r * cout, whole.data() + r * cout, sizeof(float) * size_t(a.n_out * cout)) == 0);
             if (x1 < pout.x) CHECK(got[size_t((r + a.n_out) * cout)] == -7.f);  // nothing beyond the run
           }
+          int64_t stored = 0;
+          for (float v : got) stored += v != -7.f;
+          CHECK(stored == int64_t(grp.members()) * a.n_out * cout);  // nothing else
         }
       }
     CHECK(calls > 0);
-    // Every other kernel serves a paired call as two (conv_unpair): the
-    // reference and AVX2 over one pair equal their calls line by line.
-    {
-      const int z = pout.z - 1, y = 0;
-      pg.row0 = (int64_t(z) * pout.y + y) * pout.x + 2;
+    CHECK(no_y > 0);
+    CHECK(no_z > 0);
+    // Every other kernel serves a grouped call line by line (conv_unpair):
+    // the reference and AVX2 over one group equal their calls line by line.
+    int last_base = pout.z - 1;  // the last base plane: its groups lack a z partner
+    while (wino_group(pg, int64_t(last_base) * pout.y).mz != 0) --last_base;
+    for (const int z : {0, last_base}) {
+      const WinoGroup grp = wino_group(pg, int64_t(z) * pout.y);
+      REQUIRE(grp.my == 0);
+      REQUIRE(grp.mz == 0);
+      REQUIRE(grp.present != 1u);
+      pg.row0 = int64_t(z) * pout.y * pout.x + 2;
       a.n_out = 9;
       std::vector<ConvKernelFn> fns{&conv_kernel_reference};
       if (isa_supported(Isa::avx2)) fns.push_back(conv_kernel_for(Isa::avx2));
@@ -593,15 +608,16 @@ TEST_CASE("winograd_dense_path_matches_reference_and_depends_only_on_each_output
         a.out = paired_out.data() + pg.row0 * cout;
         fn(a);
         a.wino_pair = false;
-        a.out = single.data() + pg.row0 * cout;
-        fn(a);
-        const int64_t lower = pg.row0;
-        pg.row0 += partner;
-        a.out = single.data() + pg.row0 * cout;
-        fn(a);
-        pg.row0 = lower;
+        const int64_t base = pg.row0;
+        for (int b = 0; b < 4; ++b) {
+          if (!(grp.present >> b & 1u)) continue;
+          pg.row0 = base + wino_member_offset(pg, b & 1, b >> 1);
+          a.out = single.data() + pg.row0 * cout;
+          fn(a);
+          CHECK(paired_out[size_t(pg.row0 * cout)] != -7.f);
+        }
+        pg.row0 = base;
         CHECK(std::memcmp(paired_out.data(), single.data(), sizeof(float) * single.size()) == 0);
-        CHECK(paired_out[size_t((lower + partner) * cout)] != -7.f);
       }
     }
     a.wino_pair = false;

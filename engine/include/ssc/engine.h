@@ -84,11 +84,11 @@ struct LayerProfile {
   // dense: the layer on full grids, zero padding counted (ssc::model_cost's count).
   int64_t flops_executed = 0;
   int64_t flops_dense = 0;
-  // The conv ran as Winograd F(2x2, 3x3) over (y, x) (3x3x3, stride 1, float32,
-  // AVX-512): its kernel issues 16 multiply-adds per (plane, tile of 2x2
-  // outputs) instead of 36, so flops_fma, the FLOPs the FMA units executed, is
-  // 4/9 of flops_executed (tiles cut by a run's end or a line without its
-  // pair's partner cost more; not counted).
+  // The conv ran as Winograd F(2x2x2, 3x3x3) (3x3x3, stride 1, float32,
+  // AVX-512): its kernel issues 64 multiply-adds per tile of 2x2x2 outputs
+  // instead of 216, so flops_fma, the FLOPs the FMA units executed, is 8/27
+  // of flops_executed (tiles cut by a run's end or a group without all its
+  // lines cost more; not counted).
   bool winograd = false;
   int64_t flops_fma = 0;  // = flops_executed for every other layer
 };

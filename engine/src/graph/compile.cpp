@@ -88,7 +88,7 @@ int64_t checked_range(const NodeCtx& c, const std::string& name, std::optional<i
 }
 
 // A forward conv's optional weights from its packed fp32 weights: bf16 pairs
-// where the staged kernels serve its input channels, and the F(2x2, 3x3)
+// where the staged kernels serve its input channels, and the F(2x2x2, 3x3x3)
 // weights (conv_avx512_wino.cpp) only where the kernel that reads them runs:
 // the rule alone decides, so every call of the layer (frustum runs, far-field
 // constants) takes the same path.
@@ -102,7 +102,7 @@ void pack_optional_weights(CNode& n, int cin) {
     n.weights_wino = pack_conv_weights_wino(n.weights.data(), cin, n.channels);
 }
 
-// Concat split. A conv over a concat of node outputs that F(2x2, 3x3) does not
+// Concat split. A conv over a concat of node outputs that F(2x2x2, 3x3x3) does not
 // serve as a whole (conv_wino_serves) but would serve over each input alone
 // runs as one partial conv per concat input, in the concat's order, each
 // adding the previous partial as its residual (the conv's bias and residual

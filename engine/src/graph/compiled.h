@@ -30,13 +30,13 @@ struct CNode {
   int residual = -1;        // conv: value added before the ReLU (fused add)
   std::vector<float> weights;  // conv/deconv: packed [K][cin][cout]
   std::vector<uint32_t> weights_bf16;  // conv with 16/32/64 input channels: bf16 pairs (Precision::bf16)
-  std::vector<float> weights_wino;     // 3x3x3 stride-1 conv_wino_serves layers on AVX-512: F(2x2, 3x3) weights (fp32)
+  std::vector<float> weights_wino;     // 3x3x3 stride-1 conv_wino_serves layers on AVX-512: F(2x2x2, 3x3x3) weights (fp32)
   std::vector<float> bias;     // conv/deconv (empty = none)
   std::vector<float> scale, shift;  // affine
 };
 
 // The optional weights a conv call passes to the kernel (ConvKernelArgs): bf16
-// pairs in bf16 mode where the layer has them, else the F(2x2, 3x3) weights where
+// pairs in bf16 mode where the layer has them, else the F(2x2x2, 3x3x3) weights where
 // Winograd is on and the layer has them. The executor and the far field's
 // constant rows both ask here, so they take the same kernel path.
 inline const uint32_t* call_weights_bf16(const CNode& n, bool bf16) {

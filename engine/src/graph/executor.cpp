@@ -198,7 +198,7 @@ static LayerProfile layer_profile(const CompiledModel& m, Plan& p, int i, const 
     }
   }
   L.winograd = winograd;
-  L.flops_fma = winograd ? L.flops_executed / 9 * 4 : L.flops_executed;
+  L.flops_fma = winograd ? L.flops_executed / 27 * 8 : L.flops_executed;
   return L;
 }
 
@@ -606,7 +606,7 @@ void execute(const CompiledModel& m, std::span<const float> input, const std::ve
     const RowRanges* rr = p.values[i].ranges.get();
     if (far && ws.ff_compute[i]) rr = ws.ff_compute[i].get();
     sc.ranges = rr;
-    bool winograd = false;  // the conv ran as Winograd F(2x2, 3x3) (profile: its FMA count)
+    bool winograd = false;  // the conv ran as Winograd F(2x2x2, 3x3x3) (profile: its FMA count)
     switch (n.op) {
       case OpKind::input: gather_dense(input.data(), n.channels, *p.values[i].set, out, threads); break;
       case OpKind::conv:

@@ -32,7 +32,7 @@ bool conv_avx512_shares_kx_taps(const ConvKernelArgs& a);
 bool conv_avx512_has_xvec_path(const ConvKernelArgs& a);
 void conv_avx512_xvec(const ConvKernelArgs& a);  // requires conv_avx512_has_xvec_path(a)
 
-// Whether conv_kernel_avx512 runs a float32 call through the Winograd F(2x2, 3x3)
+// Whether conv_kernel_avx512 runs a float32 call through the Winograd F(2x2x2, 3x3x3)
 // path (conv_avx512_wino.cpp: geometry, weights_wino, conv_wino_serves,
 // scratch given; bf16 calls keep their path), and that path itself.
 bool conv_avx512_has_wino_path(const ConvKernelArgs& a);
@@ -55,9 +55,10 @@ ConvKernelFn conv_kernel_fast();
 // direct dense path serve such calls.
 void conv_dense_via_table(const ConvKernelArgs& a, ConvKernelFn fn);
 
-// Runs a call with a.wino_pair set through `fn` as two calls without it: its
-// rows, then the partner line's (how every kernel and path other than
-// F(2x2, 3x3) serves line pairs).
+// Runs a call with a.wino_pair set through `fn` as one call per member of
+// its tile group inside the grid, without it: its rows, then the other
+// members' (how every kernel and path other than F(2x2x2, 3x3x3) serves
+// tile groups).
 void conv_unpair(const ConvKernelArgs& a, ConvKernelFn fn);
 
 }  // namespace ssc::engine

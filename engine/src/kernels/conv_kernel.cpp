@@ -106,16 +106,19 @@ static void portable_blocks(const ConvKernelArgs& a) {
 
 void conv_unpair(const ConvKernelArgs& a, ConvKernelFn fn) {
   assert(a.dense && a.wino_pair);
+  const WinoGroup w = wino_group(*a.dense, a.dense->row0 / a.dense->out_x);
   ConvKernelArgs b = a;
   b.wino_pair = false;
-  fn(b);
-  const int64_t off = wino_pair_offset(*a.dense);
   DenseConvGeometry g = *a.dense;
-  g.row0 += off;
   b.dense = &g;
-  b.out = a.out + off * a.out_stride;
-  if (a.residual) b.residual = a.residual + off * a.residual_stride;
-  fn(b);
+  for (int m = 0; m < 4; ++m) {
+    if (!(w.present >> m & 1u)) continue;
+    const int64_t off = wino_member_offset(*a.dense, m & 1, m >> 1);
+    g.row0 = a.dense->row0 + off;
+    b.out = a.out + off * a.out_stride;
+    if (a.residual) b.residual = a.residual + off * a.residual_stride;
+    fn(b);
+  }
 }
 
 void conv_kernel(const ConvKernelArgs& a) {
@@ -249,15 +252,17 @@ std::vector<uint32_t> pack_conv_weights_bf16(const float* packed, int K, int cin
 std::vector<float> pack_conv_weights_wino(const float* packed, int cin, int cout) {
   static constexpr double F[4][3] = {{1, 0, 0}, {0.5, 0.5, 0.5}, {0.5, -0.5, 0.5}, {0, 0, 1}};
   const size_t plane = size_t(cin) * size_t(cout);
-  std::vector<float> p(size_t(3 * 16) * plane);
-  for (size_t kz = 0; kz < 3; ++kz)
-    for (size_t e = 0; e < plane; ++e)
-      for (int i = 0; i < 4; ++i)
-        for (int j = 0; j < 4; ++j) {
+  std::vector<float> p(size_t(64) * plane);
+  for (size_t e = 0; e < plane; ++e)
+    for (int i = 0; i < 4; ++i)
+      for (int j = 0; j < 4; ++j)
+        for (int l = 0; l < 4; ++l) {
           double s = 0;
-          for (int ky = 0; ky < 3; ++ky)
-            for (int kx = 0; kx < 3; ++kx) s += F[i][ky] * F[j][kx] * packed[((kz * 3 + size_t(ky)) * 3 + size_t(kx)) * plane + e];
-          p[(kz * 16 + size_t(i * 4 + j)) * plane + e] = float(s);
+          for (int kz = 0; kz < 3; ++kz)
+            for (int ky = 0; ky < 3; ++ky)
+              for (int kx = 0; kx < 3; ++kx)
+                s += F[i][kz] * F[j][ky] * F[l][kx] * packed[size_t((kz * 3 + ky) * 3 + kx) * plane + e];
+          p[size_t((i * 4 + j) * 4 + l) * plane + e] = float(s);
         }
   return p;
 }

@@ -82,20 +82,21 @@ struct ConvKernelArgs {
   // products in float32 (conv_kernel_reference_bf16 is its contract); any
   // other call ignores it and uses `weights`.
   const uint32_t* weights_bf16 = nullptr;
-  // Winograd F(2x2, 3x3) (optional, float32): the 3x3x3 weights transformed
-  // per kz plane, [3][16][cin][cout] (pack_conv_weights_wino). When set, the
+  // Winograd F(2x2x2, 3x3x3) (optional, float32): the 3x3x3 weights
+  // transformed, [64][cin][cout] (pack_conv_weights_wino). When set, the
   // AVX-512 kernel runs a dense call that conv_wino_serves through
-  // conv_avx512_wino.cpp (2.25x fewer FMAs; each output still depends on its
+  // conv_avx512_wino.cpp (27/8 fewer FMAs; each output still depends on its
   // own taps only, in a fixed order, but not with the table's bits); any
   // other call, and every other kernel, ignores it.
   const float* weights_wino = nullptr;
-  // Line pairs (with a dense geometry): every row of the call lies on the
-  // lower line y of a line pair (y % (2 * dilation) < dilation, with
-  // y + dilation inside the grid) and the call also computes the pair's upper
-  // line at the same x, the rows wino_pair_offset(*dense) further: out and
-  // residual rows [offset, offset + n_out). The F(2x2, 3x3) path computes
-  // both lines' tiles once; every other kernel and path serves such a call as
-  // two (conv_unpair), so any kernel takes one.
+  // Tile groups (with a dense geometry; wino_group, wino_member_offset):
+  // every row of the call lies on the base line (y, z) of a tile group
+  // (y % (2 * dilation) < dilation, z likewise) with at least one other line
+  // inside the grid, and the call also computes the group's other lines
+  // that lie inside the grid at the same x: out and residual rows
+  // [offset, offset + n_out) for each member's offset. The F(2x2x2, 3x3x3)
+  // path computes a group's tiles once; every other kernel and path serves
+  // such a call line by line (conv_unpair), so any kernel takes one.
   bool wino_pair = false;
 };
 
@@ -137,11 +138,12 @@ inline constexpr int64_t conv_xvec_stage_floats(int cin, int K) {
   const int64_t own = int64_t(ks) * ks * 2 * cin * 96;
   return own > conv_dense_stage_floats(cin) ? own : conv_dense_stage_floats(cin);
 }
-// Winograd F(2x2, 3x3) (conv_avx512_wino.cpp): dense 3x3x3 convolutions,
+// Winograd F(2x2x2, 3x3x3) (conv_avx512_wino.cpp): dense 3x3x3 convolutions,
 // stride 1, dilation 1-3, over the staged input channel counts, with more
-// than 16 output channels, or 16 over up to 64 input channels (the CGS
-// decoder's 16->16 layers: 1.1-1.4x faster than the direct path; 256->16 measured
-// no faster, its 8-tile chunks leave the micro-tiles short, and fewer than 16,
+// than 16 output channels, or 16 over up to 64 input channels (the rule
+// measured for session 10's F(2x2, 3x3), kept for the 3-D tiles: the CGS
+// decoder's 16->16 layers 1.1-1.4x faster than the direct path; 256->16
+// no faster, its short chunks leave the micro-tiles short, and fewer than 16,
 // half the lanes idle, stay direct: docs/performance.md; CGS's 256 -> 16
 // reshape runs as 64 -> 16 partial convs instead, compile.cpp's
 // split_concat_convs). The engine packs
@@ -152,27 +154,46 @@ inline constexpr bool conv_wino_serves(int cin, int cout, int kernel, int stride
   return kernel == 3 && stride == 1 && dilation >= 1 && dilation <= 3 && conv_dense_staged_cin(cin) &&
          (cout > 16 || (cout == 16 && cin <= 64));
 }
-// Its scratch: the 16 transformed values of every tile (2x2 outputs) of up to
-// 3 planes, then the 16 sums of a tile's 64-channel block; tiles per chunk:
-// 64 up to 32 channels (a 120-voxel line), 32 at 64, 16 at 128, 8 at 256
-// (docs/performance.md, session 6).
-inline constexpr int64_t conv_wino_stage_tiles(int cin) { return cin <= 32 ? 64 : cin <= 64 ? 32 : 2048 / cin; }
-inline constexpr int64_t conv_wino_stage_floats(int cin) {
-  return int64_t(3 * 16) * cin * conv_wino_stage_tiles(cin) + int64_t(16 * 64) * conv_wino_stage_tiles(cin);
+// Its scratch: the 64 transformed values of every tile (2x2x2 outputs) of a
+// chunk, then the 64 sums of each of its tiles for a 64-channel block; tiles
+// per chunk: 16 up to 64 channels, 8 at 128 and 256 (bench_conv, 22:25 UTC session 13).
+inline constexpr int64_t conv_wino_stage_tiles(int cin) { return cin <= 64 ? 16 : 8; }
+inline constexpr int64_t conv_wino_stage_floats(int cin) {  // each component a cache line apart
+  return 64 * (cin * conv_wino_stage_tiles(cin) + 16) + 64 * (64 * conv_wino_stage_tiles(cin) + 16);
 }
-// Rows between a line and its partner in an F(2x2, 3x3) line pair.
-inline int64_t wino_pair_offset(const DenseConvGeometry& g) { return int64_t(g.dilation) * g.out_x; }
+// F(2x2x2, 3x3x3) tile groups. Output line (y, z) belongs to the group whose
+// base line is (y0, z0) = (y - my*d, z - mz*d), my = y % 2d / d (mz likewise),
+// d the dilation; the group's members are (y0 + ay*d, z0 + az*d) for ay, az
+// in {0, 1}, those inside the grid. Member bit ay + 2*az of `present`.
+struct WinoGroup {
+  int64_t base_line = 0;  // z0 * out_y + y0
+  int my = 0, mz = 0;     // the line's own member
+  unsigned present = 1;   // bit ay + 2*az: member inside the grid
+  int members() const { return __builtin_popcount(present); }
+};
+inline WinoGroup wino_group(const DenseConvGeometry& g, int64_t line) {
+  const int64_t d = g.dilation, y = line % g.out_y, z = line / g.out_y;
+  WinoGroup w;
+  w.my = int(y % (2 * d) / d), w.mz = int(z % (2 * d) / d);
+  const int64_t y0 = y - w.my * d, z0 = z - w.mz * d;
+  w.base_line = z0 * g.out_y + y0;
+  const bool hy = y0 + d < g.out_y, hz = z0 + d < g.out_z;
+  w.present = 1u | (hy ? 2u : 0u) | (hz ? 4u : 0u) | (hy && hz ? 8u : 0u);
+  return w;
+}
+// Rows from a group's base line to member (ay, az)'s at the same x.
+inline int64_t wino_member_offset(const DenseConvGeometry& g, int ay, int az) {
+  return (int64_t(ay) + int64_t(az) * g.out_y) * g.dilation * g.out_x;
+}
 // Rows per call for a dense geometry: whole output lines, about `target` rows
 // (the kernels cut calls at line ends, so line-aligned calls keep whole
-// tiles). With `line_pairs` (a layer the F(2x2, 3x3) path serves): a multiple
-// of 2 * dilation whole lines, at least that many, so that calls hold whole
-// line pairs and the kernel computes each tile once.
-inline int64_t dense_call_rows(const DenseConvGeometry& g, int64_t target, bool line_pairs = false) {
+// tiles). With `wino_groups` (a layer the F(2x2x2, 3x3x3) path serves, when
+// run_conv has no storage for groups): a multiple of 2 * dilation whole
+// planes, so that calls hold whole tile groups and the kernel computes each
+// tile once.
+inline int64_t dense_call_rows(const DenseConvGeometry& g, int64_t target, bool wino_groups = false) {
+  if (wino_groups) return int64_t(2) * g.dilation * g.out_y * g.out_x;
   const int64_t lines = target / g.out_x;
-  if (line_pairs) {
-    const int64_t block = 2 * g.dilation;
-    return (lines / block > 1 ? lines / block : 1) * block * g.out_x;
-  }
   return lines >= 1 ? lines * g.out_x : target;
 }
 
@@ -184,9 +205,10 @@ void conv_kernel_reference(const ConvKernelArgs& a);  // the contract as plain l
 std::vector<float> pack_conv_weights(const float* w, int cout, int cin, int kernel);
 // PyTorch ConvTranspose3d [cin, cout, k, k, k] -> [K][cin][cout].
 std::vector<float> pack_deconv_weights(const float* w, int cin, int cout, int kernel);
-// Packed [K = 27][cin][cout] float32 -> [3][16][cin][cout] F(2x2, 3x3)
-// weights per kz plane: G[i][j] = sum over ky, kx of F[i][ky] F[j][kx] g[ky][kx]
-// with F = (1 0 0; 1/2 1/2 1/2; 1/2 -1/2 1/2; 0 0 1) (conv_avx512_wino.cpp).
+// Packed [K = 27][cin][cout] float32 -> [64][cin][cout] F(2x2x2, 3x3x3)
+// weights: G[i][j][l] = sum over kz, ky, kx of F[i][kz] F[j][ky] F[l][kx]
+// g[kz][ky][kx] with F = (1 0 0; 1/2 1/2 1/2; 1/2 -1/2 1/2; 0 0 1), component
+// (i*4 + j)*4 + l (conv_avx512_wino.cpp).
 std::vector<float> pack_conv_weights_wino(const float* packed, int cin, int cout);
 // float32 -> bfloat16 bits, round to nearest even (NaN stays NaN).
 uint16_t to_bf16(float x);

@@ -100,7 +100,8 @@ std::shared_ptr<const RowRanges> RowRanges::from_bits(const LineBits& mask, int6
   return r;
 }
 
-void RowRanges::append(int64_t b, int64_t e, bool pair) {
+void RowRanges::append(int64_t b, int64_t e, int members) {
+  const bool pair = members > 1;
   if (tile_first.empty()) tile_first.push_back(0);
   // At most kOpTileRows rows a run: the ops' per-thread table scratch holds
   // that many rows (lines longer than 256 voxels).
@@ -111,7 +112,7 @@ void RowRanges::append(int64_t b, int64_t e, bool pair) {
       paired.resize(runs.size() - 1, 0);
       paired.push_back(pair);
     }
-    const int64_t n = (u - s) * (pair ? 2 : 1);
+    const int64_t n = (u - s) * members;
     rows += n;
     open_tile_rows_ += n;
     if (open_tile_rows_ >= kOpTileRows) {
@@ -127,50 +128,54 @@ void RowRanges::finish() {
   open_tile_rows_ = 0;
 }
 
-void pair_lines(const RowRanges& rr, GridDims dims, int d, RowRanges& out) {
+void pair_lines(const RowRanges* rr, GridDims dims, int d, RowRanges& out) {
   out.runs.clear();
   out.tile_first.clear();
   out.paired.clear();
   out.rows = 0;
   out.open_tile_rows_ = 0;
-  const int64_t X = dims.x, lines = int64_t(dims.y) * dims.z;
-  const size_t n = rr.runs.size();
+  const int64_t X = dims.x, Y = dims.y, lines = Y * dims.z;
+  const size_t n = rr ? rr->runs.size() : 0;
   // first[L] .. first[L + 1]: the runs on line L (runs are in row order and
-  // never cross a line); its storage kept per calling thread, as dilate_through's.
+  // never cross a line); its storage, and the group's intervals', kept per
+  // calling thread, as dilate_through's.
   static thread_local std::vector<size_t> first_storage;
+  static thread_local std::vector<std::pair<int64_t, int64_t>> iv_storage;
   std::vector<size_t>& first = first_storage;
-  first.assign(size_t(lines + 1), n);
-  for (size_t k = n; k-- > 0;) first[size_t(rr.runs[k].first / X)] = k;
-  for (int64_t L = lines; L-- > 0;) first[size_t(L)] = std::min(first[size_t(L)], first[size_t(L + 1)]);
+  std::vector<std::pair<int64_t, int64_t>>& iv = iv_storage;
+  if (rr) {
+    first.assign(size_t(lines + 1), n);
+    for (size_t k = n; k-- > 0;) first[size_t(rr->runs[k].first / X)] = k;
+    for (int64_t L = lines; L-- > 0;) first[size_t(L)] = std::min(first[size_t(L)], first[size_t(L + 1)]);
+  }
+  DenseConvGeometry g;
+  g.out_x = dims.x, g.out_y = dims.y, g.out_z = dims.z, g.dilation = d;
   for (int64_t L = 0; L < lines; ++L) {
-    const int64_t y = L % dims.y;
-    if (y % (2 * d) >= d) continue;  // an upper line: its lower line's pairs hold it
-    size_t i = first[size_t(L)], ie = first[size_t(L + 1)];
-    if (y + d >= dims.y) {
-      for (; i < ie; ++i) out.append(rr.runs[i].first, rr.runs[i].second);
+    const WinoGroup w = wino_group(g, L);
+    if (w.my != 0 || w.mz != 0) continue;  // its base line's runs hold it
+    const int members = w.members();
+    const int64_t base = L * X;
+    if (!rr) {
+      out.append(base, base + X, members);
       continue;
     }
-    size_t j = first[size_t(L + d)], je = first[size_t(L + d + 1)];
-    const int64_t base = L * X, up = (L + d) * X;
-    // The union of both lines' x-intervals, in increasing x.
-    while (i < ie || j < je) {
-      int64_t b, e;
-      auto take = [&](size_t& k, int64_t line) {
-        b = rr.runs[k].first - line, e = rr.runs[k].second - line;
-        ++k;
-      };
-      if (j >= je || (i < ie && rr.runs[i].first - base <= rr.runs[j].first - up)) take(i, base);
-      else take(j, up);
-      for (bool grew = true; grew;) {
-        grew = false;
-        if (i < ie && rr.runs[i].first - base <= e) {
-          e = std::max(e, rr.runs[i].second - base), ++i, grew = true;
-        }
-        if (j < je && rr.runs[j].first - up <= e) {
-          e = std::max(e, rr.runs[j].second - up), ++j, grew = true;
-        }
-      }
-      out.append(base + b, base + e, true);
+    if (members == 1) {
+      for (size_t i = first[size_t(L)]; i < first[size_t(L + 1)]; ++i) out.append(rr->runs[i].first, rr->runs[i].second);
+      continue;
+    }
+    // The union of the members' x-intervals, in increasing x.
+    iv.clear();
+    for (int b = 0; b < 4; ++b) {
+      if (!(w.present >> b & 1u)) continue;
+      const int64_t M = L + wino_member_offset(g, b & 1, b >> 1) / X, at = M * X;
+      for (size_t i = first[size_t(M)]; i < first[size_t(M + 1)]; ++i)
+        iv.emplace_back(rr->runs[i].first - at, rr->runs[i].second - at);
+    }
+    std::sort(iv.begin(), iv.end());
+    for (size_t i = 0; i < iv.size();) {
+      int64_t b = iv[i].first, e = iv[i].second;
+      for (++i; i < iv.size() && iv[i].first <= e; ++i) e = std::max(e, iv[i].second);
+      out.append(base + b, base + e, members);
     }
   }
   out.finish();
@@ -195,7 +200,8 @@ void run_conv(const KernelMap& map, ConstFeatureView in, const float* packed_wei
   const MapGeometry& g = map.geometry();
   const bool implied = map.input().is_full() && map.output().is_full() && !g.transposed && !map.identity();
   DenseConvGeometry geom;
-  // F(2x2, 3x3): dense calls of whole line pairs (dense_call_rows).
+  // F(2x2x2, 3x3x3): the rows as tile groups (pair_lines), or without the
+  // storage for them dense calls of whole plane pairs (dense_call_rows).
   const bool wino_pairs = implied && weights_wino;
   if (implied) {
     const GridDims id = map.input().dims(), od = map.output().dims();
@@ -204,8 +210,8 @@ void run_conv(const KernelMap& map, ConstFeatureView in, const float* packed_wei
     geom.kernel = g.kernel, geom.stride = g.stride, geom.dilation = g.dilation, geom.padding = g.padding;
   }
   const RowRanges* ranges = sc.ranges;
-  if (wino_pairs && ranges && sc.pairs) {
-    pair_lines(*ranges, map.output().dims(), g.dilation, *sc.pairs);
+  if (wino_pairs && sc.pairs) {
+    pair_lines(ranges, map.output().dims(), g.dilation, *sc.pairs);
     ranges = sc.pairs;
   }
   for_rows(ranges, out.rows, sc.threads, [&](int thread, int64_t begin, int64_t end, bool pair) {

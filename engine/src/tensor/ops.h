@@ -26,8 +26,9 @@ struct RowRanges {
   std::vector<std::pair<int64_t, int64_t>> runs;
   std::vector<size_t> tile_first;  // tile t = runs [tile_first[t], tile_first[t + 1])
   int64_t rows = 0;                // rows in all runs
-  // Line pairs (pair_lines): run k also covers the same x on its partner line
-  // when paired[k] (empty: no run does).
+  // Tile groups (pair_lines): run k also covers the same x on the other lines
+  // of its F(2x2x2, 3x3x3) tile group inside the grid when paired[k] (empty:
+  // no run does).
   std::vector<uint8_t> paired;
   // The runs of non-zero voxels of a mask over `dims` (x fastest), widened
   // to whole blocks of `block` voxels along x (1 = exactly the voxels).
@@ -38,12 +39,13 @@ struct RowRanges {
   int64_t present_entries(const KernelMap& map, int32_t* scratch) const;
 
   // Building, in row order: append rows [b, e) of one x-line (cut into runs
-  // of at most kOpTileRows), then finish() closes the last tile.
-  void append(int64_t b, int64_t e, bool pair = false);
+  // of at most kOpTileRows), then finish() closes the last tile. `members`:
+  // the lines the run covers (more than 1: paired, a tile group's base line).
+  void append(int64_t b, int64_t e, int members = 1);
   void finish();
 
  private:
-  friend void pair_lines(const RowRanges&, GridDims, int, RowRanges&);
+  friend void pair_lines(const RowRanges*, GridDims, int, RowRanges&);
   int64_t open_tile_rows_ = 0;
 };
 
@@ -64,25 +66,26 @@ struct OpScratch {
   size_t table_per_thread = 0;
   OpTimes* times = nullptr;  // threads slots when profiling, else nullptr (no clock is read)
   const RowRanges* ranges = nullptr;  // the output rows to compute; nullptr = all
-  RowRanges* pairs = nullptr;         // run_conv's storage for pair_lines (F(2x2, 3x3) layers)
+  RowRanges* pairs = nullptr;         // run_conv's storage for pair_lines (F(2x2x2, 3x3x3) layers)
 };
 
-// The runs of `rr` (over a grid `dims`, x fastest) as line pairs for the
-// F(2x2, 3x3) path of dilation d (ConvKernelArgs::wino_pair; the partner
-// line is d * dims.x rows further): on each lower
-// line y (y % 2d < d) whose partner y + d is inside the grid, the union of
-// both lines' runs, paired; on a lower line without a partner its own runs;
-// an upper line's rows are covered by its lower line's pairs. Every row of rr
-// is covered exactly once (rows of the union that rr lacks are computed and
-// never read, like the runs' widening to blocks).
-void pair_lines(const RowRanges& rr, GridDims dims, int d, RowRanges& out);
+// The runs of `rr` (over a grid `dims`, x fastest; null: every row) as the
+// tile groups of the F(2x2x2, 3x3x3) path of dilation d (wino_group,
+// ConvKernelArgs::wino_pair): on each base line (y % 2d < d, z % 2d < d)
+// whose group has another line inside the grid, the union of its lines'
+// runs, paired; on a base line without one its own runs; the other lines'
+// rows are covered by their base line's runs. Every row of rr is covered
+// exactly once (rows of the union that rr lacks are computed and never read,
+// like the runs' widening to blocks).
+void pair_lines(const RowRanges* rr, GridDims dims, int d, RowRanges& out);
 size_t conv_scratch_floats(int cin, int K, int cout);
 size_t map_scratch_entries(int K);
 
 // conv3d / deconv3d: out = relu?(conv(in; map, packed weights) + bias + residual).
 // weights_bf16 (optional): the bf16 pairs, for Precision::bf16 (ConvKernelArgs::weights_bf16);
-// weights_wino (optional): the F(2x2, 3x3) weights (ConvKernelArgs::weights_wino); with
-// scratch.ranges, run_conv pairs the runs' lines (pair_lines, into scratch.pairs).
+// weights_wino (optional): the F(2x2x2, 3x3x3) weights (ConvKernelArgs::weights_wino);
+// run_conv groups the rows' lines (pair_lines, into scratch.pairs; without that
+// storage, dense calls of whole plane pairs, dense_call_rows).
 void run_conv(const KernelMap& map, ConstFeatureView in, const float* packed_weights, const float* bias,
               const ConstFeatureView* residual, FeatureView out, bool relu, const OpScratch& scratch,
               const uint32_t* weights_bf16 = nullptr, const float* weights_wino = nullptr);
