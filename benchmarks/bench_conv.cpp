@@ -350,8 +350,8 @@ int run_main(int argc, char** argv) {
       }
   // Winograd F(2x2x2, 3x3x3) (conv_avx512_wino.cpp), and the dilated 64-channel
   // layers (SSCNet's conv3_5..conv3_8) both ways; FLOPs stay the direct count
-  // (16 output channels keep the direct path: conv_wino_serves)
-  for (int ch : {32, 64})
+  // (16 -> 16: the CGS decoder's layers, which conv_wino_serves admits)
+  for (int ch : {16, 32, 64})
     if (want("k3_c" + std::to_string(ch) + "_wino")) {
       Layer L = dense_layer("k3_c" + std::to_string(ch) + "_wino", 60, 36, 60, 3, 1, 1, ch, ch, 0, 60);
       L.wino = true;
