@@ -300,7 +300,7 @@ ssc::tools::Command reg(
       app.add_option("--depth-format", o->depth_format, "sscnet, mm or npy (default: npy for .npy files, else sscnet)");
       app.add_option("--policy", o->policy, "dense or frustum (only the voxels the evaluated region needs)")->default_val("dense");
       app.add_option("--precision", o->precision, "fp32 (default) or bf16: 16/32/64-channel convs in bfloat16 (AVX512_BF16)");
-      app.add_flag("--direct", o->direct, "fp32 3x3x3 convs summed directly, not as Winograd F(2x2,3x3) (labels may differ at ties)");
+      app.add_flag("--direct", o->direct, "fp32 3x3x3 convs summed directly, not as Winograd F(2x2x2,3x3x3) (labels may differ at ties)");
       app.add_flag("--include-free", o->include_free, "frustum with a .bin: also the all-free blocks eval does not score");
       app.add_option("--ranks", o->ranks, "coarse ranks used by the refinement, e.g. 1,2,3 or none (default: all the model has)");
       app.add_option("--threads", o->threads, "OpenMP threads (default: all); labels are the same for any value");
