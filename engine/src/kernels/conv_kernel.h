@@ -156,7 +156,8 @@ inline constexpr bool conv_wino_serves(int cin, int cout, int kernel, int stride
 }
 // Its scratch: the 64 transformed values of every tile (2x2x2 outputs) of a
 // chunk, then the 64 sums of each of its tiles for a 64-channel block; tiles
-// per chunk: 16 up to 64 channels, 8 at 128 and 256 (bench_conv, 22:25 UTC session 13).
+// per chunk: 16 up to 64 channels (12, 24 and 32 measured within noise at 64,
+// bench_conv, session 13, about 22:20 UTC), 8 at 128 and 256 (not measured).
 inline constexpr int64_t conv_wino_stage_tiles(int cin) { return cin <= 64 ? 16 : 8; }
 inline constexpr int64_t conv_wino_stage_floats(int cin) {  // each component a cache line apart
   return 64 * (cin * conv_wino_stage_tiles(cin) + 16) + 64 * (64 * conv_wino_stage_tiles(cin) + 16);
