@@ -180,7 +180,7 @@ TEST_CASE("one_model_runs_from_several_threads_at_once") {
   for (auto& g : got) CHECK(g == expect);
 }
 
-// A 3x3x3 conv over a concat that F(2x2, 3x3) serves per input but not whole
+// A 3x3x3 conv over a concat that Winograd serves per input but not whole
 // runs as one partial conv per concat input (compile.cpp,
 // split_concat_convs): the concat is dropped, a concat of it is
 // flattened, and the sums equal the reference's, dense and frustum, with one
@@ -192,7 +192,7 @@ TEST_CASE("a_3x3x3_conv_over_a_concat_runs_as_partial_convs_equal_to_the_referen
   b.conv("b", "a", 16, 32, 3, 1, 1, true);
   b.conv("c", "a", 16, 32, 3, 1, 2, false);
   b.op("cat", "concat", {"a", "b", "c"});                    // 80 channels
-  b.conv("h", "cat", 80, 16, 3, 1, 2, false);                // no F(2x2, 3x3) for 80 -> 16: split in three
+  b.conv("h", "cat", 80, 16, 3, 1, 2, false);                // no Winograd for 80 -> 16: split in three
   b.op("hr", "add", {"h", "a"}, {{"relu", int64_t(1)}});     // the first partial's residual
   b.op("cat2", "concat", {"cat", "hr"});                     // flattened: a, b, c, hr
   b.conv("fine", "cat2", 96, 12, 1);

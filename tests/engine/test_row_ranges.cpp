@@ -86,15 +86,15 @@ TEST_CASE("row_ranges_from_bits_equal_row_ranges_from_the_same_mask_in_bytes") {
   CHECK_THROWS_AS(RowRanges::from_bits(bits, 3), ssc::Error);
 }
 
-// pair_lines: the runs as tile groups for the F(2x2x2, 3x3x3) path. Every
+// group_lines: the runs as tile groups for the F(2x2x2, 3x3x3) path. Every
 // row of the input runs is covered exactly once (its own line's run, or its
-// group's base-line run shifted to it); paired runs lie on base lines whose
+// group's base-line run shifted to it); grouped runs lie on base lines whose
 // group has another line inside the grid and cover exactly those lines,
-// unpaired runs on base lines without one; a paired run's rows are needed on
+// unpaired runs on base lines without one; a grouped run's rows are needed on
 // one of the group's lines (the union, nothing more); with no runs given,
 // every row once; the tiles partition the runs in order.
-TEST_CASE("pair_lines_covers_every_run_row_once_on_base_lines_of_each_tile_group") {
-  RowRanges paired;  // reused across calls, as the executor does
+TEST_CASE("group_lines_covers_every_run_row_once_on_base_lines_of_each_tile_group") {
+  RowRanges grouped;  // reused across calls, as the executor does
   for (GridDims d : {GridDims{60, 36, 5}, GridDims{120, 7, 3}, GridDims{9, 5, 2}, GridDims{13, 1, 2},
                      GridDims{7, 6, 7}, GridDims{5, 3, 1}}) {
     for (int dil : {1, 2, 3}) {
@@ -112,20 +112,20 @@ TEST_CASE("pair_lines_covers_every_run_row_once_on_base_lines_of_each_tile_group
         std::vector<uint8_t> want(mask.size(), 0);
         for (const auto& [b, e] : r->runs)
           for (int64_t v = b; v < e; ++v) want[size_t(v)] = 1;
-        pair_lines(p < 0 ? nullptr : r.get(), d, dil, paired);
-        REQUIRE((paired.paired.empty() || paired.paired.size() == paired.runs.size()));
+        group_lines(p < 0 ? nullptr : r.get(), d, dil, grouped);
+        REQUIRE((grouped.grouped.empty() || grouped.grouped.size() == grouped.runs.size()));
         std::vector<int> covered(mask.size(), 0);
         int64_t extra = 0, rows = 0;
-        for (size_t k = 0; k < paired.runs.size(); ++k) {
-          const auto [b, e] = paired.runs[k];
-          const bool pr = !paired.paired.empty() && paired.paired[k];
+        for (size_t k = 0; k < grouped.runs.size(); ++k) {
+          const auto [b, e] = grouped.runs[k];
+          const bool pr = !grouped.grouped.empty() && grouped.grouped[k];
           REQUIRE(b < e);
           CHECK(b / d.x == (e - 1) / d.x);
           const int64_t y = (b / d.x) % d.y, z = (b / d.x) / d.y;
           CHECK(y % (2 * dil) < dil);  // a base line
           CHECK(z % (2 * dil) < dil);
           const bool hy = y + dil < d.y, hz = z + dil < d.z;
-          CHECK(pr == (hy || hz));  // paired exactly when another member exists
+          CHECK(pr == (hy || hz));  // grouped exactly when another member exists
           std::vector<int64_t> offs{0};
           if (pr) {
             if (hy) offs.push_back(int64_t(dil) * d.x);
@@ -143,7 +143,7 @@ TEST_CASE("pair_lines_covers_every_run_row_once_on_base_lines_of_each_tile_group
             CHECK(needed);  // the union only
           }
         }
-        CHECK(rows == paired.rows);
+        CHECK(rows == grouped.rows);
         int64_t missed = 0, twice = 0;
         for (size_t v = 0; v < mask.size(); ++v) {
           missed += want[v] && covered[v] == 0;
@@ -152,7 +152,7 @@ TEST_CASE("pair_lines_covers_every_run_row_once_on_base_lines_of_each_tile_group
         CHECK(missed == 0);
         CHECK(twice == 0);
         if (p == 1.0 || p < 0) CHECK(extra == 0);
-        check_tiles_partition_runs(paired);
+        check_tiles_partition_runs(grouped);
       }
     }
   }

@@ -48,7 +48,7 @@ TEST_CASE("ssc_bench_runs_a_model_and_writes_json_with_the_per_layer_table") {
                                 "--profile-runs", "1", "--direct", "--json", json});
   INFO(rd.out << rd.err);
   REQUIRE(rd.exit_code == 0);
-  CHECK(rd.out.find(" F(2x2,3x3) |") == std::string::npos);
+  CHECK(rd.out.find(" F(2x2x2,3x3x3) |") == std::string::npos);
   auto pd = check_json(json, "assert d['winograd'] is False and all(l['algorithm']=='direct' for l in d['per_layer']), d");
   INFO(pd.out << pd.err);
   CHECK(pd.exit_code == 0);

@@ -377,7 +377,7 @@ TEST_CASE("x_vectorised_dense_path_for_few_output_channels_matches_the_table_pat
 // taps (NaN anywhere else changes no bit: what the frustum's uncomputed voxels
 // and the far field rely on); a constant window gives the same bits at every
 // member of a tile and through the far field's one-voxel geometry; calls over
-// tile groups (wino_pair) give every line of the group the whole call's bits.
+// tile groups (wino_grouped) give every line of the group the whole call's bits.
 // Uniform random input rows (grid `in`), weights and bias of a 3x3x3
 // cin -> cout layer, its F(2x2x2, 3x3x3) weights and the kernel's scratch.
 struct WinoData {
@@ -540,7 +540,7 @@ TEST_CASE("winograd_dense_path_matches_reference_and_depends_only_on_each_output
     CHECK(interior > 0);
     CHECK(differ == 0);
 
-    // Tile groups (ConvKernelArgs::wino_pair): a call over x0..x1 of a base
+    // Tile groups (ConvKernelArgs::wino_grouped): a call over x0..x1 of a base
     // line that also computes its group's other lines gives all of them the
     // bits of the whole-grid call (which groups whole lines itself); the
     // grid leaves some base lines without a y partner, some without a z
@@ -556,7 +556,7 @@ TEST_CASE("winograd_dense_path_matches_reference_and_depends_only_on_each_output
     a.dense = &pg;
     a.n_out = pout.count();
     a.out = whole.data();
-    a.wino_pair = false;
+    a.wino_grouped = false;
     conv_kernel_for(Isa::avx512)(a);
     CHECK(wino_member_offset(pg, 1, 0) == int64_t(g.dilation) * pout.x);
     CHECK(wino_member_offset(pg, 0, 1) == int64_t(g.dilation) * pout.x * pout.y);
@@ -572,7 +572,7 @@ TEST_CASE("winograd_dense_path_matches_reference_and_depends_only_on_each_output
           pg.row0 = (int64_t(z) * pout.y + y) * pout.x + x0;
           a.n_out = x1 - x0;
           a.out = got.data() + pg.row0 * cout;
-          a.wino_pair = true;
+          a.wino_grouped = true;
           conv_kernel_for(Isa::avx512)(a);
           ++calls;
           for (int b = 0; b < 4; ++b) {
@@ -589,7 +589,7 @@ TEST_CASE("winograd_dense_path_matches_reference_and_depends_only_on_each_output
     CHECK(calls > 0);
     CHECK(no_y > 0);
     CHECK(no_z > 0);
-    // Every other kernel serves a grouped call line by line (conv_unpair):
+    // Every other kernel serves a grouped call line by line (conv_ungroup):
     // the reference and AVX2 over one group equal their calls line by line.
     int last_base = pout.z - 1;  // the last base plane: its groups lack a z partner
     while (wino_group(pg, int64_t(last_base) * pout.y).mz != 0) --last_base;
@@ -604,10 +604,10 @@ TEST_CASE("winograd_dense_path_matches_reference_and_depends_only_on_each_output
       if (isa_supported(Isa::avx2)) fns.push_back(conv_kernel_for(Isa::avx2));
       for (ConvKernelFn fn : fns) {
         std::vector<float> paired_out(whole.size(), -7.f), single(whole.size(), -7.f);
-        a.wino_pair = true;
+        a.wino_grouped = true;
         a.out = paired_out.data() + pg.row0 * cout;
         fn(a);
-        a.wino_pair = false;
+        a.wino_grouped = false;
         const int64_t base = pg.row0;
         for (int b = 0; b < 4; ++b) {
           if (!(grp.present >> b & 1u)) continue;
@@ -620,7 +620,7 @@ TEST_CASE("winograd_dense_path_matches_reference_and_depends_only_on_each_output
         CHECK(std::memcmp(paired_out.data(), single.data(), sizeof(float) * single.size()) == 0);
       }
     }
-    a.wino_pair = false;
+    a.wino_grouped = false;
   }
 }
 

@@ -118,8 +118,9 @@ struct RunOptions {
   bool labels = true;  // compute Workspace::labels()
   int threads = 0;     // OpenMP threads for this call; 0 = the OpenMP default
   Precision precision = Precision::fp32;
-  // fp32 3x3x3 stride-1 convolutions with more than 16 output channels run as
-  // Winograd F(2x2, 3x3) on AVX-512 (2.25x fewer multiply-adds; outputs
+  // fp32 3x3x3 stride-1 convolutions with more than 16 output channels (or 16
+  // over up to 64 inputs) run as Winograd F(2x2x2, 3x3x3) on AVX-512 (27/8
+  // fewer multiply-adds; outputs
   // within float rounding of the direct sum, each output still a function of
   // its own taps only, the same bits for any thread count, policy or far
   // field). false runs them direct (for comparison; the table path's bits).

@@ -127,7 +127,7 @@ struct WorkspaceState {
   FarField far_field;
   std::vector<std::shared_ptr<const RowRanges>> ff_compute;
   std::vector<std::array<std::shared_ptr<const RowRanges>, 3>> ff_fill;
-  RowRanges wino_pairs;  // run_conv's line pairs (OpScratch::pairs), reused layer to layer
+  RowRanges wino_groups;  // run_conv's tile groups (OpScratch::groups), reused layer to layer
   // The dense outputs of these roles are 0 outside this region (the last
   // frustum run's; empty: not known), so the next frustum run writes only
   // the voxels of either region (`touched`) into them.
@@ -546,7 +546,7 @@ void execute(const CompiledModel& m, std::span<const float> input, const std::ve
   if (ws.scratch.size() < p.scratch_floats * size_t(threads)) ws.scratch.resize(p.scratch_floats * size_t(threads));
   if (ws.table.size() < p.scratch_table * size_t(threads)) ws.table.resize(p.scratch_table * size_t(threads));
   OpScratch sc{threads, ws.scratch.data(), p.scratch_floats, ws.table.data(), p.scratch_table,
-               prof ? ws.times.data() : nullptr, nullptr, &ws.wino_pairs};
+               prof ? ws.times.data() : nullptr, nullptr, &ws.wino_groups};
 
   auto view = [&](int v) {
     const ValuePlan& vp = p.values[size_t(v)];

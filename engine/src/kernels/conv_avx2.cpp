@@ -301,7 +301,7 @@ void run_rows_for_cout(const ConvKernelArgs& a) {
 
 void conv_kernel_avx2(const ConvKernelArgs& a) {
   if (a.n_out <= 0 || a.cout <= 0) return;
-  if (a.wino_pair) return conv_unpair(a, &conv_kernel_avx2);
+  if (a.wino_grouped) return conv_ungroup(a, &conv_kernel_avx2);
   if (a.dense) return conv_dense_via_table(a, &conv_kernel_avx2);
   // The in-place path where it measured faster than the panel path on this
   // machine (bench_conv --isa avx2, alternated): 64 input channels (3x3x3

@@ -775,7 +775,7 @@ void conv_kernel_avx512(const ConvKernelArgs& a) {
   if (a.dense) {
     const bool bf16_path = a.weights_bf16 && cpu_features().avx512_bf16 && conv_avx512_has_dense_path(a);
     if (!bf16_path && conv_avx512_has_wino_path(a)) return conv_avx512_wino(a);
-    if (a.wino_pair) return conv_unpair(a, &conv_kernel_avx512);
+    if (a.wino_grouped) return conv_ungroup(a, &conv_kernel_avx512);
     if (!bf16_path && conv_avx512_has_xvec_path(a)) return conv_avx512_xvec(a);
     if (a.cin == 1 && a.dense->kernel <= kMaxDenseKernel) {
       if (a.cout <= 16 && try_dense_cin1<24, 1>(a)) return;

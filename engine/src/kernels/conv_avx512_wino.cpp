@@ -35,7 +35,7 @@
 //
 // Groups together. The four lines of a tile group share its tiles; the kernel
 // computes a group once when the call holds all its lines inside the grid
-// whole, or when the call says so (ConvKernelArgs::wino_pair: its rows lie on
+// whole, or when the call says so (ConvKernelArgs::wino_grouped: its rows lie on
 // base lines and the rows wino_member_offset further are the other members');
 // otherwise it computes the tile and keeps its own line's outputs.
 //
@@ -239,8 +239,8 @@ void wino_call(const ConvKernelArgs& a) {
     const WinoGroup w = wino_group(g, L);
     const int own = w.my + 2 * w.mz;
     Segment seg{o, ox0, run, 1u << own, {}};
-    bool group = a.wino_pair;
-    if (a.wino_pair) {  // the contract: a base line with another member in the grid
+    bool group = a.wino_grouped;
+    if (a.wino_grouped) {  // the contract: a base line with another member in the grid
       assert(own == 0 && w.present != 1u);
     } else if (w.present != 1u) {
       group = true;

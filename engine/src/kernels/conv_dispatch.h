@@ -55,10 +55,10 @@ ConvKernelFn conv_kernel_fast();
 // direct dense path serve such calls.
 void conv_dense_via_table(const ConvKernelArgs& a, ConvKernelFn fn);
 
-// Runs a call with a.wino_pair set through `fn` as one call per member of
+// Runs a call with a.wino_grouped set through `fn` as one call per member of
 // its tile group inside the grid, without it: its rows, then the other
 // members' (how every kernel and path other than F(2x2x2, 3x3x3) serves
 // tile groups).
-void conv_unpair(const ConvKernelArgs& a, ConvKernelFn fn);
+void conv_ungroup(const ConvKernelArgs& a, ConvKernelFn fn);
 
 }  // namespace ssc::engine

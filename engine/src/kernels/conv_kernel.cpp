@@ -104,11 +104,11 @@ static void portable_blocks(const ConvKernelArgs& a) {
   }
 }
 
-void conv_unpair(const ConvKernelArgs& a, ConvKernelFn fn) {
-  assert(a.dense && a.wino_pair);
+void conv_ungroup(const ConvKernelArgs& a, ConvKernelFn fn) {
+  assert(a.dense && a.wino_grouped);
   const WinoGroup w = wino_group(*a.dense, a.dense->row0 / a.dense->out_x);
   ConvKernelArgs b = a;
-  b.wino_pair = false;
+  b.wino_grouped = false;
   DenseConvGeometry g = *a.dense;
   b.dense = &g;
   for (int m = 0; m < 4; ++m) {
@@ -124,7 +124,7 @@ void conv_unpair(const ConvKernelArgs& a, ConvKernelFn fn) {
 void conv_kernel(const ConvKernelArgs& a) {
   // An ISA-specific kernel (AVX-512 / AVX2) when the CPU has it; see conv_dispatch.h.
   if (const ConvKernelFn f = conv_kernel_fast()) return f(a);
-  if (a.wino_pair) return conv_unpair(a, &conv_kernel);
+  if (a.wino_grouped) return conv_ungroup(a, &conv_kernel);
   if (a.dense) return conv_dense_via_table(a, &conv_kernel);
   portable_blocks(a);
 }
@@ -152,7 +152,7 @@ static void reference_loops(const ConvKernelArgs& a, Round round) {
 }
 
 void conv_kernel_reference(const ConvKernelArgs& a) {
-  if (a.wino_pair) return conv_unpair(a, &conv_kernel_reference);
+  if (a.wino_grouped) return conv_ungroup(a, &conv_kernel_reference);
   reference_loops(a, [](float x) { return x; });
 }
 
@@ -268,7 +268,7 @@ std::vector<float> pack_conv_weights_wino(const float* packed, int cin, int cout
 }
 
 void conv_kernel_reference_bf16(const ConvKernelArgs& a) {
-  if (a.wino_pair) return conv_unpair(a, &conv_kernel_reference_bf16);
+  if (a.wino_grouped) return conv_ungroup(a, &conv_kernel_reference_bf16);
   reference_loops(a, [](float x) { return from_bf16(to_bf16(x)); });
 }
 

@@ -96,8 +96,8 @@ struct ConvKernelArgs {
   // that lie inside the grid at the same x: out and residual rows
   // [offset, offset + n_out) for each member's offset. The F(2x2x2, 3x3x3)
   // path computes a group's tiles once; every other kernel and path serves
-  // such a call line by line (conv_unpair), so any kernel takes one.
-  bool wino_pair = false;
+  // such a call line by line (conv_ungroup), so any kernel takes one.
+  bool wino_grouped = false;
 };
 
 // Whether conv_kernel() takes the bf16 path for a call with these arguments

@@ -43,7 +43,7 @@ static void for_rows(const RowRanges* rr, int64_t rows, int threads, F&& body, i
   for (int64_t t = 0; t < tiles; ++t)
     for (size_t k = rr->tile_first[size_t(t)]; k < rr->tile_first[size_t(t) + 1]; ++k) {
       if constexpr (std::is_invocable_v<F, int, int64_t, int64_t, bool>)
-        body(omp_get_thread_num(), rr->runs[k].first, rr->runs[k].second, !rr->paired.empty() && rr->paired[k]);
+        body(omp_get_thread_num(), rr->runs[k].first, rr->runs[k].second, !rr->grouped.empty() && rr->grouped[k]);
       else
         body(omp_get_thread_num(), rr->runs[k].first, rr->runs[k].second);
     }
@@ -101,16 +101,16 @@ std::shared_ptr<const RowRanges> RowRanges::from_bits(const LineBits& mask, int6
 }
 
 void RowRanges::append(int64_t b, int64_t e, int members) {
-  const bool pair = members > 1;
+  const bool group = members > 1;
   if (tile_first.empty()) tile_first.push_back(0);
   // At most kOpTileRows rows a run: the ops' per-thread table scratch holds
   // that many rows (lines longer than 256 voxels).
   for (int64_t s = b; s < e; s += kOpTileRows) {
     const int64_t u = std::min(e, s + kOpTileRows);
     runs.emplace_back(s, u);
-    if (pair || !paired.empty()) {
-      paired.resize(runs.size() - 1, 0);
-      paired.push_back(pair);
+    if (group || !grouped.empty()) {
+      grouped.resize(runs.size() - 1, 0);
+      grouped.push_back(group);
     }
     const int64_t n = (u - s) * members;
     rows += n;
@@ -128,10 +128,10 @@ void RowRanges::finish() {
   open_tile_rows_ = 0;
 }
 
-void pair_lines(const RowRanges* rr, GridDims dims, int d, RowRanges& out) {
+void group_lines(const RowRanges* rr, GridDims dims, int d, RowRanges& out) {
   out.runs.clear();
   out.tile_first.clear();
-  out.paired.clear();
+  out.grouped.clear();
   out.rows = 0;
   out.open_tile_rows_ = 0;
   const int64_t X = dims.x, Y = dims.y, lines = Y * dims.z;
@@ -200,9 +200,9 @@ void run_conv(const KernelMap& map, ConstFeatureView in, const float* packed_wei
   const MapGeometry& g = map.geometry();
   const bool implied = map.input().is_full() && map.output().is_full() && !g.transposed && !map.identity();
   DenseConvGeometry geom;
-  // F(2x2x2, 3x3x3): the rows as tile groups (pair_lines), or without the
+  // F(2x2x2, 3x3x3): the rows as tile groups (group_lines), or without the
   // storage for them dense calls of whole plane pairs (dense_call_rows).
-  const bool wino_pairs = implied && weights_wino;
+  const bool wino_groups = implied && weights_wino;
   if (implied) {
     const GridDims id = map.input().dims(), od = map.output().dims();
     geom.in_x = id.x, geom.in_y = id.y, geom.in_z = id.z;
@@ -210,13 +210,13 @@ void run_conv(const KernelMap& map, ConstFeatureView in, const float* packed_wei
     geom.kernel = g.kernel, geom.stride = g.stride, geom.dilation = g.dilation, geom.padding = g.padding;
   }
   const RowRanges* ranges = sc.ranges;
-  if (wino_pairs && sc.pairs) {
-    pair_lines(ranges, map.output().dims(), g.dilation, *sc.pairs);
-    ranges = sc.pairs;
+  if (wino_groups && sc.groups) {
+    group_lines(ranges, map.output().dims(), g.dilation, *sc.groups);
+    ranges = sc.groups;
   }
-  for_rows(ranges, out.rows, sc.threads, [&](int thread, int64_t begin, int64_t end, bool pair) {
+  for_rows(ranges, out.rows, sc.threads, [&](int thread, int64_t begin, int64_t end, bool group) {
     ConvKernelArgs a;
-    a.wino_pair = pair;
+    a.wino_grouped = group;
     DenseConvGeometry tile_geom = geom;
     tile_geom.row0 = begin;
     a.in = in.data;
@@ -254,7 +254,7 @@ void run_conv(const KernelMap& map, ConstFeatureView in, const float* packed_wei
       sc.times[thread].build += since(t0, t1);
       sc.times[thread].arith += since(t1, t2);
     }
-  }, implied ? dense_call_rows(geom, kOpTileRows, wino_pairs) : kOpTileRows);
+  }, implied ? dense_call_rows(geom, kOpTileRows, wino_groups) : kOpTileRows);
 }
 
 void run_maxpool(const KernelMap& map, ConstFeatureView in, FeatureView out, const OpScratch& sc) {

@@ -26,10 +26,10 @@ struct RowRanges {
   std::vector<std::pair<int64_t, int64_t>> runs;
   std::vector<size_t> tile_first;  // tile t = runs [tile_first[t], tile_first[t + 1])
   int64_t rows = 0;                // rows in all runs
-  // Tile groups (pair_lines): run k also covers the same x on the other lines
-  // of its F(2x2x2, 3x3x3) tile group inside the grid when paired[k] (empty:
+  // Tile groups (group_lines): run k also covers the same x on the other lines
+  // of its F(2x2x2, 3x3x3) tile group inside the grid when grouped[k] (empty:
   // no run does).
-  std::vector<uint8_t> paired;
+  std::vector<uint8_t> grouped;
   // The runs of non-zero voxels of a mask over `dims` (x fastest), widened
   // to whole blocks of `block` voxels along x (1 = exactly the voxels).
   static std::shared_ptr<const RowRanges> from_mask(GridDims dims, const uint8_t* mask, int64_t block = 8);
@@ -40,12 +40,12 @@ struct RowRanges {
 
   // Building, in row order: append rows [b, e) of one x-line (cut into runs
   // of at most kOpTileRows), then finish() closes the last tile. `members`:
-  // the lines the run covers (more than 1: paired, a tile group's base line).
+  // the lines the run covers (more than 1: grouped, a tile group's base line).
   void append(int64_t b, int64_t e, int members = 1);
   void finish();
 
  private:
-  friend void pair_lines(const RowRanges*, GridDims, int, RowRanges&);
+  friend void group_lines(const RowRanges*, GridDims, int, RowRanges&);
   int64_t open_tile_rows_ = 0;
 };
 
@@ -66,25 +66,25 @@ struct OpScratch {
   size_t table_per_thread = 0;
   OpTimes* times = nullptr;  // threads slots when profiling, else nullptr (no clock is read)
   const RowRanges* ranges = nullptr;  // the output rows to compute; nullptr = all
-  RowRanges* pairs = nullptr;         // run_conv's storage for pair_lines (F(2x2x2, 3x3x3) layers)
+  RowRanges* groups = nullptr;         // run_conv's storage for group_lines (F(2x2x2, 3x3x3) layers)
 };
 
 // The runs of `rr` (over a grid `dims`, x fastest; null: every row) as the
 // tile groups of the F(2x2x2, 3x3x3) path of dilation d (wino_group,
-// ConvKernelArgs::wino_pair): on each base line (y % 2d < d, z % 2d < d)
+// ConvKernelArgs::wino_grouped): on each base line (y % 2d < d, z % 2d < d)
 // whose group has another line inside the grid, the union of its lines'
-// runs, paired; on a base line without one its own runs; the other lines'
+// runs, grouped; on a base line without one its own runs; the other lines'
 // rows are covered by their base line's runs. Every row of rr is covered
 // exactly once (rows of the union that rr lacks are computed and never read,
 // like the runs' widening to blocks).
-void pair_lines(const RowRanges* rr, GridDims dims, int d, RowRanges& out);
+void group_lines(const RowRanges* rr, GridDims dims, int d, RowRanges& out);
 size_t conv_scratch_floats(int cin, int K, int cout);
 size_t map_scratch_entries(int K);
 
 // conv3d / deconv3d: out = relu?(conv(in; map, packed weights) + bias + residual).
 // weights_bf16 (optional): the bf16 pairs, for Precision::bf16 (ConvKernelArgs::weights_bf16);
 // weights_wino (optional): the F(2x2x2, 3x3x3) weights (ConvKernelArgs::weights_wino);
-// run_conv groups the rows' lines (pair_lines, into scratch.pairs; without that
+// run_conv groups the rows' lines (group_lines, into scratch.groups; without that
 // storage, dense calls of whole plane pairs, dense_call_rows).
 void run_conv(const KernelMap& map, ConstFeatureView in, const float* packed_weights, const float* bias,
               const ConstFeatureView* residual, FeatureView out, bool relu, const OpScratch& scratch,
