@@ -38,12 +38,14 @@
 #include <cstdio>
 #include <cstdlib>
 #include <cstring>
+#include <exception>
 #include <fstream>
 #include <functional>
 #include <memory>
 #include <random>
 #include <sstream>
 #include <string>
+#include <thread>
 #include <vector>
 
 #include "command.h"
@@ -440,7 +442,23 @@ Result bench_one(const Options& o) {
   const ssc::ModelCost cost = ssc::model_cost(L.graph, L.grid);
   r.params = cost.params;
   r.flops_dense = cost.flops_dense;
-  std::vector<Frame> frames = make_frames(o, L);
+  // Prepared on a thread of their own: the F-TSDF's and the region's per-thread
+  // buffers (kept between frames by the thread that calls them, 45 MB for a
+  // 240 grid's frame) go with it, so that the peak below is the model's run
+  // and its inputs, as the peer's is (docs/bench.md).
+  std::vector<Frame> frames;
+  {
+    std::exception_ptr failed;
+    std::thread prepare([&] {
+      try {
+        frames = make_frames(o, L);
+      } catch (...) {
+        failed = std::current_exception();
+      }
+    });
+    prepare.join();
+    if (failed) std::rethrow_exception(failed);
+  }
   r.frames = int(frames.size());
   r.input_source = frames[0].source + (frames.size() > 1 ? " and " + std::to_string(frames.size() - 1) + " more" : "");
   double fr = 0;

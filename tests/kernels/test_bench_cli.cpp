@@ -125,4 +125,11 @@ TEST_CASE("ssc_bench_refuses_missing_or_conflicting_choices") {
   auto m = ssc::test::run_ssc({"bench", "--model", "/nonexistent/model.sscm"});
   CHECK(m.exit_code != 0);
   CHECK(m.err.find("model.sscm") != std::string::npos);
+  // The inputs are prepared on a thread of their own: a bad one is still the
+  // usual one-line error and exit status 1, not std::terminate.
+  const std::string dir = ssc::test::temp_dir("bench-bad-input");
+  auto f = ssc::test::run_ssc({"bench", "--arch", "realtime", "--policy", "frustum", "--depth", dir + "/missing.png",
+                               "--bin", dir + "/missing.bin", "--runs", "1"});
+  CHECK(f.exit_code == 1);
+  CHECK(f.err.find("missing.png") != std::string::npos);
 }
