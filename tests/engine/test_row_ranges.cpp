@@ -157,3 +157,43 @@ TEST_CASE("group_lines_covers_every_run_row_once_on_base_lines_of_each_tile_grou
     }
   }
 }
+
+// clip_rows (the chunks of a streamed pre-activation): exactly the rows of the
+// runs, or of the whole grid, that lie in the window of whole planes, each once,
+// in order, as runs on one line that the tiles partition.
+TEST_CASE("clip_rows_keeps_exactly_the_rows_inside_a_window_of_whole_planes") {
+  const GridDims d{300, 5, 9};  // lines longer than kOpTileRows too
+  std::mt19937 rng(7);
+  std::bernoulli_distribution on(0.3);
+  std::vector<uint8_t> mask(size_t(d.count()));
+  for (auto& m : mask) m = on(rng);
+  const auto runs = RowRanges::from_mask(d, mask.data(), 1);
+  const int64_t P = int64_t(d.x) * d.y;
+  RowRanges out;
+  for (const RowRanges* rr : {runs.get(), static_cast<const RowRanges*>(nullptr)})
+    for (auto [z0, z1] : {std::pair{0, 9}, std::pair{2, 5}, std::pair{8, 9}, std::pair{4, 4}}) {
+      CAPTURE(z0);
+      CAPTURE(z1);
+      CAPTURE(rr != nullptr);
+      out.runs.emplace_back(0, 1);  // stale content is cleared
+      clip_rows(rr, d, z0 * P, z1 * P, out);
+      std::vector<int> covered(mask.size(), 0);
+      int64_t prev = -1;
+      for (const auto& [b, e] : out.runs) {
+        REQUIRE(b < e);
+        CHECK(b >= prev);
+        CHECK(b / d.x == (e - 1) / d.x);
+        prev = e;
+        for (int64_t r = b; r < e; ++r) ++covered[size_t(r)];
+      }
+      int64_t rows = 0;
+      for (int64_t r = 0; r < d.count(); ++r) {
+        const bool inside = r >= z0 * P && r < z1 * P && (!rr || mask[size_t(r)]);
+        CHECK(covered[size_t(r)] == (inside ? 1 : 0));
+        rows += inside;
+      }
+      CHECK(out.rows == rows);
+      CHECK(out.grouped.empty());
+      check_tiles_partition_runs(out);
+    }
+}

@@ -132,6 +132,13 @@ struct RunOptions {
   // voxels (the Real-Time models' 60x36x60) compute everything regardless:
   // the analysis costs more than it saves there.
   bool skip_far_field = true;
+  // An affine (folded batch norm) or ReLU that only a same-size 3x3x3 conv
+  // reads, 16 MiB or more (EdgeNet-D's pre-activations at 240x144x240, 253
+  // MB), is not stored whole: the conv runs in chunks of planes and the
+  // pre-activation computes each chunk's planes, with their halo, into a small
+  // slab just before. The same bits either way; false stores it (for
+  // comparison).
+  bool stream_preactivations = true;
   RunProfile* profile = nullptr;  // non-null: per-layer timings and FLOPs of this run
 };
 

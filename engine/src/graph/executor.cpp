@@ -62,6 +62,10 @@ constexpr double kFullSetFraction = 0.9;
 // The 240x144x240 inputs of SSCNet and EdgeNet-D are 32x above it.
 constexpr int64_t kFarFieldMinVoxels = int64_t(1) << 18;
 int64_t align_up(int64_t x) { return (x + kAlignFloats - 1) / kAlignFloats * kAlignFloats; }
+// Pre-activations streamed into their conv (RunOptions::stream_preactivations):
+// from this size of the value, in chunks of about this many planes.
+constexpr int64_t kStreamMinBytes = int64_t(16) << 20;
+constexpr int kStreamChunkPlanes = 8;
 
 }  // namespace
 
@@ -75,6 +79,11 @@ struct ValuePlan {
   int64_t col = 0;       // channel offset inside the buffer's rows
   int64_t stride = 0;    // floats per row of the buffer
   bool in_concat = false;  // written into a concat's slice: the concat itself is a no-op
+  // A pre-activation streamed into its conv: this value (no buffer of its
+  // own) is computed chunk by chunk into the workspace's slab by the conv
+  // `streamed_into`, which reads it from there (`stream_from`) in chunks of
+  // `chunk_planes` output planes.
+  int streamed_into = -1, stream_from = -1, chunk_planes = 0;
 };
 
 struct Buffer {
@@ -87,6 +96,7 @@ struct Plan {
   uint64_t model_id = 0;
   GridDims input;
   Policy policy = Policy::dense;
+  bool stream = true;  // RunOptions::stream_preactivations
   std::vector<uint8_t> region;  // frustum key, with its grid
   GridDims region_dims{};
   std::vector<ValuePlan> values;
@@ -94,6 +104,7 @@ struct Plan {
   std::vector<Buffer> buffers;
   int64_t arena_floats = 0;
   size_t scratch_floats = 0, scratch_table = 0;  // per thread
+  int64_t slab_floats = 0;                       // the streamed pre-activations' slab (shared)
   KernelMapCache cache;
   // Profiling: seconds spent building each value's map at plan time (only
   // when the plan was built by a profiled run), and present entries of each
@@ -128,6 +139,11 @@ struct WorkspaceState {
   std::vector<std::shared_ptr<const RowRanges>> ff_compute;
   std::vector<std::array<std::shared_ptr<const RowRanges>, 3>> ff_fill;
   RowRanges wino_groups;  // run_conv's tile groups (OpScratch::groups), reused layer to layer
+  // A streamed pre-activation's chunk (ValuePlan::streamed_into): its planes,
+  // and the rows of them that it and its conv compute and fill.
+  ScratchVector<float> slab;
+  RowRanges clip_pre, clip_conv, clip_fill;
+  std::array<std::shared_ptr<RowRanges>, 3> pre_ranges;  // its far-field runs (ff_compute, ff_fill)
   // The dense outputs of these roles are 0 outside this region (the last
   // frustum run's; empty: not known), so the next frustum run writes only
   // the voxels of either region (`touched`) into them.
@@ -203,7 +219,7 @@ static LayerProfile layer_profile(const CompiledModel& m, Plan& p, int i, const 
 }
 
 static std::unique_ptr<Plan> build_plan(const CompiledModel& m, GridDims input, Policy policy,
-                                        const LabelVolume* region, int threads, MaskScratch& scratch,
+                                        const LabelVolume* region, bool stream, int threads, MaskScratch& scratch,
                                         PlanTimes* times) {
   Clock::time_point t_start, t_mark;
   if (times) t_start = t_mark = Clock::now();
@@ -218,6 +234,7 @@ static std::unique_ptr<Plan> build_plan(const CompiledModel& m, GridDims input, 
   plan->model_id = m.id;
   plan->input = input;
   plan->policy = policy;
+  plan->stream = stream;
   const std::vector<GridDims> dims = infer_dims(m, input);
   const size_t nv = m.values.size();
   plan->values.resize(nv);
@@ -322,6 +339,46 @@ static std::unique_ptr<Plan> build_plan(const CompiledModel& m, GridDims input, 
     }
   }
 
+  // Pre-activations streamed into their conv (RunOptions::stream_preactivations):
+  // an affine or ReLU of at least kStreamMinBytes that only the next value, a
+  // conv, reads, as its input, where that conv is 3x3x3, stride 1, padding = dilation d
+  // (same grid), is never stored whole. The conv runs in chunks of K output
+  // planes along z (K a multiple of 2d, so that no F(2x2x2, 3x3x3) tile group
+  // straddles two chunks); before each, the pre-activation computes the
+  // chunk's planes and d more on each side (all that the chunk's taps read)
+  // into a slab of K + 2d planes. Each row is computed by the same op from
+  // the same inputs as it would be whole, and a conv's rows do not depend on
+  // how its calls are cut (conv_kernel.h): the same bits. EdgeNet-D's
+  // 240-grid res1.bn1 is 253 MB. Not when the conv's residual is the
+  // pre-activation's input (y = x + conv(bn(x))): the conv may write its
+  // output over it (overwrites_residual below) while later chunks still read it.
+  if (stream) {
+    std::vector<int> uses(nv, 0);
+    for (size_t i = 0; i < nv; ++i) {
+      for (int x : m.values[i].inputs) ++uses[size_t(x)];
+      if (m.values[i].residual >= 0) ++uses[size_t(m.values[i].residual)];
+    }
+    for (size_t c = 0; c < nv; ++c) {
+      const CNode& n = m.values[c];
+      if (n.op != OpKind::conv || n.inputs.size() != 1) continue;
+      const size_t a = size_t(n.inputs[0]);
+      const CNode& an = m.values[a];
+      const MapGeometry& g = n.geom;
+      if ((an.op != OpKind::affine && an.op != OpKind::relu) || a + 1 != c || uses[a] != 1 || last[a] != int(c) ||
+          concat_of[a] >= 0 || n.residual == an.inputs[0] || g.kernel != 3 || g.stride != 1 || g.transposed ||
+          g.padding != g.dilation || !(dims[a] == dims[c]))
+        continue;
+      const int64_t plane = int64_t(dims[a].x) * dims[a].y;
+      const int step = 2 * g.dilation;
+      const int K = (kStreamChunkPlanes + step - 1) / step * step;
+      if (plane * dims[a].z * an.channels * int64_t(sizeof(float)) < kStreamMinBytes || dims[a].z < 2 * K) continue;
+      plan->values[a].streamed_into = int(c);
+      plan->values[c].stream_from = int(a);
+      plan->values[c].chunk_planes = K;
+      plan->slab_floats = std::max(plan->slab_floats, (K + 2 * int64_t(g.dilation)) * plane * an.channels);
+    }
+  }
+
   // A conv whose residual it reads last writes its output over the residual's
   // rows (same grid, channels and row stride): every kernel reads a row's
   // residual right before it stores that row (conv_kernel.h), and no other
@@ -339,6 +396,10 @@ static std::unique_ptr<Plan> build_plan(const CompiledModel& m, GridDims input, 
     ValuePlan& vp = plan->values[i];
     const CNode& n = m.values[i];
     if (concat_of[i] >= 0) continue;  // placed with its concat
+    if (vp.streamed_into >= 0) {      // lives in the slab
+      vp.stride = n.channels;
+      continue;
+    }
     if (overwrites_residual(i)) {
       const ValuePlan& rp = plan->values[size_t(n.residual)];
       vp.buffer = rp.buffer;
@@ -400,8 +461,9 @@ static std::unique_ptr<Plan> build_plan(const CompiledModel& m, GridDims input, 
   return plan;
 }
 
-static bool plan_matches(const Plan& p, const CompiledModel& m, GridDims input, Policy policy, const LabelVolume* region) {
-  if (p.model_id != m.id || !(p.input == input) || p.policy != policy) return false;
+static bool plan_matches(const Plan& p, const CompiledModel& m, GridDims input, Policy policy, const LabelVolume* region,
+                         bool stream) {
+  if (p.model_id != m.id || !(p.input == input) || p.policy != policy || p.stream != stream) return false;
   if (policy == Policy::frustum) return region && region->dims == p.region_dims && region->data == p.region;
   return true;
 }
@@ -522,9 +584,10 @@ void execute(const CompiledModel& m, std::span<const float> input, const std::ve
   }
   bool built = false;
   PlanTimes pt;
-  if (!ws.plan || !plan_matches(*ws.plan, m, grid, opt.policy, opt.region)) {
+  if (!ws.plan || !plan_matches(*ws.plan, m, grid, opt.policy, opt.region, opt.stream_preactivations)) {
     ws.plan.reset();  // the old plan's maps and sets go before the new ones are built
-    ws.plan = build_plan(m, grid, opt.policy, opt.region, threads, ws.masks, prof ? &pt : nullptr);
+    ws.plan = build_plan(m, grid, opt.policy, opt.region, opt.stream_preactivations, threads, ws.masks,
+                         prof ? &pt : nullptr);
     ++ws.plans_built;
     built = true;
   }
@@ -545,6 +608,7 @@ void execute(const CompiledModel& m, std::span<const float> input, const std::ve
   }
   if (ws.scratch.size() < p.scratch_floats * size_t(threads)) ws.scratch.resize(p.scratch_floats * size_t(threads));
   if (ws.table.size() < p.scratch_table * size_t(threads)) ws.table.resize(p.scratch_table * size_t(threads));
+  if (ws.slab.size() < size_t(p.slab_floats)) ws.slab.resize(size_t(p.slab_floats));
   OpScratch sc{threads, ws.scratch.data(), p.scratch_floats, ws.table.data(), p.scratch_table,
                prof ? ws.times.data() : nullptr, nullptr, &ws.wino_groups};
 
@@ -594,6 +658,17 @@ void execute(const CompiledModel& m, std::span<const float> input, const std::ve
       phase_ranges(ws.far_field, i, needed, 8, ws.ff_compute[i], ws.ff_fill[i]);
       if (prof) prof->far_field_s += seconds(t_ff, Clock::now());
     }
+    if (p.values[i].streamed_into >= 0) {  // computed by its conv, the next value
+      // phase_ranges' storage is the next value's: the conv needs a copy.
+      for (size_t q = 0; q < 3 && far; ++q) {
+        std::shared_ptr<const RowRanges>& r = q == 0 ? ws.ff_compute[i] : ws.ff_fill[i][q];
+        if (!r) continue;
+        if (!ws.pre_ranges[q]) ws.pre_ranges[q] = std::make_shared<RowRanges>();
+        *ws.pre_ranges[q] = *r;
+        r = ws.pre_ranges[q];
+      }
+      continue;
+    }
     const FeatureView out = view(int(i));
     Clock::time_point t_layer;
     double c_layer = 0;
@@ -602,11 +677,14 @@ void execute(const CompiledModel& m, std::span<const float> input, const std::ve
       c_layer = cpu_seconds();
       t_layer = Clock::now();
     }
-    auto in = [&](size_t k) { return ConstFeatureView(view(n.inputs[k])); };
+    auto in_of = [&](const CNode& node, size_t k) { return ConstFeatureView(view(node.inputs[k])); };
+    auto in = [&](size_t k) { return in_of(n, k); };
     const RowRanges* rr = p.values[i].ranges.get();
     if (far && ws.ff_compute[i]) rr = ws.ff_compute[i].get();
     sc.ranges = rr;
     bool winograd = false;  // the conv ran as Winograd F(2x2x2, 3x3x3) (profile: its FMA count)
+    const int pre = p.values[i].stream_from;  // a streamed pre-activation this conv computes, or -1
+    double pre_wall = 0, pre_cpu = 0;         // profiling: its part of the time
     switch (n.op) {
       case OpKind::input: gather_dense(input.data(), n.channels, *p.values[i].set, out, threads); break;
       case OpKind::conv:
@@ -616,8 +694,45 @@ void execute(const CompiledModel& m, std::span<const float> input, const std::ve
         const bool bf16 = opt.precision == Precision::bf16;
         const float* wino = call_weights_wino(n, bf16, opt.winograd);
         winograd = wino != nullptr;
-        run_conv(*p.maps[i], in(0), n.weights.data(), n.bias.empty() ? nullptr : n.bias.data(),
-                 n.residual >= 0 ? &res : nullptr, out, n.relu, sc, call_weights_bf16(n, bf16), wino);
+        if (pre < 0) {
+          run_conv(*p.maps[i], in(0), n.weights.data(), n.bias.empty() ? nullptr : n.bias.data(),
+                   n.residual >= 0 ? &res : nullptr, out, n.relu, sc, call_weights_bf16(n, bf16), wino);
+          break;
+        }
+        // Chunk by chunk (build_plan: pre-activations streamed into their conv).
+        const CNode& an = m.values[size_t(pre)];
+        const GridDims g = p.values[i].dims;
+        const int64_t P = int64_t(g.x) * g.y, K = p.values[i].chunk_planes, d = n.geom.dilation;
+        const int ca = an.channels;
+        const ConstFeatureView src = in_of(an, 0);
+        const RowRanges* pre_rr = far && ws.ff_compute[size_t(pre)] ? ws.ff_compute[size_t(pre)].get()
+                                                                    : p.values[size_t(pre)].ranges.get();
+        for (int64_t z0 = 0; z0 < g.z; z0 += K) {
+          const int64_t z1 = std::min<int64_t>(g.z, z0 + K), s0 = std::max<int64_t>(0, z0 - d),
+                        s1 = std::min<int64_t>(g.z, z1 + d);
+          Clock::time_point t_pre;
+          double c_pre = 0;
+          if (prof) c_pre = cpu_seconds(), t_pre = Clock::now();
+          // The slab holds planes [s0, s1): rows s0*P.. at its start.
+          const FeatureView slab{ws.slab.data() - s0 * P * ca, out.rows, ca, ca};
+          clip_rows(pre_rr, g, s0 * P, s1 * P, ws.clip_pre);
+          if (an.op == OpKind::affine)
+            run_affine(src, an.scale.data(), an.shift.data(), an.relu, slab, threads, &ws.clip_pre);
+          else
+            run_relu(src, slab, threads, &ws.clip_pre);
+          if (far && ws.ff_compute[size_t(pre)])
+            for (int q = 1; q <= 2; ++q)
+              if (ws.ff_fill[size_t(pre)][size_t(q)]) {
+                clip_rows(ws.ff_fill[size_t(pre)][size_t(q)].get(), g, s0 * P, s1 * P, ws.clip_fill);
+                run_fill(ws.far_field.constant[size_t(pre)][size_t(q)].data(), slab, ws.clip_fill, threads);
+              }
+          if (prof) pre_wall += seconds(t_pre, Clock::now()), pre_cpu += cpu_seconds() - c_pre;
+          clip_rows(rr, g, z0 * P, z1 * P, ws.clip_conv);
+          sc.ranges = &ws.clip_conv;
+          run_conv(*p.maps[i], ConstFeatureView(slab), n.weights.data(), n.bias.empty() ? nullptr : n.bias.data(),
+                   n.residual >= 0 ? &res : nullptr, out, n.relu, sc, call_weights_bf16(n, bf16), wino);
+        }
+        sc.ranges = rr;
         break;
       }
       case OpKind::maxpool: run_maxpool(*p.maps[i], in(0), out, sc); break;
@@ -644,11 +759,23 @@ void execute(const CompiledModel& m, std::span<const float> input, const std::ve
       for (int q = 1; q <= 2 && !noop; ++q)
         if (ws.ff_fill[i][size_t(q)]) run_fill(ws.far_field.constant[i][size_t(q)].data(), out, *ws.ff_fill[i][size_t(q)], threads);
     }
-    if (prof) prof->layers.push_back(layer_profile(m, p, int(i), ws, threads, seconds(t_layer, Clock::now()),
-                                                   cpu_seconds() - c_layer, built, winograd));
+    if (prof) {
+      const double wall = seconds(t_layer, Clock::now()) - pre_wall, cpu = cpu_seconds() - c_layer - pre_cpu;
+      if (pre >= 0) {  // the pre-activation's row first, without the conv's part times
+        const std::vector<OpTimes> conv_times(ws.times.begin(), ws.times.begin() + threads);
+        std::fill(ws.times.begin(), ws.times.begin() + threads, OpTimes{});
+        prof->layers.push_back(layer_profile(m, p, pre, ws, threads, pre_wall, pre_cpu, built, false));
+        std::copy(conv_times.begin(), conv_times.end(), ws.times.begin());
+      }
+      prof->layers.push_back(layer_profile(m, p, int(i), ws, threads, wall, cpu, built, winograd));
+    }
     if (far) {
       ws.ff_compute[i].reset();
       ws.ff_fill[i] = {};
+      if (pre >= 0) {
+        ws.ff_compute[size_t(pre)].reset();
+        ws.ff_fill[size_t(pre)] = {};
+      }
     }
   }
   Clock::time_point t_out;
@@ -763,6 +890,7 @@ OutputView Workspace::output(const std::string& role) const {
 const LabelVolume& Workspace::labels() const { return state_->labels; }
 size_t Workspace::bytes() const {
   size_t b = size_t(state_->arena_floats) * sizeof(float) + state_->scratch.size() * sizeof(float) +
+             state_->slab.size() * sizeof(float) +
              state_->table.size() * sizeof(int32_t) + state_->labels.data.size();
   for (auto& [r, o] : state_->outputs) b += o.second.size() * sizeof(float);
   for (auto& mask : state_->masks.req) b += mask.bits.capacity() * sizeof(uint64_t);

@@ -4,6 +4,7 @@
 
 #include <algorithm>
 #include <bit>
+#include <cassert>
 #include <chrono>
 #include <cmath>
 #include <cstring>
@@ -128,12 +129,32 @@ void RowRanges::finish() {
   open_tile_rows_ = 0;
 }
 
+void RowRanges::clear() {
+  runs.clear();
+  tile_first.clear();
+  grouped.clear();
+  rows = 0;
+  open_tile_rows_ = 0;
+}
+
+void clip_rows(const RowRanges* rr, GridDims dims, int64_t r0, int64_t r1, RowRanges& out) {
+  out.clear();
+  const int64_t X = dims.x;
+  if (!rr) {
+    for (int64_t b = r0; b < r1; b += X) out.append(b, b + X);
+  } else {
+    assert(rr->grouped.empty());
+    // Runs are in row order and never cross a line, so each lies wholly
+    // inside or outside [r0, r1).
+    auto it = std::lower_bound(rr->runs.begin(), rr->runs.end(), r0,
+                               [](const std::pair<int64_t, int64_t>& run, int64_t r) { return run.first < r; });
+    for (; it != rr->runs.end() && it->first < r1; ++it) out.append(it->first, it->second);
+  }
+  out.finish();
+}
+
 void group_lines(const RowRanges* rr, GridDims dims, int d, RowRanges& out) {
-  out.runs.clear();
-  out.tile_first.clear();
-  out.grouped.clear();
-  out.rows = 0;
-  out.open_tile_rows_ = 0;
+  out.clear();
   const int64_t X = dims.x, Y = dims.y, lines = Y * dims.z;
   const size_t n = rr ? rr->runs.size() : 0;
   // first[L] .. first[L + 1]: the runs on line L (runs are in row order and

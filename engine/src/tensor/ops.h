@@ -43,6 +43,7 @@ struct RowRanges {
   // the lines the run covers (more than 1: grouped, a tile group's base line).
   void append(int64_t b, int64_t e, int members = 1);
   void finish();
+  void clear();  // no runs, storage kept
 
  private:
   friend void group_lines(const RowRanges*, GridDims, int, RowRanges&);
@@ -78,6 +79,9 @@ struct OpScratch {
 // exactly once (rows of the union that rr lacks are computed and never read,
 // like the runs' widening to blocks).
 void group_lines(const RowRanges* rr, GridDims dims, int d, RowRanges& out);
+// The rows of `rr` (null: every row of a grid `dims`) in [r0, r1), whole
+// x-lines of that grid (r0 and r1 multiples of dims.x), into `out` (cleared).
+void clip_rows(const RowRanges* rr, GridDims dims, int64_t r0, int64_t r1, RowRanges& out);
 size_t conv_scratch_floats(int cin, int K, int cout);
 size_t map_scratch_entries(int K);
 
