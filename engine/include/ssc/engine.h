@@ -132,13 +132,15 @@ struct RunOptions {
   // voxels (the Real-Time models' 60x36x60) compute everything regardless:
   // the analysis costs more than it saves there.
   bool skip_far_field = true;
-  // An affine (folded batch norm) or ReLU that only a same-size 3x3x3 conv
-  // reads, 16 MiB or more (EdgeNet-D's pre-activations at 240x144x240, 253
-  // MB), is not stored whole: the conv runs in chunks of planes and the
-  // pre-activation computes each chunk's planes, with their halo, into a small
-  // slab just before. The same bits either way; false stores it (for
-  // comparison).
-  bool stream_preactivations = true;
+  // Values of 16 MiB or more that only the next op reads are not stored
+  // whole but computed in chunks of planes into a small slab just before the
+  // op's chunk that reads them: an affine (a batch norm that cannot fold) or
+  // ReLU before a same-size 3x3x3 conv (EdgeNet-D's 240-grid pre-activation,
+  // 253 MB), and a residual block (a 3x3x3 conv with a 1x1 conv as its
+  // residual) that a 2x2x2 max pool reads (SSCNet's conv2_2 and
+  // reduction2_1 at 120x72x120, 127 MB each). The same bits either way;
+  // false stores them (for comparison).
+  bool stream_slabs = true;
   RunProfile* profile = nullptr;  // non-null: per-layer timings and FLOPs of this run
 };
 

@@ -62,7 +62,7 @@ constexpr double kFullSetFraction = 0.9;
 // The 240x144x240 inputs of SSCNet and EdgeNet-D are 32x above it.
 constexpr int64_t kFarFieldMinVoxels = int64_t(1) << 18;
 int64_t align_up(int64_t x) { return (x + kAlignFloats - 1) / kAlignFloats * kAlignFloats; }
-// Pre-activations streamed into their conv (RunOptions::stream_preactivations):
+// Values streamed through a slab (RunOptions::stream_slabs, build_plan):
 // from this size of the value, in chunks of about this many planes.
 constexpr int64_t kStreamMinBytes = int64_t(16) << 20;
 constexpr int kStreamChunkPlanes = 8;
@@ -79,11 +79,15 @@ struct ValuePlan {
   int64_t col = 0;       // channel offset inside the buffer's rows
   int64_t stride = 0;    // floats per row of the buffer
   bool in_concat = false;  // written into a concat's slice: the concat itself is a no-op
-  // A pre-activation streamed into its conv: this value (no buffer of its
-  // own) is computed chunk by chunk into the workspace's slab by the conv
-  // `streamed_into`, which reads it from there (`stream_from`) in chunks of
-  // `chunk_planes` output planes.
-  int streamed_into = -1, stream_from = -1, chunk_planes = 0;
+  // Streamed values (build_plan): in_slab = no buffer of its own, computed
+  // chunk by chunk into the workspace's slab by a later value, which reads
+  // the far-field runs kept for it in ws.kept_ranges[kept_slot]. A conv with
+  // stream_from >= 0 computes that pre-activation; a pool with chain_conv >=
+  // 0 computes that conv and its residual. Chunks of chunk_planes planes
+  // (of the conv's grid).
+  bool in_slab = false;
+  int kept_slot = 0;
+  int stream_from = -1, chain_conv = -1, chunk_planes = 0;
 };
 
 struct Buffer {
@@ -96,7 +100,7 @@ struct Plan {
   uint64_t model_id = 0;
   GridDims input;
   Policy policy = Policy::dense;
-  bool stream = true;  // RunOptions::stream_preactivations
+  bool stream = true;  // RunOptions::stream_slabs
   std::vector<uint8_t> region;  // frustum key, with its grid
   GridDims region_dims{};
   std::vector<ValuePlan> values;
@@ -142,8 +146,9 @@ struct WorkspaceState {
   // A streamed pre-activation's chunk (ValuePlan::streamed_into): its planes,
   // and the rows of them that it and its conv compute and fill.
   ScratchVector<float> slab;
-  RowRanges clip_pre, clip_conv, clip_fill;
-  std::array<std::shared_ptr<RowRanges>, 3> pre_ranges;  // its far-field runs (ff_compute, ff_fill)
+  RowRanges clip_pre, clip_conv, clip_pool, clip_fill;
+  // Their far-field runs (ff_compute, ff_fill), ValuePlan::kept_slot.
+  std::array<std::array<std::shared_ptr<RowRanges>, 3>, 2> kept_ranges;
   // The dense outputs of these roles are 0 outside this region (the last
   // frustum run's; empty: not known), so the next frustum run writes only
   // the voxels of either region (`touched`) into them.
@@ -339,7 +344,8 @@ static std::unique_ptr<Plan> build_plan(const CompiledModel& m, GridDims input, 
     }
   }
 
-  // Pre-activations streamed into their conv (RunOptions::stream_preactivations):
+  // Values streamed through a slab (RunOptions::stream_slabs). First,
+  // pre-activations streamed into their conv:
   // an affine or ReLU of at least kStreamMinBytes that only the next value, a
   // conv, reads, as its input, where that conv is 3x3x3, stride 1, padding = dilation d
   // (same grid), is never stored whole. The conv runs in chunks of K output
@@ -372,10 +378,57 @@ static std::unique_ptr<Plan> build_plan(const CompiledModel& m, GridDims input, 
       const int step = 2 * g.dilation;
       const int K = (kStreamChunkPlanes + step - 1) / step * step;
       if (plane * dims[a].z * an.channels * int64_t(sizeof(float)) < kStreamMinBytes || dims[a].z < 2 * K) continue;
-      plan->values[a].streamed_into = int(c);
+      plan->values[a].in_slab = true;
       plan->values[c].stream_from = int(a);
       plan->values[c].chunk_planes = K;
       plan->slab_floats = std::max(plan->slab_floats, (K + 2 * int64_t(g.dilation)) * plane * an.channels);
+      last[size_t(an.inputs[0])] = std::max(last[size_t(an.inputs[0])], int(c));  // the chunks read it there
+    }
+    // A residual block pooled as it is computed: a 2x2x2 max pool, stride 2,
+    // that alone reads the value before it, a conv as above (3x3x3, stride
+    // 1, padding = dilation, at least kStreamMinBytes) whose residual is a
+    // 1x1 conv of the same grid that this conv alone reads. Neither conv is
+    // stored whole: in chunks of K planes (a multiple of 2d, even) the 1x1
+    // conv writes its rows into the slab, the conv writes its output over
+    // them (as overwrites_residual below: a row's residual is read just
+    // before that row is stored) and the pool takes the chunk's K/2 planes.
+    // A pool's output plane reads only its two input planes, and the convs
+    // read their inputs, stored whole, not the slab: the same bits. SSCNet's
+    // 120-grid stage: conv1_1 (63 MB), reduction2_1 and conv2_1 (127 MB each)
+    // were alive together; now conv1_1, conv2_1 and the slab.
+    for (size_t pv = 1; pv < nv; ++pv) {
+      const CNode& pn = m.values[pv];
+      const size_t cv = pv - 1;
+      const CNode& cn = m.values[cv];
+      const MapGeometry& g = cn.geom;
+      if (pn.op != OpKind::maxpool || pn.geom.kernel != 2 || pn.geom.stride != 2 || pn.geom.padding != 0 ||
+          pn.geom.transposed || size_t(pn.inputs[0]) != cv || cn.op != OpKind::conv || cn.inputs.size() != 1 ||
+          cn.residual < 0 || g.kernel != 3 || g.stride != 1 || g.transposed || g.padding != g.dilation)
+        continue;
+      const size_t rv = size_t(cn.residual);
+      const CNode& rn = m.values[rv];
+      if (rn.op != OpKind::conv || rn.inputs.size() != 1 || rn.residual >= 0 || rn.geom.kernel != 1 ||
+          rn.geom.stride != 1 || rn.geom.transposed)
+        continue;
+      const size_t xv = size_t(rn.inputs[0]), cin = size_t(cn.inputs[0]);
+      bool clear = true;  // no other streamed value waits between them (one slab, one kept slot each)
+      for (size_t k = rv; k <= pv; ++k) clear = clear && !plan->values[k].in_slab && plan->values[k].stream_from < 0;
+      const int64_t plane = int64_t(dims[cv].x) * dims[cv].y;
+      const int step = 2 * g.dilation;
+      const int K = (kStreamChunkPlanes + step - 1) / step * step;
+      if (!clear || uses[cv] != 1 || uses[rv] != 1 || last[cv] != int(pv) || last[rv] != int(cv) ||
+          concat_of[cv] >= 0 || concat_of[rv] >= 0 || !(dims[rv] == dims[cv]) || !(dims[xv] == dims[cv]) ||
+          dims[cv].z % 2 || plane * dims[cv].z * cn.channels * int64_t(sizeof(float)) < kStreamMinBytes ||
+          dims[cv].z < 2 * K)
+        continue;
+      plan->values[rv].in_slab = plan->values[cv].in_slab = true;
+      plan->values[rv].kept_slot = 0;
+      plan->values[cv].kept_slot = 1;
+      plan->values[pv].chain_conv = int(cv);
+      plan->values[pv].chunk_planes = K;
+      plan->slab_floats = std::max(plan->slab_floats, K * plane * cn.channels);
+      last[xv] = std::max(last[xv], int(pv));  // both convs' inputs are read by the pool's chunks
+      last[cin] = std::max(last[cin], int(pv));
     }
   }
 
@@ -396,7 +449,7 @@ static std::unique_ptr<Plan> build_plan(const CompiledModel& m, GridDims input, 
     ValuePlan& vp = plan->values[i];
     const CNode& n = m.values[i];
     if (concat_of[i] >= 0) continue;  // placed with its concat
-    if (vp.streamed_into >= 0) {      // lives in the slab
+    if (vp.in_slab) {                 // lives in the slab
       vp.stride = n.channels;
       continue;
     }
@@ -584,9 +637,9 @@ void execute(const CompiledModel& m, std::span<const float> input, const std::ve
   }
   bool built = false;
   PlanTimes pt;
-  if (!ws.plan || !plan_matches(*ws.plan, m, grid, opt.policy, opt.region, opt.stream_preactivations)) {
+  if (!ws.plan || !plan_matches(*ws.plan, m, grid, opt.policy, opt.region, opt.stream_slabs)) {
     ws.plan.reset();  // the old plan's maps and sets go before the new ones are built
-    ws.plan = build_plan(m, grid, opt.policy, opt.region, opt.stream_preactivations, threads, ws.masks,
+    ws.plan = build_plan(m, grid, opt.policy, opt.region, opt.stream_slabs, threads, ws.masks,
                          prof ? &pt : nullptr);
     ++ws.plans_built;
     built = true;
@@ -658,14 +711,16 @@ void execute(const CompiledModel& m, std::span<const float> input, const std::ve
       phase_ranges(ws.far_field, i, needed, 8, ws.ff_compute[i], ws.ff_fill[i]);
       if (prof) prof->far_field_s += seconds(t_ff, Clock::now());
     }
-    if (p.values[i].streamed_into >= 0) {  // computed by its conv, the next value
-      // phase_ranges' storage is the next value's: the conv needs a copy.
+    if (p.values[i].in_slab) {  // computed in chunks by a later value (build_plan: streamed values)
+      // phase_ranges' storage is the next value's: that one needs a copy.
+      const int slot = p.values[i].kept_slot;
       for (size_t q = 0; q < 3 && far; ++q) {
         std::shared_ptr<const RowRanges>& r = q == 0 ? ws.ff_compute[i] : ws.ff_fill[i][q];
         if (!r) continue;
-        if (!ws.pre_ranges[q]) ws.pre_ranges[q] = std::make_shared<RowRanges>();
-        *ws.pre_ranges[q] = *r;
-        r = ws.pre_ranges[q];
+        auto& keep = ws.kept_ranges[size_t(slot)][q];
+        if (!keep) keep = std::make_shared<RowRanges>();
+        *keep = *r;
+        r = keep;
       }
       continue;
     }
@@ -677,65 +732,135 @@ void execute(const CompiledModel& m, std::span<const float> input, const std::ve
       c_layer = cpu_seconds();
       t_layer = Clock::now();
     }
-    auto in_of = [&](const CNode& node, size_t k) { return ConstFeatureView(view(node.inputs[k])); };
-    auto in = [&](size_t k) { return in_of(n, k); };
+    auto in = [&](size_t k) { return ConstFeatureView(view(n.inputs[k])); };
     const RowRanges* rr = p.values[i].ranges.get();
     if (far && ws.ff_compute[i]) rr = ws.ff_compute[i].get();
     sc.ranges = rr;
+    const bool bf16 = opt.precision == Precision::bf16;
     bool winograd = false;  // the conv ran as Winograd F(2x2x2, 3x3x3) (profile: its FMA count)
-    const int pre = p.values[i].stream_from;  // a streamed pre-activation this conv computes, or -1
-    double pre_wall = 0, pre_cpu = 0;         // profiling: its part of the time
+    // The streamed values this one computes chunk by chunk (in_slab), each
+    // with its own part of the time for its profile row.
+    struct Part {
+      int value = -1;
+      bool winograd = false;
+      double wall = 0, cpu = 0;
+      std::vector<OpTimes> times;
+    };
+    std::array<Part, 2> parts;
+    auto timed = [&](Part& part, auto&& fn) {
+      if (!prof) return fn();
+      const std::vector<OpTimes> mine(ws.times.begin(), ws.times.begin() + threads);
+      std::fill(ws.times.begin(), ws.times.begin() + threads, OpTimes{});
+      const double c0 = cpu_seconds();
+      const Clock::time_point t0 = Clock::now();
+      fn();
+      part.wall += seconds(t0, Clock::now());
+      part.cpu += cpu_seconds() - c0;
+      part.times.resize(size_t(threads));
+      for (int t = 0; t < threads; ++t) {
+        part.times[size_t(t)].build += ws.times[size_t(t)].build;
+        part.times[size_t(t)].move += ws.times[size_t(t)].move;
+        part.times[size_t(t)].arith += ws.times[size_t(t)].arith;
+      }
+      std::copy(mine.begin(), mine.end(), ws.times.begin());
+    };
+    // A streamed value's rows to compute, and its constant rows in [r0, r1) into `dst`.
+    auto rows_of = [&](int v) {
+      return far && ws.ff_compute[size_t(v)] ? ws.ff_compute[size_t(v)].get() : p.values[size_t(v)].ranges.get();
+    };
+    auto fill_window = [&](int v, FeatureView dst, GridDims g, int64_t r0, int64_t r1) {
+      if (!far || !ws.ff_compute[size_t(v)]) return;
+      for (int q = 1; q <= 2; ++q)
+        if (ws.ff_fill[size_t(v)][size_t(q)]) {
+          clip_rows(ws.ff_fill[size_t(v)][size_t(q)].get(), g, r0, r1, ws.clip_fill);
+          run_fill(ws.far_field.constant[size_t(v)][size_t(q)].data(), dst, ws.clip_fill, threads);
+        }
+    };
+    auto conv_call = [&](const CNode& c, const KernelMap& map, ConstFeatureView src, const ConstFeatureView* res,
+                         FeatureView dst) {
+      const float* wino = call_weights_wino(c, bf16, opt.winograd);
+      run_conv(map, src, c.weights.data(), c.bias.empty() ? nullptr : c.bias.data(), res, dst, c.relu, sc,
+               call_weights_bf16(c, bf16), wino);
+      return wino != nullptr;
+    };
     switch (n.op) {
       case OpKind::input: gather_dense(input.data(), n.channels, *p.values[i].set, out, threads); break;
       case OpKind::conv:
       case OpKind::deconv: {
         ConstFeatureView res;
         if (n.residual >= 0) res = view(n.residual);
-        const bool bf16 = opt.precision == Precision::bf16;
-        const float* wino = call_weights_wino(n, bf16, opt.winograd);
-        winograd = wino != nullptr;
+        const int pre = p.values[i].stream_from;
         if (pre < 0) {
-          run_conv(*p.maps[i], in(0), n.weights.data(), n.bias.empty() ? nullptr : n.bias.data(),
-                   n.residual >= 0 ? &res : nullptr, out, n.relu, sc, call_weights_bf16(n, bf16), wino);
+          winograd = conv_call(n, *p.maps[i], in(0), n.residual >= 0 ? &res : nullptr, out);
           break;
         }
-        // Chunk by chunk (build_plan: pre-activations streamed into their conv).
+        // Chunks of K output planes, each after its pre-activation's planes
+        // and d more on each side, into the slab (build_plan).
         const CNode& an = m.values[size_t(pre)];
         const GridDims g = p.values[i].dims;
         const int64_t P = int64_t(g.x) * g.y, K = p.values[i].chunk_planes, d = n.geom.dilation;
         const int ca = an.channels;
-        const ConstFeatureView src = in_of(an, 0);
-        const RowRanges* pre_rr = far && ws.ff_compute[size_t(pre)] ? ws.ff_compute[size_t(pre)].get()
-                                                                    : p.values[size_t(pre)].ranges.get();
+        const ConstFeatureView src = view(an.inputs[0]);
+        parts[0].value = pre;
         for (int64_t z0 = 0; z0 < g.z; z0 += K) {
           const int64_t z1 = std::min<int64_t>(g.z, z0 + K), s0 = std::max<int64_t>(0, z0 - d),
                         s1 = std::min<int64_t>(g.z, z1 + d);
-          Clock::time_point t_pre;
-          double c_pre = 0;
-          if (prof) c_pre = cpu_seconds(), t_pre = Clock::now();
-          // The slab holds planes [s0, s1): rows s0*P.. at its start.
-          const FeatureView slab{ws.slab.data() - s0 * P * ca, out.rows, ca, ca};
-          clip_rows(pre_rr, g, s0 * P, s1 * P, ws.clip_pre);
-          if (an.op == OpKind::affine)
-            run_affine(src, an.scale.data(), an.shift.data(), an.relu, slab, threads, &ws.clip_pre);
-          else
-            run_relu(src, slab, threads, &ws.clip_pre);
-          if (far && ws.ff_compute[size_t(pre)])
-            for (int q = 1; q <= 2; ++q)
-              if (ws.ff_fill[size_t(pre)][size_t(q)]) {
-                clip_rows(ws.ff_fill[size_t(pre)][size_t(q)].get(), g, s0 * P, s1 * P, ws.clip_fill);
-                run_fill(ws.far_field.constant[size_t(pre)][size_t(q)].data(), slab, ws.clip_fill, threads);
-              }
-          if (prof) pre_wall += seconds(t_pre, Clock::now()), pre_cpu += cpu_seconds() - c_pre;
+          const FeatureView slab{ws.slab.data() - s0 * P * ca, out.rows, ca, ca};  // planes [s0, s1)
+          timed(parts[0], [&] {
+            clip_rows(rows_of(pre), g, s0 * P, s1 * P, ws.clip_pre);
+            if (an.op == OpKind::affine)
+              run_affine(src, an.scale.data(), an.shift.data(), an.relu, slab, threads, &ws.clip_pre);
+            else
+              run_relu(src, slab, threads, &ws.clip_pre);
+            fill_window(pre, slab, g, s0 * P, s1 * P);
+          });
           clip_rows(rr, g, z0 * P, z1 * P, ws.clip_conv);
           sc.ranges = &ws.clip_conv;
-          run_conv(*p.maps[i], ConstFeatureView(slab), n.weights.data(), n.bias.empty() ? nullptr : n.bias.data(),
-                   n.residual >= 0 ? &res : nullptr, out, n.relu, sc, call_weights_bf16(n, bf16), wino);
+          winograd = conv_call(n, *p.maps[i], ConstFeatureView(slab), n.residual >= 0 ? &res : nullptr, out);
         }
         sc.ranges = rr;
         break;
       }
-      case OpKind::maxpool: run_maxpool(*p.maps[i], in(0), out, sc); break;
+      case OpKind::maxpool: {
+        const int cv = p.values[i].chain_conv;
+        if (cv < 0) {
+          run_maxpool(*p.maps[i], in(0), out, sc);
+          break;
+        }
+        // Chunks of K planes of the conv's grid: its residual (a 1x1 conv) into
+        // the slab, the conv over it in place, then this pool's K/2 planes (build_plan).
+        const int rv = m.values[size_t(cv)].residual;
+        const CNode& cn = m.values[size_t(cv)];
+        const CNode& rn = m.values[size_t(rv)];
+        const GridDims g = p.values[size_t(cv)].dims, go = p.values[i].dims;
+        const int64_t P = int64_t(g.x) * g.y, Po = int64_t(go.x) * go.y, K = p.values[i].chunk_planes;
+        const int ch = cn.channels;
+        const ConstFeatureView conv_in = view(cn.inputs[0]), res_in = view(rn.inputs[0]);
+        parts[0].value = rv;
+        parts[1].value = cv;
+        for (int64_t z0 = 0; z0 < g.z; z0 += K) {
+          const int64_t z1 = std::min<int64_t>(g.z, z0 + K);
+          const FeatureView slab{ws.slab.data() - z0 * P * ch, p.values[size_t(cv)].set->size(), ch, ch};
+          timed(parts[0], [&] {
+            clip_rows(rows_of(rv), g, z0 * P, z1 * P, ws.clip_pre);
+            sc.ranges = &ws.clip_pre;
+            parts[0].winograd = conv_call(rn, *p.maps[size_t(rv)], res_in, nullptr, slab);
+            fill_window(rv, slab, g, z0 * P, z1 * P);
+          });
+          timed(parts[1], [&] {
+            clip_rows(rows_of(cv), g, z0 * P, z1 * P, ws.clip_conv);
+            sc.ranges = &ws.clip_conv;
+            const ConstFeatureView res(slab);
+            parts[1].winograd = conv_call(cn, *p.maps[size_t(cv)], conv_in, &res, slab);
+            fill_window(cv, slab, g, z0 * P, z1 * P);
+          });
+          clip_rows(rr, go, z0 / 2 * Po, (z1 + 1) / 2 * Po, ws.clip_pool);
+          sc.ranges = &ws.clip_pool;
+          run_maxpool(*p.maps[i], ConstFeatureView(slab), out, sc);
+        }
+        sc.ranges = rr;
+        break;
+      }
       case OpKind::affine: run_affine(in(0), n.scale.data(), n.shift.data(), n.relu, out, threads, rr); break;
       case OpKind::relu: run_relu(in(0), out, threads, rr); break;
       case OpKind::add: run_add(in(0), in(1), n.relu, out, threads, rr); break;
@@ -760,22 +885,27 @@ void execute(const CompiledModel& m, std::span<const float> input, const std::ve
         if (ws.ff_fill[i][size_t(q)]) run_fill(ws.far_field.constant[i][size_t(q)].data(), out, *ws.ff_fill[i][size_t(q)], threads);
     }
     if (prof) {
-      const double wall = seconds(t_layer, Clock::now()) - pre_wall, cpu = cpu_seconds() - c_layer - pre_cpu;
-      if (pre >= 0) {  // the pre-activation's row first, without the conv's part times
-        const std::vector<OpTimes> conv_times(ws.times.begin(), ws.times.begin() + threads);
-        std::fill(ws.times.begin(), ws.times.begin() + threads, OpTimes{});
-        prof->layers.push_back(layer_profile(m, p, pre, ws, threads, pre_wall, pre_cpu, built, false));
-        std::copy(conv_times.begin(), conv_times.end(), ws.times.begin());
+      double wall = seconds(t_layer, Clock::now()), cpu = cpu_seconds() - c_layer;
+      const std::vector<OpTimes> mine(ws.times.begin(), ws.times.begin() + threads);
+      for (Part& part : parts) {  // the streamed values' rows first, in the order they ran
+        if (part.value < 0) continue;
+        wall -= part.wall;
+        cpu -= part.cpu;
+        part.times.resize(size_t(threads));
+        std::copy(part.times.begin(), part.times.end(), ws.times.begin());
+        prof->layers.push_back(layer_profile(m, p, part.value, ws, threads, part.wall, part.cpu, built, part.winograd));
       }
+      std::copy(mine.begin(), mine.end(), ws.times.begin());
       prof->layers.push_back(layer_profile(m, p, int(i), ws, threads, wall, cpu, built, winograd));
     }
     if (far) {
       ws.ff_compute[i].reset();
       ws.ff_fill[i] = {};
-      if (pre >= 0) {
-        ws.ff_compute[size_t(pre)].reset();
-        ws.ff_fill[size_t(pre)] = {};
-      }
+      for (const Part& part : parts)
+        if (part.value >= 0) {
+          ws.ff_compute[size_t(part.value)].reset();
+          ws.ff_fill[size_t(part.value)] = {};
+        }
     }
   }
   Clock::time_point t_out;
