@@ -4,8 +4,8 @@
 // the residual of a 3x3x3 conv) that a 2x2x2 max pool alone reads. On a real
 // F-TSDF (the NYU frame at 80x40x96, so the far field is on) graphs with
 // these patterns give bitwise the outputs and labels of the stored run, dense
-// and frustum, Winograd and direct, far field skipped or computed, on 1 and 2
-// threads; their workspace is smaller by about the values no longer stored,
+// and frustum, Winograd and direct, far field skipped or computed, fp32 and
+// bf16, on 1 and 2 threads; their workspace is smaller by about the values no longer stored,
 // and the profile keeps one row per op with the same rows and FLOPs.
 #include <doctest/doctest.h>
 
@@ -73,6 +73,7 @@ Model pooled_graph(int d) {
 struct Config {
   Policy policy;
   bool winograd, skip_far_field;
+  Precision precision = Precision::fp32;
 };
 
 // Stored on 2 threads, then streamed on 2 and on 1: the same bits, a
@@ -94,6 +95,8 @@ void check_streamed(const Model& m, const std::vector<Config>& configs, int64_t 
     for (int y = 0; y < od.y; ++y)
       for (int x = 0; x < od.x; ++x) region.at(x, y, z) = x <= z / 2 + 3;
   for (const Config& c : configs) {
+    if (c.precision == Precision::bf16 && !bf16_supported()) continue;
+    CAPTURE(precision_name(c.precision));
     CAPTURE(policy_name(c.policy));
     CAPTURE(c.winograd);
     CAPTURE(c.skip_far_field);
@@ -105,6 +108,7 @@ void check_streamed(const Model& m, const std::vector<Config>& configs, int64_t 
       o.region = c.policy == Policy::frustum ? &region : nullptr;
       o.winograd = c.winograd;
       o.skip_far_field = c.skip_far_field;
+      o.precision = c.precision;
       o.threads = k < 2 ? 2 : 1;
       o.stream_slabs = k > 0;
       o.profile = &prof[k];
@@ -139,7 +143,8 @@ TEST_CASE("streamed_preactivations_change_no_output_bit_and_shrink_the_workspace
   // output, and s, q and c3's, were the peak), the slab of 12 planes (2.5 MB) more.
   check_streamed(preactivation_graph(),
                  {{Policy::dense, true, true}, {Policy::dense, true, false}, {Policy::dense, false, true},
-                  {Policy::frustum, true, true}, {Policy::frustum, false, true}},
+                  {Policy::frustum, true, true}, {Policy::frustum, false, true},
+                  {Policy::dense, true, true, Precision::bf16}},
                  15 * 1000 * 1000);
 }
 
@@ -150,7 +155,7 @@ TEST_CASE("residual_blocks_pooled_as_they_are_computed_change_no_output_bit_and_
     CAPTURE(d);
     check_streamed(pooled_graph(d),
                    {{Policy::dense, true, true}, {Policy::dense, false, false}, {Policy::frustum, true, true},
-                    {Policy::frustum, false, true}},
+                    {Policy::frustum, false, true}, {Policy::frustum, true, true, Precision::bf16}},
                    25 * 1000 * 1000);
   }
 }
