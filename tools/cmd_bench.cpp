@@ -68,7 +68,7 @@ using Clock = std::chrono::steady_clock;
 
 struct Options {
   std::string model, arch, policy = "dense", precision = "fp32", input, region, depth, bin, json, csv, models_dir;
-  bool synthetic = false, table = false, compute_far_field = false, direct = false, observed = false;
+  bool synthetic = false, table = false, compute_far_field = false, direct = false, observed = false, store_whole = false;
   int threads = 2, runs = 20, warmup = 2, profile_runs = 5, scenes = 2;
   uint64_t seed = 1;
 };
@@ -268,6 +268,7 @@ struct LayerRow {
 struct Result {
   std::string name, policy, precision = "fp32", input_source;
   bool winograd = true;  // RunOptions::winograd
+  bool stream_slabs = true;  // RunOptions::stream_slabs
   int threads = 0, runs = 0, profile_runs = 0, frames = 0, plans_built_timed = 0;
   int64_t params = 0, flops_dense = 0, peak_rss = 0, workspace = 0;
   double flops_executed = -1;  // median over profiled runs; -1 = not measured
@@ -309,7 +310,8 @@ std::string to_json(const Result& r) {
   const double gx = r.flops_executed >= 0 && r.median_s > 0 ? r.flops_executed * 1e-9 / r.median_s : 0;
   // Top-level keys first: run_table's reader takes the first match of a key.
   s << "{\"model\": " << json_str(r.name) << ", \"policy\": \"" << r.policy << "\", \"precision\": \"" << r.precision
-    << "\", \"winograd\": " << (r.winograd ? "true" : "false") << ", \"threads\": " << r.threads
+    << "\", \"winograd\": " << (r.winograd ? "true" : "false")
+    << ", \"stream_slabs\": " << (r.stream_slabs ? "true" : "false") << ", \"threads\": " << r.threads
     << ", \"runs\": " << r.runs << ", \"params\": " << r.params << ", \"gflop_dense\": " << fmt(r.flops_dense * 1e-9, 3)
     << ", \"gflop_executed\": " << (r.flops_executed >= 0 ? fmt(r.flops_executed * 1e-9, 3) : "null")
     << ", \"median_s\": " << fmt(r.median_s, 6) << ", \"min_s\": " << fmt(r.min_s, 6)
@@ -436,6 +438,7 @@ Result bench_one(const Options& o) {
   r.policy = o.policy;
   r.precision = ssc::precision_name(ssc::parse_precision(o.precision));
   r.winograd = !o.direct;
+  r.stream_slabs = !o.store_whole;
   r.peak = ssc::measure_fma_peak(o.threads);
   Loaded L = load(o);
   r.name = L.name;
@@ -473,6 +476,7 @@ Result bench_one(const Options& o) {
   ro.threads = o.threads;
   ro.precision = ssc::parse_precision(o.precision);
   ro.skip_far_field = !o.compute_far_field;
+  ro.stream_slabs = !o.store_whole;
   ro.winograd = !o.direct;
   ssc::Workspace ws;
   auto run_frame = [&](int i, ssc::RunProfile* prof) {
@@ -601,6 +605,7 @@ void run_table(const Options& o) {
                                      "--profile-runs", std::to_string(o.profile_runs), "--scenes",
                                      std::to_string(o.scenes), "--seed", std::to_string(o.seed), "--json", out};
     if (o.direct) args.push_back("--direct");
+    if (o.store_whole) args.push_back("--store-whole");
     if (!o.models_dir.empty()) {
       args.push_back("--model");
       args.push_back(o.models_dir + "/" + arch + ".sscm");
@@ -703,6 +708,8 @@ ssc::tools::Command reg("bench", "Measure a model's speed and memory on this mac
                           app.add_option("--csv", o->csv, "write CSV: the per-layer table (one model) or the table (--table)");
                           app.add_flag("--compute-far-field", o->compute_far_field,
                                        "compute the F-TSDF's constant far field instead of writing it (RunOptions::skip_far_field off)");
+                          app.add_flag("--store-whole", o->store_whole,
+                                       "store every value whole, none streamed through a slab (RunOptions::stream_slabs off)");
                           app.add_flag("--table", o->table, "every architecture, one child process each");
                           app.add_option("--models-dir", o->models_dir, "--table: use DIR/<arch>.sscm instead of --arch");
                           return [o] { run(*o); };

@@ -5,6 +5,7 @@
 #include <doctest/doctest.h>
 
 #include <string>
+#include <vector>
 
 #include "test_support.h"
 
@@ -111,6 +112,22 @@ TEST_CASE("ssc_bench_frustum_runs_on_the_real_nyu_sample") {
   auto table = ssc::test::run_ssc({"bench", "--table", "--observed", "--runs", "1"});
   CHECK(table.exit_code != 0);
   CHECK(table.err.find("--observed") != std::string::npos);
+}
+
+TEST_CASE("ssc_bench_store_whole_turns_the_slabs_off_and_says_so_in_the_json") {
+  const std::string dir = ssc::test::temp_dir("bench-store-whole");
+  for (const bool whole : {false, true}) {
+    const std::string json = dir + (whole ? "/whole.json" : "/slabs.json");
+    std::vector<std::string> args = {"bench", "--arch", "realtime", "--runs", "1", "--warmup", "0",
+                                     "--profile-runs", "0", "--json", json};
+    if (whole) args.push_back("--store-whole");
+    auto r = ssc::test::run_ssc(args);
+    INFO(r.out << r.err);
+    REQUIRE(r.exit_code == 0);
+    auto p = check_json(json, std::string("assert d['stream_slabs'] is ") + (whole ? "False" : "True") + ", d");
+    INFO(p.out << p.err);
+    CHECK(p.exit_code == 0);
+  }
 }
 
 TEST_CASE("ssc_bench_refuses_missing_or_conflicting_choices") {
