@@ -108,7 +108,7 @@ struct Plan {
   std::vector<Buffer> buffers;
   int64_t arena_floats = 0;
   size_t scratch_floats = 0, scratch_table = 0;  // per thread
-  int64_t slab_floats = 0;                       // the streamed pre-activations' slab (shared)
+  int64_t slab_floats = 0;                       // the streamed values' slab (one at a time)
   KernelMapCache cache;
   // Profiling: seconds spent building each value's map at plan time (only
   // when the plan was built by a profiled run), and present entries of each
@@ -143,8 +143,8 @@ struct WorkspaceState {
   std::vector<std::shared_ptr<const RowRanges>> ff_compute;
   std::vector<std::array<std::shared_ptr<const RowRanges>, 3>> ff_fill;
   RowRanges wino_groups;  // run_conv's tile groups (OpScratch::groups), reused layer to layer
-  // A streamed pre-activation's chunk (ValuePlan::streamed_into): its planes,
-  // and the rows of them that it and its conv compute and fill.
+  // The chunk of a value streamed through a slab (ValuePlan::in_slab): its
+  // planes, and the rows of them that it and its consumers compute and fill.
   ScratchVector<float> slab;
   RowRanges clip_pre, clip_conv, clip_pool, clip_fill;
   // Their far-field runs (ff_compute, ff_fill), ValuePlan::kept_slot.
