@@ -191,7 +191,7 @@ class Workspace {
   OutputView output(const std::string& role) const;
   // Refined labels at the output grid; 255 outside the region (frustum).
   const LabelVolume& labels() const;
-  // Bytes held (arena + scratch + outputs), for diagnostics.
+  // Bytes held (arena + scratch + slab + outputs), for diagnostics.
   size_t bytes() const;
   // How many times a new execution plan was built (same shape/policy/region reuses it).
   int plans_built() const;
