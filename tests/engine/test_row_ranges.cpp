@@ -96,18 +96,29 @@ TEST_CASE("row_ranges_from_bits_equal_row_ranges_from_the_same_mask_in_bytes") {
 TEST_CASE("group_lines_covers_every_run_row_once_on_base_lines_of_each_tile_group") {
   RowRanges grouped;  // reused across calls, as the executor does
   for (GridDims d : {GridDims{60, 36, 5}, GridDims{120, 7, 3}, GridDims{9, 5, 2}, GridDims{13, 1, 2},
-                     GridDims{7, 6, 7}, GridDims{5, 3, 1}}) {
+                     GridDims{7, 6, 7}, GridDims{5, 3, 1}, GridDims{11, 6, 13}}) {
     for (int dil : {1, 2, 3}) {
       CAPTURE(d.x);
       CAPTURE(d.y);
       CAPTURE(d.z);
       CAPTURE(dil);
       std::mt19937 rng(uint32_t(d.x * 7 + d.z * 3 + dil));
-      for (double p : {0.0, 0.05, 0.4, 1.0, -1.0}) {  // -1: no runs given (every row)
+      // -1: no runs given (every row); window: runs only in planes [3 dil, 5 dil)
+      // (their first plane a member whose base plane lies before it),
+      // as a streamed conv's chunk passes them (group_lines visits only the lines near them).
+      for (double p : {0.0, 0.05, 0.4, 1.0, -1.0})
+      for (bool window : {false, true}) {
+        if (window && p < 0) continue;
         CAPTURE(p);
+        CAPTURE(window);
         std::bernoulli_distribution on(p < 0 ? 1.0 : p);
         std::vector<uint8_t> mask(size_t(d.count()));
         for (auto& m : mask) m = on(rng);
+        if (window)
+          for (int64_t v = 0; v < d.count(); ++v) {
+            const int64_t z = v / (int64_t(d.x) * d.y);
+            if (z < 3 * dil || z >= 5 * dil) mask[size_t(v)] = 0;
+          }
         const auto r = RowRanges::from_mask(d, mask.data(), 4);
         std::vector<uint8_t> want(mask.size(), 0);
         for (const auto& [b, e] : r->runs)
@@ -151,7 +162,7 @@ TEST_CASE("group_lines_covers_every_run_row_once_on_base_lines_of_each_tile_grou
         }
         CHECK(missed == 0);
         CHECK(twice == 0);
-        if (p == 1.0 || p < 0) CHECK(extra == 0);
+        if ((p == 1.0 && !window) || p < 0) CHECK(extra == 0);  // a window cuts groups: their other lines are extra
         check_tiles_partition_runs(grouped);
       }
     }

@@ -157,21 +157,35 @@ void group_lines(const RowRanges* rr, GridDims dims, int d, RowRanges& out) {
   out.clear();
   const int64_t X = dims.x, Y = dims.y, lines = Y * dims.z;
   const size_t n = rr ? rr->runs.size() : 0;
-  // first[L] .. first[L + 1]: the runs on line L (runs are in row order and
+  // first[M] .. first[M + 1]: the runs on line M (runs are in row order and
   // never cross a line); its storage, and the group's intervals', kept per
   // calling thread, as dilate_through's.
   static thread_local std::vector<size_t> first_storage;
   static thread_local std::vector<std::pair<int64_t, int64_t>> iv_storage;
   std::vector<size_t>& first = first_storage;
   std::vector<std::pair<int64_t, int64_t>>& iv = iv_storage;
+  // Only the base lines whose groups can hold a run are visited (a chunk of a
+  // streamed conv passes a few planes of a large grid): a line's base line
+  // lies at most d planes before it, a base line's members at most d planes
+  // and d lines after it. first[] covers lines [L0, F1] (offset by L0).
+  int64_t L0 = 0, L1 = lines, F1 = lines;
   if (rr) {
-    first.assign(size_t(lines + 1), n);
-    for (size_t k = n; k-- > 0;) first[size_t(rr->runs[k].first / X)] = k;
-    for (int64_t L = lines; L-- > 0;) first[size_t(L)] = std::min(first[size_t(L)], first[size_t(L + 1)]);
+    if (n == 0) {
+      out.finish();
+      return;
+    }
+    L0 = std::max<int64_t>(0, (rr->runs.front().first / X / Y - d) * Y);
+    L1 = rr->runs.back().first / X + 1;
+    F1 = std::min<int64_t>(lines, L1 + int64_t(d) * Y + d);
+    first.assign(size_t(F1 - L0 + 1), n);
+    for (size_t k = n; k-- > 0;) first[size_t(rr->runs[k].first / X - L0)] = k;
+    for (int64_t L = F1 - L0; L-- > 0;) first[size_t(L)] = std::min(first[size_t(L)], first[size_t(L + 1)]);
   }
+  // The runs on line M (L0 <= M < F1).
+  auto on = [&](int64_t M) { return std::pair(first[size_t(M - L0)], first[size_t(M - L0 + 1)]); };
   DenseConvGeometry g;
   g.out_x = dims.x, g.out_y = dims.y, g.out_z = dims.z, g.dilation = d;
-  for (int64_t L = 0; L < lines; ++L) {
+  for (int64_t L = L0; L < L1; ++L) {
     const WinoGroup w = wino_group(g, L);
     if (w.my != 0 || w.mz != 0) continue;  // its base line's runs hold it
     const int members = w.members();
@@ -181,7 +195,7 @@ void group_lines(const RowRanges* rr, GridDims dims, int d, RowRanges& out) {
       continue;
     }
     if (members == 1) {
-      for (size_t i = first[size_t(L)]; i < first[size_t(L + 1)]; ++i) out.append(rr->runs[i].first, rr->runs[i].second);
+      for (auto [i, e] = on(L); i < e; ++i) out.append(rr->runs[i].first, rr->runs[i].second);
       continue;
     }
     // The union of the members' x-intervals, in increasing x.
@@ -189,8 +203,7 @@ void group_lines(const RowRanges* rr, GridDims dims, int d, RowRanges& out) {
     for (int b = 0; b < 4; ++b) {
       if (!(w.present >> b & 1u)) continue;
       const int64_t M = L + wino_member_offset(g, b & 1, b >> 1) / X, at = M * X;
-      for (size_t i = first[size_t(M)]; i < first[size_t(M + 1)]; ++i)
-        iv.emplace_back(rr->runs[i].first - at, rr->runs[i].second - at);
+      for (auto [i, e] = on(M); i < e; ++i) iv.emplace_back(rr->runs[i].first - at, rr->runs[i].second - at);
     }
     std::sort(iv.begin(), iv.end());
     for (size_t i = 0; i < iv.size();) {
