@@ -147,7 +147,7 @@ struct WorkspaceState {
   // planes, and the rows of them that it and its consumers compute and fill.
   ScratchVector<float> slab;
   RowRanges clip_pre, clip_conv, clip_pool, clip_fill;
-  // Their far-field runs (ff_compute, ff_fill), ValuePlan::kept_slot.
+  // Their far-field runs (phase_ranges' storage), ValuePlan::kept_slot.
   std::array<std::array<std::shared_ptr<RowRanges>, 3>, 2> kept_ranges;
   // The dense outputs of these roles are 0 outside this region (the last
   // frustum run's; empty: not known), so the next frustum run writes only
@@ -359,6 +359,13 @@ static std::unique_ptr<Plan> build_plan(const CompiledModel& m, GridDims input, 
   // pre-activation's input (y = x + conv(bn(x))): the conv may write its
   // output over it (overwrites_residual below) while later chunks still read it.
   if (stream) {
+    // Planes per chunk for a conv of dilation d whose streamed value (grid g,
+    // `channels`) is worth it: a multiple of 2d, and at least two chunks; 0 if not.
+    auto chunk_planes = [](GridDims g, int channels, int d) {
+      const int step = 2 * d, K = (kStreamChunkPlanes + step - 1) / step * step;
+      const bool worth = g.count() * channels * int64_t(sizeof(float)) >= kStreamMinBytes && g.z >= 2 * K;
+      return worth ? K : 0;
+    };
     std::vector<int> uses(nv, 0);
     for (size_t i = 0; i < nv; ++i) {
       for (int x : m.values[i].inputs) ++uses[size_t(x)];
@@ -374,10 +381,9 @@ static std::unique_ptr<Plan> build_plan(const CompiledModel& m, GridDims input, 
           concat_of[a] >= 0 || n.residual == an.inputs[0] || g.kernel != 3 || g.stride != 1 || g.transposed ||
           g.padding != g.dilation || !(dims[a] == dims[c]))
         continue;
+      const int K = chunk_planes(dims[a], an.channels, g.dilation);
+      if (!K) continue;
       const int64_t plane = int64_t(dims[a].x) * dims[a].y;
-      const int step = 2 * g.dilation;
-      const int K = (kStreamChunkPlanes + step - 1) / step * step;
-      if (plane * dims[a].z * an.channels * int64_t(sizeof(float)) < kStreamMinBytes || dims[a].z < 2 * K) continue;
       plan->values[a].in_slab = true;
       plan->values[c].stream_from = int(a);
       plan->values[c].chunk_planes = K;
@@ -413,14 +419,12 @@ static std::unique_ptr<Plan> build_plan(const CompiledModel& m, GridDims input, 
       const size_t xv = size_t(rn.inputs[0]), cin = size_t(cn.inputs[0]);
       bool clear = true;  // no other streamed value waits between them (one slab, one kept slot each)
       for (size_t k = rv; k <= pv; ++k) clear = clear && !plan->values[k].in_slab && plan->values[k].stream_from < 0;
-      const int64_t plane = int64_t(dims[cv].x) * dims[cv].y;
-      const int step = 2 * g.dilation;
-      const int K = (kStreamChunkPlanes + step - 1) / step * step;
-      if (!clear || uses[cv] != 1 || uses[rv] != 1 || last[cv] != int(pv) || last[rv] != int(cv) ||
+      const int K = chunk_planes(dims[cv], cn.channels, g.dilation);
+      if (!K || !clear || uses[cv] != 1 || uses[rv] != 1 || last[cv] != int(pv) || last[rv] != int(cv) ||
           concat_of[cv] >= 0 || concat_of[rv] >= 0 || !(dims[rv] == dims[cv]) || !(dims[xv] == dims[cv]) ||
-          dims[cv].z % 2 || plane * dims[cv].z * cn.channels * int64_t(sizeof(float)) < kStreamMinBytes ||
-          dims[cv].z < 2 * K)
+          dims[cv].z % 2)
         continue;
+      const int64_t plane = int64_t(dims[cv].x) * dims[cv].y;
       plan->values[rv].in_slab = plan->values[cv].in_slab = true;
       plan->values[rv].kept_slot = 0;
       plan->values[cv].kept_slot = 1;
@@ -708,22 +712,13 @@ void execute(const CompiledModel& m, std::span<const float> input, const std::ve
       if (prof) t_ff = Clock::now();
       // Frustum: only where the value is needed at all.
       const LineBits* needed = p.values[i].ranges ? &ws.masks.req[i] : nullptr;
-      phase_ranges(ws.far_field, i, needed, 8, ws.ff_compute[i], ws.ff_fill[i]);
+      // A value streamed through the slab (in_slab) is computed by a later
+      // value, after other values' calls: its runs get storage of their own.
+      phase_ranges(ws.far_field, i, needed, 8, ws.ff_compute[i], ws.ff_fill[i],
+                   p.values[i].in_slab ? &ws.kept_ranges[size_t(p.values[i].kept_slot)] : nullptr);
       if (prof) prof->far_field_s += seconds(t_ff, Clock::now());
     }
-    if (p.values[i].in_slab) {  // computed in chunks by a later value (build_plan: streamed values)
-      // phase_ranges' storage is the next value's: that one needs a copy.
-      const int slot = p.values[i].kept_slot;
-      for (size_t q = 0; q < 3 && far; ++q) {
-        std::shared_ptr<const RowRanges>& r = q == 0 ? ws.ff_compute[i] : ws.ff_fill[i][q];
-        if (!r) continue;
-        auto& keep = ws.kept_ranges[size_t(slot)][q];
-        if (!keep) keep = std::make_shared<RowRanges>();
-        *keep = *r;
-        r = keep;
-      }
-      continue;
-    }
+    if (p.values[i].in_slab) continue;  // computed in chunks by a later value (build_plan: streamed values)
     const FeatureView out = view(int(i));
     Clock::time_point t_layer;
     double c_layer = 0;

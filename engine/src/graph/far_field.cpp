@@ -334,22 +334,19 @@ void analyse_far_field(const CompiledModel& m, const FarFieldCalls& calls, const
 }
 
 void phase_ranges(FarField& ff, size_t v, const LineBits* needed, int64_t block, std::shared_ptr<const RowRanges>& compute,
-                  std::array<std::shared_ptr<const RowRanges>, 3>& fill) {
+                  std::array<std::shared_ptr<const RowRanges>, 3>& fill,
+                  std::array<std::shared_ptr<RowRanges>, 3>* storage) {
   assert(block >= 1 && block <= 64 && std::has_single_bit(uint64_t(block)));
   const PhaseBits& phase = ff.phases(v);
   const int64_t X = phase.dims.x, W = phase.words, lines = int64_t(phase.dims.y) * phase.dims.z;
   assert(!needed || (needed->dims == phase.dims && needed->words == W));
   const uint64_t tail = tail_mask(X);
+  std::array<std::shared_ptr<RowRanges>, 3>& st = storage ? *storage : ff.ranges;
   std::array<RowRanges*, 3> r;
   for (size_t k = 0; k < 3; ++k) {
-    if (!ff.ranges[k]) ff.ranges[k] = std::make_shared<RowRanges>();
-    r[k] = ff.ranges[k].get();
-    RowRanges fresh;  // empty, with the last call's storage
-    fresh.runs = std::move(r[k]->runs);
-    fresh.tile_first = std::move(r[k]->tile_first);
-    fresh.runs.clear();
-    fresh.tile_first.clear();
-    *r[k] = std::move(fresh);
+    if (!st[k]) st[k] = std::make_shared<RowRanges>();
+    r[k] = st[k].get();
+    r[k]->clear();  // empty, with the last call's storage
   }
   std::vector<uint64_t> all(needed ? 0 : size_t(W), kAllBits), rows(static_cast<size_t>(5 * W));
   uint64_t* runs[3] = {rows.data(), rows.data() + W, rows.data() + 2 * W};
@@ -375,8 +372,8 @@ void phase_ranges(FarField& ff, size_t v, const LineBits* needed, int64_t block,
       });
   }
   for (RowRanges* x : r) x->finish();
-  compute = ff.ranges[0];
-  for (size_t q = 1; q <= 2; ++q) fill[q] = r[q]->runs.empty() ? nullptr : ff.ranges[q];
+  compute = st[0];
+  for (size_t q = 1; q <= 2; ++q) fill[q] = r[q]->runs.empty() ? nullptr : st[q];
 }
 
 }  // namespace ssc::engine

@@ -84,8 +84,10 @@ void analyse_far_field(const CompiledModel& m, const FarFieldCalls& calls, const
 // otherwise only voxels of phase p (computed ones get the same bits again) or
 // not needed (never read), so that runs join across them: fewer runs to
 // build and to fill. `needed`: the needed voxels (required_masks); nullptr =
-// every voxel. The results live in ff.ranges until the next call.
+// every voxel. The results live in `storage` (nullptr: ff.ranges) until the
+// next call with the same storage.
 void phase_ranges(FarField& ff, size_t v, const LineBits* needed, int64_t block, std::shared_ptr<const RowRanges>& compute,
-                  std::array<std::shared_ptr<const RowRanges>, 3>& fill);
+                  std::array<std::shared_ptr<const RowRanges>, 3>& fill,
+                  std::array<std::shared_ptr<RowRanges>, 3>* storage = nullptr);
 
 }  // namespace ssc::engine
