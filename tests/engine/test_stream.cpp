@@ -76,19 +76,28 @@ struct Config {
   Precision precision = Precision::fp32;
 };
 
+// The NYU frame's F-TSDF at 80x40x96 (307,200 voxels: 19.7 MB a 16-channel
+// value, over the 16 MiB threshold), read and computed once for every case.
+const TsdfResult& nyu_tsdf(const std::string& dir) {
+  static const TsdfResult t = [&] {
+    const SceneBin scene = read_scene_bin(dir + "/NYU0001_0000.bin");
+    const DepthImage depth = read_depth(dir + "/NYU0001_0000.png");
+    TsdfOptions to;
+    to.dims = GridDims{80, 40, 96};
+    to.voxel_size = 0.06f;
+    to.truncation_voxels = 4;
+    return compute_tsdf(depth, Intrinsics{}, scene.pose, scene.origin, to);
+  }();
+  return t;
+}
+
 // Stored on 2 threads, then streamed on 2 and on 1: the same bits, a
 // workspace at least `saved` bytes smaller, the same profile rows.
 void check_streamed(const Model& m, const std::vector<Config>& configs, int64_t saved) {
   const auto dir = test::nyu_sample_dir();
   if (!dir) return;
-  const SceneBin scene = read_scene_bin(*dir + "/NYU0001_0000.bin");
-  const DepthImage depth = read_depth(*dir + "/NYU0001_0000.png");
-  TsdfOptions to;
-  to.dims = GridDims{80, 40, 96};  // 307,200 voxels: 19.7 MB a 16-channel value, over the 16 MiB threshold
-  to.voxel_size = 0.06f;
-  to.truncation_voxels = 4;
-  const TsdfResult t = compute_tsdf(depth, Intrinsics{}, scene.pose, scene.origin, to);
-  const GridDims d = to.dims;
+  const TsdfResult& t = nyu_tsdf(*dir);
+  const GridDims d = t.tsdf.dims;
   const GridDims od = m.output_grid(d);
   LabelVolume region(od, 0);  // a wedge, as a camera frustum gives
   for (int z = 0; z < od.z; ++z)
