@@ -446,7 +446,7 @@ Result bench_one(const Options& o) {
   r.params = cost.params;
   r.flops_dense = cost.flops_dense;
   // Prepared on a thread of their own: the F-TSDF's and the region's per-thread
-  // buffers (kept between frames by the thread that calls them, 45 MB for a
+  // buffers (kept between frames by the thread that calls them, 40-43 MiB for a
   // 240 grid's frame) go with it, so that the peak below is the model's run
   // and its inputs, as the peer's is (docs/bench.md).
   std::vector<Frame> frames;
