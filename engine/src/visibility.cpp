@@ -583,14 +583,15 @@ __attribute__((optimize("no-trapping-math", "fp-contract=off"))) void project_vo
   }
 }
 
-// The surface voxel of every pixel of row v as its block and its index in the
-// block (-1: no valid depth, or outside the grid): compute_mask_codes' surface
+// The surface voxel of pixels u0 .. u0 + n - 1 of row v (d: the row), pixel
+// u0 + k's in loc[k] and blk[k], as its block and its index in the block (-1:
+// no valid depth, or outside the grid): compute_mask_codes' surface
 // arithmetic, lane by lane the same IEEE operations (no reassociation, no
 // contraction) and no floor call, so that the loop vectorises. Also built for
 // x86-64-v4 (AVX-512), chosen at load time (target_clones): the same values.
 __attribute__((target_clones("arch=x86-64-v4", "default"), optimize("no-trapping-math", "fp-contract=off"))) void
 surface_row(
-    int w, int v, const float* __restrict d, float fx, float fy, float icx, float icy, const float* P,
+    int u0, int n, int v, const float* __restrict d, float fx, float fy, float icx, float icy, const float* P,
     const float* origin, float unit, GridDims g, int f, int32_t* __restrict loc, int32_t* __restrict blk) {
   const float vy = float(v) - icy;
   const float r00 = P[0], r01 = P[1], r02 = P[2], tx = P[3], r10 = P[4], r11 = P[5], r12 = P[6], ty = P[7],
@@ -601,7 +602,8 @@ surface_row(
   int shift = 0;  // f is a power of two
   while ((1 << shift) < f) ++shift;
 #pragma omp simd
-  for (int u = 0; u < w; ++u) {
+  for (int k = 0; k < n; ++k) {
+    const int u = u0 + k;
     const float dpt = d[u];
     const int32_t ok = int32_t(dpt > 0.0f) & int32_t(dpt <= 3.402823466e38f);  // valid_depth
     const float cx = (float(u) - icx) * dpt / fx, cy = vy * dpt / fy, cz = dpt;
@@ -617,16 +619,17 @@ surface_row(
                        int32_t(qy < Y) & int32_t(qz < Z);
     const int32_t ix = in ? int32_t(qx) : 0, iy = in ? int32_t(qy) : 0, iz = in ? int32_t(qz) : 0;
     const int32_t m = f - 1;
-    loc[u] = in ? ((iz & m) * f + (iy & m)) * f + (ix & m) : -1;
-    blk[u] = ((iz >> shift) * by + (iy >> shift)) * bx + (ix >> shift);
+    loc[k] = in ? ((iz & m) * f + (iy & m)) * f + (ix & m) : -1;
+    blk[k] = ((iz >> shift) * by + (iy >> shift)) * bx + (ix >> shift);
   }
 }
 
 // Camera z, u and v of the block corners (i, j, k), i = 0 .. n-1, in double
-// (block_region's tests keep margins far above the float error).
+// (block_region's tests keep margins far above the float error), into three
+// rows (the lattice's z, u and v planes).
 __attribute__((target_clones("arch=x86-64-v4", "default"), optimize("no-trapping-math", "fp-contract=off"))) void
 lattice_row(int k, int j, int n, int f, float unit, const float* pose, const float* origin, const Intrinsics& in,
-            float* __restrict row) {
+            float* __restrict rz, float* __restrict ru, float* __restrict rv) {
   const double wx = double(k) * f * unit + origin[0] - pose[3];
   const double wz = double(j) * f * unit + origin[2] - pose[11];
   const double fu = in.fx, fv = in.fy, cu = in.cx, cv = in.cy, step = double(f) * unit;
@@ -640,9 +643,9 @@ lattice_row(int k, int j, int n, int f, float unit, const float* pose, const flo
     const double cy = p1 * wx + p5 * wy + p9 * wz;
     const double cz = p2 * wx + p6 * wy + p10 * wz;
     const double iz = cz > 0 ? 1.0 / cz : 0.0;
-    row[3 * i] = float(cz);
-    row[3 * i + 1] = float(fu * cx * iz + cu);
-    row[3 * i + 2] = float(fv * cy * iz + cv);
+    rz[i] = float(cz);
+    ru[i] = float(fu * cx * iz + cu);
+    rv[i] = float(fv * cy * iz + cv);
   }
 }
 
@@ -780,6 +783,149 @@ class DepthPyramid {
   std::vector<size_t> offset_;
 };
 
+// Valid-pixel counts of a depth image, exact for any rectangle (a summed-area
+// table): entry (u, v) of the (w + 1) x (h + 1) table holds the valid pixels
+// of rows < v and columns < u. 1.2 MiB at 640x480, on huge pages.
+class ValidCounts {
+ public:
+  void build(const DepthImage& depth) {
+    const int w = depth.width, h = depth.height;
+    stride_ = w + 1;
+    s_.resize(size_t(stride_) * size_t(h + 1));
+    int32_t* s = s_.data();
+    std::fill(s, s + stride_, 0);
+    const float* d = depth.metres.data();
+    // Row prefix sums, then the columns accumulated down in strips.
+#pragma omp parallel for schedule(static)
+    for (int v = 0; v < h; ++v) {
+      int32_t* out = s + size_t(v + 1) * size_t(stride_);
+      const float* row = d + size_t(v) * size_t(w);
+      int32_t acc = 0;
+      out[0] = 0;
+      for (int u = 0; u < w; ++u) out[u + 1] = acc += int32_t(valid_depth(row[u]));
+    }
+    constexpr int kStrip = 64;
+#pragma omp parallel for schedule(static)
+    for (int c0 = 0; c0 < stride_; c0 += kStrip) {
+      const int c1 = std::min(c0 + kStrip, stride_);
+      for (int v = 2; v <= h; ++v) {
+        int32_t* row = s + size_t(v) * size_t(stride_);
+        const int32_t* up = row - stride_;
+        for (int c = c0; c < c1; ++c) row[c] += up[c];
+      }
+    }
+  }
+  // Valid pixels in u0..u1 x v0..v1 (inclusive, inside the image).
+  int32_t count(int u0, int v0, int u1, int v1) const {
+    const int32_t* s = s_.data();
+    const size_t a = size_t(v0) * size_t(stride_), b = size_t(v1 + 1) * size_t(stride_);
+    return s[b + size_t(u1 + 1)] - s[a + size_t(u1 + 1)] - s[b + size_t(u0)] + s[a + size_t(u0)];
+  }
+  const int32_t* data() const { return s_.data(); }
+
+ private:
+  engine::ScratchVector<int32_t> s_;
+  int stride_ = 0;
+};
+
+// Min and max as plain selects, with observed_row's attributes (std::min
+// does not inline under a different optimize attribute).
+__attribute__((always_inline, optimize("no-trapping-math"))) inline float mn(float a, float b) { return a < b ? a : b; }
+__attribute__((always_inline, optimize("no-trapping-math"))) inline float mx(float a, float b) { return a > b ? a : b; }
+
+// The pixels nearest to points whose projections lie in [ulo, uhi] x [vlo,
+// vhi], with BoundsTest's margin (far above the float error of the per-voxel
+// arithmetic): a superset, u0..u1 x v0..v1, not clamped to the image. The
+// bounds are clamped to a little beyond the image first, so that the integer
+// conversions stay defined. (observed_row's attributes, so that it inlines
+// there and vectorises; floor as truncation less one below zero, which
+// vectorises where __builtin_floorf does not.)
+struct PixelRect {
+  int u0, u1, v0, v1;
+};
+__attribute__((always_inline, optimize("no-trapping-math"))) inline PixelRect pixel_rect(float ulo, float uhi,
+                                                                                         float vlo, float vhi, int w,
+                                                                                         int h) {
+  constexpr float m = 0.05f;
+  const float uw = float(w) + 1.0f, vh = float(h) + 1.0f;
+  // (NaN goes to -2, as in observed_row_avx512.)
+  float a = ulo - m, b = uhi + m, c = vlo - m, e = vhi + m;
+  a = !(a >= -2.0f) ? -2.0f : (a > uw ? uw : a);
+  b = !(b >= -2.0f) ? -2.0f : (b > uw ? uw : b);
+  c = !(c >= -2.0f) ? -2.0f : (c > vh ? vh : c);
+  e = !(e >= -2.0f) ? -2.0f : (e > vh ? vh : e);
+  const int ta = int(a), tb = int(b), tc = int(c), te = int(e);
+  return PixelRect{ta - int(a < float(ta)), tb - int(b < float(tb)) + 1, tc - int(c < float(tc)),
+                   te - int(e < float(te)) + 1};
+}
+
+using detail::kUndecided;
+using detail::kUndecidedNear;
+
+// The observed region's bounds test (no room) for the n blocks of one block
+// row, from the camera z, u and v of the lattice rows holding their corners
+// (index c: +z plane c >> 1, +y row c & 1; block i's corners are i and i + 1
+// of each) against the valid-pixel counts `sat` (ValidCounts::data()):
+// - out (0): every corner behind the camera; or in front by more than 0.1 m
+//   (the box then projects into the hull of its corners') and covering no
+//   valid pixel even one pixel beyond (a voxel there is out of view or has no
+//   depth at its nearest pixel and no triangle around it, and no valid
+//   pixel's back-projection lands in the block: no surface voxel);
+// - in (1): inside the image with every pixel covered valid (each voxel gets
+//   0, 1 or -1);
+// - kUndecided, or kUndecidedNear when a corner is at most 0.1 m in front.
+// The same decisions as BoundsTest, with exact counts in place of the
+// pyramid's supersets. detail::observed_row_avx512 is the same, lane by lane,
+// with hardware gathers (g++ 12 emulates them here, element by element).
+__attribute__((target_clones("arch=x86-64-v4", "default"), optimize("no-trapping-math"))) void observed_row(
+    const float* const* zr, const float* const* ur, const float* const* vr, int n, int w, int h,
+    const int32_t* __restrict sat, uint8_t* __restrict out) {
+  const float *z0 = zr[0], *z1 = zr[1], *z2 = zr[2], *z3 = zr[3];
+  const float *u0p = ur[0], *u1p = ur[1], *u2p = ur[2], *u3p = ur[3];
+  const float *v0p = vr[0], *v1p = vr[1], *v2p = vr[2], *v3p = vr[3];
+  const int32_t sw = w + 1;
+  constexpr float m = 0.05f;
+#pragma omp simd
+  for (int i = 0; i < n; ++i) {
+    const float zlo = mn(mn(mn(z0[i], z0[i + 1]), mn(z1[i], z1[i + 1])), mn(mn(z2[i], z2[i + 1]), mn(z3[i], z3[i + 1])));
+    const float zhi = mx(mx(mx(z0[i], z0[i + 1]), mx(z1[i], z1[i + 1])), mx(mx(z2[i], z2[i + 1]), mx(z3[i], z3[i + 1])));
+    const float ulo =
+        mn(mn(mn(u0p[i], u0p[i + 1]), mn(u1p[i], u1p[i + 1])), mn(mn(u2p[i], u2p[i + 1]), mn(u3p[i], u3p[i + 1])));
+    const float uhi =
+        mx(mx(mx(u0p[i], u0p[i + 1]), mx(u1p[i], u1p[i + 1])), mx(mx(u2p[i], u2p[i + 1]), mx(u3p[i], u3p[i + 1])));
+    const float vlo =
+        mn(mn(mn(v0p[i], v0p[i + 1]), mn(v1p[i], v1p[i + 1])), mn(mn(v2p[i], v2p[i + 1]), mn(v3p[i], v3p[i + 1])));
+    const float vhi =
+        mx(mx(mx(v0p[i], v0p[i + 1]), mx(v1p[i], v1p[i + 1])), mx(mx(v2p[i], v2p[i + 1]), mx(v3p[i], v3p[i + 1])));
+    const PixelRect r = pixel_rect(ulo, uhi, vlo, vhi, w, h);
+    // One pixel beyond, clamped to the image (empty when it misses it).
+    const int a0 = r.u0 - 1 > 0 ? r.u0 - 1 : 0, a1 = r.u1 + 1 < w - 1 ? r.u1 + 1 : w - 1;
+    const int b0 = r.v0 - 1 > 0 ? r.v0 - 1 : 0, b1 = r.v1 + 1 < h - 1 ? r.v1 + 1 : h - 1;
+    // (Conditions as 0/1 integers combined with & and |: && and || between
+    // comparisons of different types do not vectorise.)
+    const int32_t hits = int32_t(a0 <= a1) & int32_t(b0 <= b1);
+    // Every index clamped into the table whether or not it is used (32-bit,
+    // no selects of addresses: the loads then gather).
+    const int32_t ia0 = a0 < w ? a0 : w, ia1 = a1 + 1 > 0 ? a1 + 1 : 0, ib0 = (b0 < h ? b0 : h) * sw,
+                  ib1 = (b1 + 1 > 0 ? b1 + 1 : 0) * sw;
+    const int32_t any = sat[ib1 + ia1] - sat[ib0 + ia1] - sat[ib1 + ia0] + sat[ib0 + ia0];
+    // The rectangle itself, when inside the image.
+    const int32_t inside = int32_t(ulo - m >= 0.0f) & int32_t(vlo - m >= 0.0f) & int32_t(uhi + m <= float(w - 1)) &
+                           int32_t(vhi + m <= float(h - 1));
+    const int c1 = r.u1 < w - 1 ? r.u1 : w - 1, d1 = r.v1 < h - 1 ? r.v1 : h - 1;
+    const int32_t e0 = r.u0 > 0 ? (r.u0 < w ? r.u0 : w) : 0, f0 = r.v0 > 0 ? (r.v0 < h ? r.v0 : h) : 0;
+    const int32_t ic0 = e0, ic1 = c1 + 1 > 0 ? c1 + 1 : 0, id0 = f0 * sw, id1 = (d1 + 1 > 0 ? d1 + 1 : 0) * sw;
+    const int32_t all = sat[id1 + ic1] - sat[id0 + ic1] - sat[id1 + ic0] + sat[id0 + ic0];
+    const int32_t full = inside & int32_t(all == (c1 - r.u0 + 1) * (d1 - r.v0 + 1));
+    const int32_t behind = int32_t(zhi < -1e-3f), near = int32_t(!(zlo > 0.1f));
+    const int32_t off_image = int32_t(uhi < -0.5f - m) | int32_t(vhi < -0.5f - m) | int32_t(ulo > float(w) - 0.5f + m) |
+                              int32_t(vlo > float(h) - 0.5f + m);
+    const int32_t none = off_image | (hits ^ 1) | int32_t(any == 0);
+    const int32_t verdict = behind ? 0 : near ? int32_t(kUndecidedNear) : none ? 0 : full ? 1 : int32_t(kUndecided);
+    out[i] = uint8_t(verdict);
+  }
+}
+
 // The region rule on an interval [lo, hi] of possible block sums: 1 holds for
 // every sum in it, 0 for none, -1 undecided.
 int decide_sum(BlockRule rule, int64_t lo, int64_t hi, int64_t n3) {
@@ -808,6 +954,7 @@ struct RegionBuffers {
   std::vector<RayHit> hits;
   std::vector<uint32_t> which;
   DepthPyramid pyramid;
+  ValidCounts valid_counts;
   detail::QuadTable quad_table;
 };
 
@@ -890,7 +1037,7 @@ SurfaceCounts mark_surface_voxels(const DepthImage& depth, const Intrinsics& in,
     const float* row = depth.metres.data() + size_t(v) * size_t(w);
     int32_t* loc = pixel_voxel.data() + size_t(v) * size_t(w);
     int32_t* blk = pixel_block.data() + size_t(v) * size_t(w);
-    surface_row(w, v, row, in.fx, in.fy, in.cx, in.cy, pose.data(), origin.data(), unit, g, f, loc, blk);
+    surface_row(0, w, v, row, in.fx, in.fy, in.cx, in.cy, pose.data(), origin.data(), unit, g, f, loc, blk);
     // Neighbouring pixels mostly share a voxel: the row's runs of pixels in
     // one voxel are compacted first, branch-free and in place (loc[j]: the
     // run's voxel as b * n3 + i, or -1; blk[j]: its first pixel; n <= u, so
@@ -950,16 +1097,17 @@ SurfaceCounts mark_surface_voxels(const DepthImage& depth, const Intrinsics& in,
 // image next to valid pixels only, so that each gets 0, 1 or -1.
 struct BoundsTest {
   const DepthPyramid& pyramid;
+  const float *Z, *U, *V;  // the lattice's planes
   int w, h;
   float margin_px = 0.05f;
-  bool operator()(const float* const* cs, float& c, bool& all_valid) const {
+  bool operator()(const size_t* corner, float& c, bool& all_valid) const {
     all_valid = false;
     float zlo = std::numeric_limits<float>::infinity(), zhi = -zlo, ulo = zlo, uhi = -zlo, vlo = zlo, vhi = -zlo;
     for (int k = 0; k < 8; ++k) {
-      const float* p = cs[k];
-      zlo = std::min(zlo, p[0]), zhi = std::max(zhi, p[0]);
-      ulo = std::min(ulo, p[1]), uhi = std::max(uhi, p[1]);
-      vlo = std::min(vlo, p[2]), vhi = std::max(vhi, p[2]);
+      const size_t i = corner[k];
+      zlo = std::min(zlo, Z[i]), zhi = std::max(zhi, Z[i]);
+      ulo = std::min(ulo, U[i]), uhi = std::max(uhi, U[i]);
+      vlo = std::min(vlo, V[i]), vhi = std::max(vhi, V[i]);
     }
     if (zhi < -1e-3f) {
       c = mask_code::out_of_view;
@@ -1036,14 +1184,24 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
   std::vector<uint16_t>& n_above = buffers.n_above;
   engine::ScratchVector<float>& lattice = buffers.lattice;
   DepthPyramid& pyramid = buffers.pyramid;
-  pixel_voxel.resize(size_t(w) * size_t(h));
-  engine::ScratchVector<int32_t>& pixel_block = buffers.block_sum;  // reused below for the sums
-  pixel_block.resize(std::max(size_t(w) * size_t(h), size_t(bg.count())));
+  // Without ground truth the observed region needs neither the depth bounds
+  // nor, for most blocks, the surface voxels: a block is settled from the
+  // validity of the pixels its projection covers (valid-pixel counts, exact
+  // for any rectangle), and only a block that its voxels' own codes leave
+  // open looks for a surface voxel among the pixels it covers.
+  const bool by_validity = observed && !labels;
   // One bit per voxel, block-major (a block's bits in bytes_per_block bytes):
   // 1/8 of the grid's bytes, and a block's bits share a cache line.
   const int64_t bytes_per_block = surface_bytes_per_block(n3);
-  surface.assign(size_t(bg.count() * bytes_per_block), 0);
-  block_surface.assign(size_t(bg.count()), 0);
+  engine::ScratchVector<int32_t>& pixel_block = buffers.block_sum;  // reused below for the sums
+  const auto surface_buffers = [&] {
+    pixel_voxel.resize(size_t(w) * size_t(h));
+    pixel_block.resize(std::max(size_t(w) * size_t(h), size_t(bg.count())));
+    surface.assign(size_t(bg.count() * bytes_per_block), 0);
+    block_surface.assign(size_t(bg.count()), 0);
+  };
+  if (by_validity) pixel_block.resize(size_t(bg.count()));
+  else surface_buffers();
   laps.lap(&MaskTimings::buffers);
 
   // The room: the ceiling row, and per block the voxels outside the room (-4)
@@ -1056,23 +1214,38 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
 
   // Surface voxels (as compute_mask_codes: the same float operations), and the
   // room-agreement check of compute_eval_codes on the same points.
-  const SurfaceCounts sc = mark_surface_voxels(depth, in, pose, origin, unit, g, f, labels, n_outside, pixel_voxel,
-                                               pixel_block, surface, block_surface);
-  laps.lap(&MaskTimings::surface);
-  if (labels && o.min_room_agreement > 0) {
-    check_room_agreement(who, sc.valid > 0 ? double(sc.inside) / double(sc.valid) : 0.0, o.min_room_agreement);
+  bool surface_bits = !by_validity;
+  const auto surface_marks = [&] {
+    return mark_surface_voxels(depth, in, pose, origin, unit, g, f, labels, n_outside, pixel_voxel, pixel_block,
+                               surface, block_surface);
+  };
+  if (surface_bits) {
+    const SurfaceCounts sc = surface_marks();
+    if (labels && o.min_room_agreement > 0)
+      check_room_agreement(who, sc.valid > 0 ? double(sc.inside) / double(sc.valid) : 0.0, o.min_room_agreement);
   }
+  laps.lap(&MaskTimings::surface);
 
   // Block corners in the camera (double precision; the tests below keep
   // margins far above the float error of the per-voxel arithmetic).
   const int lx = bg.x + 1, ly = bg.y + 1, lz = bg.z + 1;
-  lattice.resize(size_t(lx) * size_t(ly) * size_t(lz) * 3);
+  const size_t corners = size_t(lx) * size_t(ly) * size_t(lz);
+  lattice.resize(corners * 3);
+  const float *Z = lattice.data(), *U = Z + corners, *V = U + corners;
 #pragma omp parallel for schedule(static)
   for (int k = 0; k < lz; ++k)
-    for (int j = 0; j < ly; ++j)
-      lattice_row(k, j, lx, f, unit, pose.data(), origin.data(), in,
-                  lattice.data() + (size_t(k) * size_t(ly) + size_t(j)) * size_t(lx) * 3);
-  pyramid.build(depth);
+    for (int j = 0; j < ly; ++j) {
+      const size_t row = (size_t(k) * size_t(ly) + size_t(j)) * size_t(lx);
+      lattice_row(k, j, lx, f, unit, pose.data(), origin.data(), in, lattice.data() + row,
+                  lattice.data() + corners + row, lattice.data() + 2 * corners + row);
+    }
+  // The lattice index of corner c (bit 0: +x, 1: +y, 2: +z) of the box of
+  // blocks [x0, x1) x [y0, y1) x [z0, z1).
+  const auto corner_index = [lx, ly](const int* x, const int* y, const int* z, int c) {
+    return (size_t(z[c >> 2 & 1]) * size_t(ly) + size_t(y[c >> 1 & 1])) * size_t(lx) + size_t(x[c & 1]);
+  };
+  if (by_validity) buffers.valid_counts.build(depth);
+  else pyramid.build(depth);
   laps.lap(&MaskTimings::classify);
 
   // Every block: decided from bounds where possible, else voxel by voxel
@@ -1089,15 +1262,47 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
   pending_by_slab.resize(size_t(bg.z));
   LabelVolume mask(bg, 0);
   const uint8_t* L = labels ? labels->data.data() : nullptr;
+  int64_t n_tested = 0, n_by_voxel = 0, n_analytic = 0;  // MaskTimings' block counts
+  const ValidCounts& valid_counts = buffers.valid_counts;
+
+  // By validity: every block row at once (observed_row), the verdict or
+  // kUndecided / kUndecidedNear into the mask.
+  int64_t n_near = 0;
+  if (by_validity) {
+    const bool avx512 = detail::block_codes_available();
+#pragma omp parallel for schedule(static) reduction(+ : n_near)
+    for (int r = 0; r < bg.y * bg.z; ++r) {
+      const int by = r % bg.y, bz = r / bg.y;
+      const float* zr[4];
+      const float* ur[4];
+      const float* vr[4];
+      for (int c = 0; c < 4; ++c) {
+        const size_t row = (size_t(bz + (c >> 1)) * size_t(ly) + size_t(by + (c & 1))) * size_t(lx);
+        zr[c] = Z + row, ur[c] = U + row, vr[c] = V + row;
+      }
+      uint8_t* out = mask.data.data() + size_t(bg.index(0, by, bz));
+      if (avx512) detail::observed_row_avx512(zr, ur, vr, bg.x, w, h, valid_counts.data(), out);
+      else observed_row(zr, ur, vr, bg.x, w, h, valid_counts.data(), out);
+      for (int bx = 0; bx < bg.x; ++bx) n_near += out[bx] == kUndecidedNear;
+    }
+    n_tested = bg.count();
+    // A block within 0.1 m of the camera plane: its corners' projection does
+    // not bound its voxels', so the surface voxels are marked for all.
+    if (n_near > 0) {
+      surface_buffers();
+      surface_marks();
+      surface_bits = true;
+    }
+  }
   // The bounds test of a box of blocks (BoundsTest above).
-  const BoundsTest uniform{pyramid, w, h};
-  // Groups of kGroup^3 blocks are tested as one box first. Where the box gets
-  // one code, so does every block in it: a block's voxel centres are among
-  // the box's, its bounds lie inside the box's, and the pyramid reads a
+  const BoundsTest uniform{pyramid, Z, U, V, w, h};
+  // Otherwise groups of kGroup^3 blocks are tested as one box first. Where the
+  // box gets one code, so does every block in it: a block's voxel centres are
+  // among the box's, its bounds lie inside the box's, and the pyramid reads a
   // subset of the box's pixels for a smaller rectangle, so each test the box
-  // passed the block passes too, with the same code. Without ground truth a
-  // box whose voxels can only be 0, 1 or -1 (all_valid) settles its blocks
-  // as well (there 63% of the NYU frame's blocks, with 1/64 of the tests).
+  // passed the block passes too, with the same code. With the room but the
+  // observed rule, a box whose voxels can only be 0, 1 or -1 (all_valid)
+  // settles its blocks as well.
   constexpr int kGroup = 4;
   struct GroupTest {
     bool one = false, all_valid = false;
@@ -1106,29 +1311,169 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
   const GridDims gg{(bg.x + kGroup - 1) / kGroup, (bg.y + kGroup - 1) / kGroup, (bg.z + kGroup - 1) / kGroup};
   thread_local std::vector<GroupTest> group_storage;
   std::vector<GroupTest>& groups = group_storage;
-  groups.assign(size_t(gg.count()), GroupTest{});
+  if (!by_validity) {
+    groups.assign(size_t(gg.count()), GroupTest{});
 #pragma omp parallel for schedule(static)
-  for (int64_t k = 0; k < gg.count(); ++k) {
-    const int gxi = int(k % gg.x), gyi = int((k / gg.x) % gg.y), gzi = int(k / (int64_t(gg.x) * gg.y));
-    const int x[2] = {gxi * kGroup, std::min(gxi * kGroup + kGroup, bg.x)};
-    const int y[2] = {gyi * kGroup, std::min(gyi * kGroup + kGroup, bg.y)};
-    const int z[2] = {gzi * kGroup, std::min(gzi * kGroup + kGroup, bg.z)};
-    const float* cs[8];
-    for (int c = 0; c < 8; ++c)
-      cs[c] = lattice.data() +
-              ((size_t(z[c >> 2 & 1]) * size_t(ly) + size_t(y[c >> 1 & 1])) * size_t(lx) + size_t(x[c & 1])) * 3;
-    GroupTest& t = groups[size_t(k)];
-    t.one = uniform(cs, t.code, t.all_valid);
+    for (int64_t k = 0; k < gg.count(); ++k) {
+      const int gxi = int(k % gg.x), gyi = int((k / gg.x) % gg.y), gzi = int(k / (int64_t(gg.x) * gg.y));
+      const int x[2] = {gxi * kGroup, std::min(gxi * kGroup + kGroup, bg.x)};
+      const int y[2] = {gyi * kGroup, std::min(gyi * kGroup + kGroup, bg.y)};
+      const int z[2] = {gzi * kGroup, std::min(gzi * kGroup + kGroup, bg.z)};
+      size_t cs[8];
+      for (int c = 0; c < 8; ++c) cs[c] = corner_index(x, y, z, c);
+      GroupTest& t = groups[size_t(k)];
+      t.one = uniform(cs, t.code, t.all_valid);
+    }
   }
   // Blocks of 4^3 voxels go through the AVX-512 evaluation where the CPU has it.
   const bool simd = f == 4 && detail::block_codes_available();
   const detail::QuadTable& quad_table = buffers.quad_table;  // this thread's, also in the threads below
   if (simd && !observed) buffers.quad_table.build(depth.metres.data(), w, h);  // observed: not read
-  int64_t n_tested = 0, n_by_voxel = 0, n_analytic = 0;  // MaskTimings' block counts
 #pragma omp parallel
   {
     std::vector<PendingRay> mine;
+    std::vector<int32_t> row_voxel(static_cast<size_t>(w)), row_block(static_cast<size_t>(w));  // has_surface's
     detail::BlockCodes bc;
+    // Whether a surface voxel lies in block bi, without the surface bits (by
+    // validity, no block near the camera plane): the pixels whose
+    // back-projection can land in it are those its corners' projection
+    // covers (a box in front of the camera projects into the hull of its
+    // corners'), each through surface_row's arithmetic.
+    const auto has_surface = [&](int bx, int by, int bz, int32_t bi) {
+      const int x[2] = {bx, bx + 1}, y[2] = {by, by + 1}, z[2] = {bz, bz + 1};
+      float ulo = std::numeric_limits<float>::infinity(), uhi = -ulo, vlo = ulo, vhi = -ulo, zlo = ulo, zhi = -ulo;
+      for (int c = 0; c < 8; ++c) {
+        const size_t i = corner_index(x, y, z, c);
+        ulo = std::min(ulo, U[i]), uhi = std::max(uhi, U[i]), vlo = std::min(vlo, V[i]), vhi = std::max(vhi, V[i]);
+        zlo = std::min(zlo, Z[i]), zhi = std::max(zhi, Z[i]);
+      }
+      // A pixel's back-projection has its depth as camera z, inside the
+      // corners' z range when it lands in the block (margins far above the
+      // float error).
+      const float dlo = zlo * (1.0f - 1e-5f) - 1e-4f, dhi = zhi * (1.0f + 1e-5f) + 1e-4f;
+      const PixelRect r = pixel_rect(ulo, uhi, vlo, vhi, w, h);
+      const int u0 = std::max(r.u0, 0), u1 = std::min(r.u1, w - 1), v0 = std::max(r.v0, 0), v1 = std::min(r.v1, h - 1);
+      if (u0 > u1 || v0 > v1 || valid_counts.count(u0, v0, u1, v1) == 0) return false;
+      for (int v = v0; v <= v1; ++v) {
+        const float* row = depth.metres.data() + size_t(v) * size_t(w);
+        bool near = false;
+        for (int u = u0; u <= u1; ++u) near |= row[u] >= dlo && row[u] <= dhi;
+        if (!near) continue;
+        surface_row(u0, u1 - u0 + 1, v, row, in.fx, in.fy, in.cx, in.cy, pose.data(), origin.data(), unit, g, f,
+                    row_voxel.data(), row_block.data());
+        for (int k = 0; k <= u1 - u0; ++k)
+          if (row_voxel[size_t(k)] >= 0 && row_block[size_t(k)] == bi) return true;
+      }
+      return false;
+    };
+    // Block bi's verdict from its voxels (compute_mask_codes' pass 1 and
+    // analytic): 1, 0, or -1 with the block in `opens` and its rays in `pend`.
+    const auto by_voxel = [&](size_t bi, int bx, int by, int bz, int64_t nout, bool all_valid, int64_t& analytic,
+                              std::vector<Open>& opens, std::vector<PendingRay>& pend) {
+      int64_t sum = 0, pv = 0, pi = 0;
+      bool seen = false;
+      mine.clear();
+      // Only blocks that hold them read the room and the surface (the
+      // 240-grid arrays: a cache miss per voxel row).
+      const uint8_t* LL = nout > 0 ? L : nullptr;
+      const bool any_surface = surface_bits && block_surface[bi] != 0;
+      // Without the surface bits (observed only): asked once the voxels'
+      // codes leave the block open, which a surface voxel settles.
+      const auto surface_settles = [&] { return !surface_bits && has_surface(bx, by, bz, int32_t(bi)); };
+      float rx[64], ry[64], rz[64], ru[64], rv[64];
+      const int sx = bx * f, sy = by * f, sz = bz * f, side = f;
+      // With all_valid (scored, no surface voxel): the first voxel not
+      // free decides (sum < n3); `seen` then means "not free".
+      const bool until_not_free = all_valid;
+      // A voxel's code once known (pass 1 or analytic); kPending: its ray
+      // gives -1 or 1, or -2 when it hits nothing and the nearest pixel
+      // has no depth.
+      const auto take = [&](float code, bool dn_valid, const PendingRay& p) {
+        if (code == VoxelGeometry::kPending) {
+          if (dn_valid) ++pv, seen |= observed;  // observed: it gets 1 or -1
+          else ++pi, mine.push_back(p);
+          if (!observed && dn_valid) mine.push_back(p);
+          return;
+        }
+        sum += int64_t(code);
+        seen |= until_not_free ? code != mask_code::free_space
+                               : (code == mask_code::free_space || code == mask_code::occluded);
+      };
+      if (simd) {
+        // All 64 voxels at once (the same codes, visibility_avx512.cpp);
+        // only what it leaves pending goes through analytic one by one.
+        uint64_t outside = 0, above = 0, surf = 0;
+        if (LL)
+          for (int dz = 0; dz < 4; ++dz)
+            for (int dy = 0; dy < 4; ++dy) {
+              const uint8_t* row = LL + g.index(sx, sy + dy, sz + dz);
+              for (int dx = 0; dx < 4; ++dx) outside |= uint64_t(row[dx] == 255) << ((dz * 4 + dy) * 4 + dx);
+            }
+        for (int dy = 0; dy < 4; ++dy)
+          if (sy + dy > ceil_y) above |= 0x000F000F000F000Full << (4 * dy);
+        if (any_surface) std::memcpy(&surf, surface.data() + size_t(bi) * bytes_per_block, 8);  // 64 bits
+        above &= ~outside;
+        surf &= ~(outside | above);
+        const uint64_t live = ~(outside | above | surf);
+        const detail::BlockStop stop = observed         ? detail::BlockStop::observed
+                                       : until_not_free ? detail::BlockStop::not_free
+                                                        : detail::BlockStop::none;
+        if (surf && stop != detail::BlockStop::none) {
+          seen = true;  // a surface voxel: 0 (observed: in; not free)
+        } else {
+          // Stopped early: observed, or not free (the verdict either way).
+          seen = detail::block_codes_avx512(geo, quad_table, sx, sy, sz, live, stop, bc);
+          const auto pop = [](uint64_t m) { return engine::popcount(m); };  // SWAR: no libgcc call
+          sum = -4 * pop(outside) - 5 * pop(above) + pop(bc.free_space & live) - pop(bc.occluded & live) -
+                2 * pop(bc.missing & live) - 3 * pop(bc.out_of_view & live);
+          if (!seen) seen = surface_settles();
+          if (!seen)
+            for (uint64_t m = bc.pending & live; m; m &= m - 1) {
+              const int li = __builtin_ctzll(m);
+              const PendingRay p{uint32_t(bi), {bc.x[li], bc.y[li], bc.z[li]}};
+              ++analytic;
+              take(geo.analytic(p.dir, o.edge_relative, o.edge_absolute), (bc.pending_valid >> li) & 1, p);
+            }
+        }
+      }
+      for (int dz = 0; !simd && dz < side && !((observed || until_not_free) && seen); ++dz)
+        for (int dy = 0; dy < side && !((observed || until_not_free) && seen); ++dy) {
+          project_voxel_row(geo, sx, side, sy + dy, sz + dz, rx, ry, rz, ru, rv);
+          for (int dx = 0; dx < side; ++dx) {
+            const int x = sx + dx, y = sy + dy, z = sz + dz;
+            const size_t i = size_t(g.index(x, y, z));
+            if (LL && LL[i] == 255) {
+              sum += -4;
+              continue;
+            }
+            if (y > ceil_y) {
+              sum += -5;
+              continue;
+            }
+            const int li = (dz * f + dy) * f + dx;
+            if (any_surface && (surface[size_t(int64_t(bi) * bytes_per_block + (li >> 3))] >> (li & 7) & 1)) {
+              seen = true;
+              continue;
+            }
+            PendingRay p{uint32_t(bi), {0, 0, 0}};
+            bool dn_valid = false;
+            float code = geo.code_from(rx[dx], ry[dx], rz[dx], ru[dx], rv[dx], p.dir, dn_valid);
+            if (code == VoxelGeometry::kPending)
+              code = geo.analytic(p.dir, o.edge_relative, o.edge_absolute), ++analytic;
+            take(code, dn_valid, p);
+          }
+        }
+      if (!simd && !seen) seen = surface_settles();
+      int verdict;
+      if (observed) verdict = seen ? 1 : (pi == 0 ? 0 : -1);
+      else if (until_not_free && seen) verdict = 1;
+      else verdict = decide_sum(rule, sum - pv - 2 * pi, sum + pv + pi, n3);
+      if (verdict < 0) {
+        opens.push_back(Open{uint32_t(bi), int32_t(sum)});
+        pend.insert(pend.end(), mine.begin(), mine.end());
+      }
+      return verdict;
+    };
     // Slabs handed out one at a time (the near-surface work clusters in
     // depth); each block's result depends on that block alone and the slabs'
     // lists are read in slab order, so nothing depends on the schedule.
@@ -1141,6 +1486,14 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
       for (int by = 0; by < bg.y; ++by)
         for (int bx = 0; bx < bg.x; ++bx) {
           const size_t bi = size_t(bg.index(bx, by, bz));
+          if (by_validity) {
+            if (mask.data[bi] >= kUndecided) {
+              ++n_by_voxel;
+              const int verdict = by_voxel(bi, bx, by, bz, 0, false, n_analytic, opens, pend);
+              mask.data[bi] = uint8_t(verdict > 0);  // an open block waits for its rays
+            }
+            continue;
+          }
           const int64_t nout = n_outside[bi], nab = n_above[bi], nact = n3 - nout - nab;
           const int64_t known = -4 * nout - 5 * nab;
           int verdict = -1;
@@ -1153,12 +1506,9 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
           // codes that can only be 0, 1 or -1.
           bool all_valid = false;
           if (verdict < 0) {
-            const float* cs[8];
-            for (int c = 0; c < 8; ++c)
-              cs[c] = lattice.data() +
-                      ((size_t(bz + (c >> 2 & 1)) * size_t(ly) + size_t(by + (c >> 1 & 1))) * size_t(lx) +
-                       size_t(bx + (c & 1))) *
-                          3;
+            const int x[2] = {bx, bx + 1}, y[2] = {by, by + 1}, z[2] = {bz, bz + 1};
+            size_t cs[8];
+            for (int c = 0; c < 8; ++c) cs[c] = corner_index(x, y, z, c);
             float c = 0.0f;
             const GroupTest& gt = groups[size_t(gg.index(bx / kGroup, by / kGroup, bz / kGroup))];
             bool one;
@@ -1178,106 +1528,7 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
               all_valid = false;
             }
           }
-          if (verdict < 0) {
-            // Voxel by voxel.
-            ++n_by_voxel;
-            int64_t sum = 0, pv = 0, pi = 0;
-            bool seen = false;
-            mine.clear();
-            // Only blocks that hold them read the room and the surface (the
-            // 240-grid arrays: a cache miss per voxel row).
-            const uint8_t* LL = nout > 0 ? L : nullptr;
-            const bool any_surface = block_surface[bi] != 0;
-            float rx[64], ry[64], rz[64], ru[64], rv[64];
-            const int sx = bx * f, sy = by * f, sz = bz * f, side = f;
-            // With all_valid (scored, no surface voxel): the first voxel not
-            // free decides (sum < n3); `seen` then means "not free".
-            const bool until_not_free = all_valid;
-            // A voxel's code once known (pass 1 or analytic); kPending: its ray
-            // gives -1 or 1, or -2 when it hits nothing and the nearest pixel
-            // has no depth.
-            const auto take = [&](float code, bool dn_valid, const PendingRay& p) {
-              if (code == VoxelGeometry::kPending) {
-                if (dn_valid) ++pv, seen |= observed;  // observed: it gets 1 or -1
-                else ++pi, mine.push_back(p);
-                if (!observed && dn_valid) mine.push_back(p);
-                return;
-              }
-              sum += int64_t(code);
-              seen |= until_not_free ? code != mask_code::free_space
-                                     : (code == mask_code::free_space || code == mask_code::occluded);
-            };
-            if (simd) {
-              // All 64 voxels at once (the same codes, visibility_avx512.cpp);
-              // only what it leaves pending goes through analytic one by one.
-              uint64_t outside = 0, above = 0, surf = 0;
-              if (LL)
-                for (int dz = 0; dz < 4; ++dz)
-                  for (int dy = 0; dy < 4; ++dy) {
-                    const uint8_t* row = LL + g.index(sx, sy + dy, sz + dz);
-                    for (int dx = 0; dx < 4; ++dx) outside |= uint64_t(row[dx] == 255) << ((dz * 4 + dy) * 4 + dx);
-                  }
-              for (int dy = 0; dy < 4; ++dy)
-                if (sy + dy > ceil_y) above |= 0x000F000F000F000Full << (4 * dy);
-              if (any_surface) std::memcpy(&surf, surface.data() + size_t(bi) * bytes_per_block, 8);  // 64 bits
-              above &= ~outside;
-              surf &= ~(outside | above);
-              const uint64_t live = ~(outside | above | surf);
-              const detail::BlockStop stop = observed         ? detail::BlockStop::observed
-                                             : until_not_free ? detail::BlockStop::not_free
-                                                              : detail::BlockStop::none;
-              if (surf && stop != detail::BlockStop::none) {
-                seen = true;  // a surface voxel: 0 (observed: in; not free)
-              } else {
-                // Stopped early: observed, or not free (the verdict either way).
-                seen = detail::block_codes_avx512(geo, quad_table, sx, sy, sz, live, stop, bc);
-                const auto pop = [](uint64_t m) { return engine::popcount(m); };  // SWAR: no libgcc call
-                sum = -4 * pop(outside) - 5 * pop(above) + pop(bc.free_space & live) - pop(bc.occluded & live) -
-                      2 * pop(bc.missing & live) - 3 * pop(bc.out_of_view & live);
-                if (!seen)
-                  for (uint64_t m = bc.pending & live; m; m &= m - 1) {
-                    const int li = __builtin_ctzll(m);
-                    const PendingRay p{uint32_t(bi), {bc.x[li], bc.y[li], bc.z[li]}};
-                    ++n_analytic;
-                    take(geo.analytic(p.dir, o.edge_relative, o.edge_absolute), (bc.pending_valid >> li) & 1, p);
-                  }
-              }
-            }
-            for (int dz = 0; !simd && dz < side && !((observed || until_not_free) && seen); ++dz)
-              for (int dy = 0; dy < side && !((observed || until_not_free) && seen); ++dy) {
-                project_voxel_row(geo, sx, side, sy + dy, sz + dz, rx, ry, rz, ru, rv);
-                for (int dx = 0; dx < side; ++dx) {
-                  const int x = sx + dx, y = sy + dy, z = sz + dz;
-                  const size_t i = size_t(g.index(x, y, z));
-                  if (LL && LL[i] == 255) {
-                    sum += -4;
-                    continue;
-                  }
-                  if (y > ceil_y) {
-                    sum += -5;
-                    continue;
-                  }
-                  const int li = (dz * f + dy) * f + dx;
-                  if (any_surface && (surface[size_t(int64_t(bi) * bytes_per_block + (li >> 3))] >> (li & 7) & 1)) {
-                    seen = true;
-                    continue;
-                  }
-                  PendingRay p{uint32_t(bi), {0, 0, 0}};
-                  bool dn_valid = false;
-                  float code = geo.code_from(rx[dx], ry[dx], rz[dx], ru[dx], rv[dx], p.dir, dn_valid);
-                  if (code == VoxelGeometry::kPending)
-                    code = geo.analytic(p.dir, o.edge_relative, o.edge_absolute), ++n_analytic;
-                  take(code, dn_valid, p);
-                }
-              }
-            if (observed) verdict = seen ? 1 : (pi == 0 ? 0 : -1);
-            else if (until_not_free && seen) verdict = 1;
-            else verdict = decide_sum(rule, sum - pv - 2 * pi, sum + pv + pi, n3);
-            if (verdict < 0) {
-              opens.push_back(Open{uint32_t(bi), int32_t(sum)});
-              pend.insert(pend.end(), mine.begin(), mine.end());
-            }
-          }
+          if (verdict < 0) ++n_by_voxel, verdict = by_voxel(bi, bx, by, bz, nout, all_valid, n_analytic, opens, pend);
           if (verdict >= 0) mask.data[bi] = uint8_t(verdict);
         }
     }

@@ -45,6 +45,14 @@ inline __mmask16 valid_lanes(__mmask16 m, __m512 d) {
                                  _mm512_set1_ps(FLT_MAX), _CMP_LE_OQ);
 }
 
+// observed_row's min and max (a < b ? a : b, a > b ? a : b: the same lanes
+// for NaN), and the floor of a clamped bound (finite, |x| <= w + 1: exact).
+inline __m512 mn(__m512 a, __m512 b) { return _mm512_min_ps(a, b); }
+inline __m512 mx(__m512 a, __m512 b) { return _mm512_max_ps(a, b); }
+inline __m512i ifloor(__m512 x) {
+  return _mm512_cvttps_epi32(_mm512_roundscale_ps(x, _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC));
+}
+
 // The pixel index v * w + u of each lane.
 inline __m512i pixel_index(__m512i u, __m512i v, __m512i w) { return _mm512_add_epi32(_mm512_mullo_epi32(v, w), u); }
 
@@ -201,6 +209,89 @@ bool block_codes_avx512(const VoxelCamera& G, const QuadTable& Q, int sx, int sy
       return true;
   }
   return false;
+}
+
+void observed_row_avx512(const float* const* zr, const float* const* ur, const float* const* vr, int n, int w, int h,
+                         const int32_t* sat, uint8_t* out) {
+  constexpr float m = 0.05f;
+  const __m512 vm = _mm512_set1_ps(m), lo_clamp = _mm512_set1_ps(-2.0f), uw = _mm512_set1_ps(float(w) + 1.0f),
+               vh = _mm512_set1_ps(float(h) + 1.0f), zero = _mm512_setzero_ps();
+  const __m512i one = _mm512_set1_epi32(1), izero = _mm512_setzero_si512(), wi = _mm512_set1_epi32(w),
+                hi = _mm512_set1_epi32(h), w1 = _mm512_set1_epi32(w - 1), h1 = _mm512_set1_epi32(h - 1),
+                sw = _mm512_set1_epi32(w + 1);
+  const auto table = [&](__mmask16 k, __m512i row, __m512i col) {
+    return _mm512_mask_i32gather_epi32(izero, k, _mm512_add_epi32(row, col), sat, 4);
+  };
+  // pixel_rect's clamp: !(x >= -2) ? -2 : (x > top ? top : x).
+  const auto clamp = [&](__m512 x, __m512 top) { return mn(mx(x, lo_clamp), top); };
+  for (int i = 0; i < n; i += 16) {
+    const __mmask16 k = n - i >= 16 ? __mmask16(0xFFFF) : __mmask16((1u << (n - i)) - 1);
+    __m512 b[6];
+    const float* const* rows[3] = {zr, ur, vr};
+    for (int q = 0; q < 3; ++q) {
+      const float* const* r = rows[q];
+      __m512 c[8];
+      for (int j = 0; j < 4; ++j) {
+        c[2 * j] = _mm512_maskz_loadu_ps(k, r[j] + i);
+        c[2 * j + 1] = _mm512_maskz_loadu_ps(k, r[j] + i + 1);
+      }
+      b[2 * q] = mn(mn(mn(c[0], c[1]), mn(c[2], c[3])), mn(mn(c[4], c[5]), mn(c[6], c[7])));
+      b[2 * q + 1] = mx(mx(mx(c[0], c[1]), mx(c[2], c[3])), mx(mx(c[4], c[5]), mx(c[6], c[7])));
+    }
+    const __m512 zlo = b[0], zhi = b[1], ulo = b[2], uhi = b[3], vlo = b[4], vhi = b[5];
+    // pixel_rect
+    const __m512i u0 = ifloor(clamp(_mm512_sub_ps(ulo, vm), uw)),
+                  u1 = _mm512_add_epi32(ifloor(clamp(_mm512_add_ps(uhi, vm), uw)), one),
+                  v0 = ifloor(clamp(_mm512_sub_ps(vlo, vm), vh)),
+                  v1 = _mm512_add_epi32(ifloor(clamp(_mm512_add_ps(vhi, vm), vh)), one);
+    // One pixel beyond, clamped to the image.
+    const __m512i a0 = _mm512_max_epi32(_mm512_sub_epi32(u0, one), izero),
+                  a1 = _mm512_min_epi32(_mm512_add_epi32(u1, one), w1),
+                  b0 = _mm512_max_epi32(_mm512_sub_epi32(v0, one), izero),
+                  b1 = _mm512_min_epi32(_mm512_add_epi32(v1, one), h1);
+    const __mmask16 hits = _mm512_cmple_epi32_mask(a0, a1) & _mm512_cmple_epi32_mask(b0, b1);
+    const __m512i ia0 = _mm512_min_epi32(a0, wi), ia1 = _mm512_max_epi32(_mm512_add_epi32(a1, one), izero),
+                  ib0 = _mm512_mullo_epi32(_mm512_min_epi32(b0, hi), sw),
+                  ib1 = _mm512_mullo_epi32(_mm512_max_epi32(_mm512_add_epi32(b1, one), izero), sw);
+    const __mmask16 behind = _mm512_cmp_ps_mask(zhi, _mm512_set1_ps(-1e-3f), _CMP_LT_OQ);
+    const __mmask16 near = _mm512_cmp_ps_mask(zlo, _mm512_set1_ps(0.1f), _CMP_NGT_UQ);  // !(zlo > 0.1)
+    const __mmask16 off_image =
+        _mm512_cmp_ps_mask(uhi, _mm512_set1_ps(-0.5f - m), _CMP_LT_OQ) |
+        _mm512_cmp_ps_mask(vhi, _mm512_set1_ps(-0.5f - m), _CMP_LT_OQ) |
+        _mm512_cmp_ps_mask(ulo, _mm512_set1_ps(float(w) - 0.5f + m), _CMP_GT_OQ) |
+        _mm512_cmp_ps_mask(vlo, _mm512_set1_ps(float(h) - 0.5f + m), _CMP_GT_OQ);
+    // Only the lanes whose verdict depends on a count read the table (the
+    // others' counts stay 0 and are not used).
+    const __mmask16 ka = k & hits & __mmask16(~(behind | near | off_image));
+    const __m512i any = _mm512_add_epi32(_mm512_sub_epi32(_mm512_sub_epi32(table(ka, ib1, ia1), table(ka, ib0, ia1)),
+                                                          table(ka, ib1, ia0)),
+                                         table(ka, ib0, ia0));
+    // The rectangle itself, when inside the image.
+    const __mmask16 inside = _mm512_cmp_ps_mask(_mm512_sub_ps(ulo, vm), zero, _CMP_GE_OQ) &
+                             _mm512_cmp_ps_mask(_mm512_sub_ps(vlo, vm), zero, _CMP_GE_OQ) &
+                             _mm512_cmp_ps_mask(_mm512_add_ps(uhi, vm), _mm512_set1_ps(float(w - 1)), _CMP_LE_OQ) &
+                             _mm512_cmp_ps_mask(_mm512_add_ps(vhi, vm), _mm512_set1_ps(float(h - 1)), _CMP_LE_OQ);
+    const __m512i c1 = _mm512_min_epi32(u1, w1), d1 = _mm512_min_epi32(v1, h1);
+    const __m512i e0 = _mm512_min_epi32(_mm512_max_epi32(u0, izero), wi),
+                  f0 = _mm512_min_epi32(_mm512_max_epi32(v0, izero), hi);
+    const __m512i ic1 = _mm512_max_epi32(_mm512_add_epi32(c1, one), izero), id0 = _mm512_mullo_epi32(f0, sw),
+                  id1 = _mm512_mullo_epi32(_mm512_max_epi32(_mm512_add_epi32(d1, one), izero), sw);
+    const __mmask16 kb = ka & inside & _mm512_cmpneq_epi32_mask(any, izero);
+    const __m512i all = _mm512_add_epi32(
+        _mm512_sub_epi32(_mm512_sub_epi32(table(kb, id1, ic1), table(kb, id0, ic1)), table(kb, id1, e0)),
+        table(kb, id0, e0));
+    const __m512i area = _mm512_mullo_epi32(_mm512_add_epi32(_mm512_sub_epi32(c1, u0), one),
+                                            _mm512_add_epi32(_mm512_sub_epi32(d1, v0), one));
+    const __mmask16 full = kb & _mm512_cmpeq_epi32_mask(all, area);
+    const __mmask16 none = off_image | __mmask16(~hits) | _mm512_cmpeq_epi32_mask(any, izero);
+    // observed_row's priorities: behind, near, none, full, else undecided.
+    __m512i verdict = _mm512_set1_epi32(kUndecided);
+    verdict = _mm512_mask_mov_epi32(verdict, full, one);
+    verdict = _mm512_mask_mov_epi32(verdict, none, izero);
+    verdict = _mm512_mask_mov_epi32(verdict, near, _mm512_set1_epi32(kUndecidedNear));
+    verdict = _mm512_mask_mov_epi32(verdict, behind, izero);
+    _mm512_mask_cvtepi32_storeu_epi8(out + i, k, verdict);
+  }
 }
 
 }  // namespace ssc::detail

@@ -68,4 +68,19 @@ enum class BlockStop { none, observed, not_free };
 bool block_codes_avx512(const VoxelCamera& cam, const QuadTable& quads, int sx, int sy, int sz, uint64_t live,
                         BlockStop stop, BlockCodes& out);
 
+// block_region's verdicts by validity (observed, no room) before the voxels:
+// 0 (out) and 1 (in) are final; an undecided block is evaluated voxel by
+// voxel.
+inline constexpr uint8_t kUndecided = 2;      // its voxels decide
+inline constexpr uint8_t kUndecidedNear = 3;  // also, a corner within 0.1 m of the camera plane
+
+// observed_row (visibility.cpp) for AVX-512, 16 blocks per vector with the
+// same float and integer operations lane by lane: the verdicts of the n
+// blocks of one block row from the lattice rows zr/ur/vr[c] (c: +z plane
+// c >> 1, +y row c & 1; block i's corners are i and i + 1 of each) against
+// the valid-pixel counts sat ((w + 1) x (h + 1)). Only when
+// block_codes_available().
+void observed_row_avx512(const float* const* zr, const float* const* ur, const float* const* vr, int n, int w, int h,
+                         const int32_t* sat, uint8_t* out);
+
 }  // namespace ssc::detail

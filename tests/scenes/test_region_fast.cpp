@@ -149,6 +149,32 @@ TEST_CASE("fast_region_equals_the_code_definition_with_holes_and_poses_out_of_th
   check_frame("NYU0001_0000 camera at the volume edge", s->depth, Intrinsics{}, inside);
 }
 
+// Without ground truth a block is in the region when it holds a surface voxel
+// even if none of its voxel centres projects onto a valid pixel: isolated
+// valid pixels a few centimetres in front of the camera (a 2 cm voxel spans
+// tens of pixels there), with the camera inside the volume, so that such
+// blocks also straddle the camera plane (where their corners' projection
+// does not bound their voxels').
+TEST_CASE("fast_region_equals_the_code_definition_with_isolated_pixels_next_to_the_camera") {
+  const Sample* s = sample();
+  if (!s) return;
+  // The camera at the volume's centre (world x, y, z = grid z, x, y).
+  SceneBin inside = s->bin;
+  inside.pose[3] = inside.origin[0] + 2.4f;
+  inside.pose[7] = inside.origin[1] + 2.4f;
+  inside.pose[11] = inside.origin[2] + 1.44f;
+  DepthImage sparse = s->depth;
+  std::fill(sparse.metres.begin(), sparse.metres.end(), 0.0f);
+  int k = 0;
+  for (int v = 11; v < 480; v += 37)
+    for (int u = 7; u < 640; u += 41, ++k) sparse.metres[size_t(v) * 640 + size_t(u)] = 0.04f + 0.01f * float(k % 20);
+  check_frame("isolated pixels next to the camera", sparse, Intrinsics{}, inside);
+  // The same pixels farther away (no block near the camera plane).
+  for (float& d : sparse.metres)
+    if (d > 0) d += 1.5f;
+  check_frame("isolated pixels", sparse, Intrinsics{}, s->bin);
+}
+
 TEST_CASE("fast_region_equals_the_code_definition_on_synthetic_scenes") {
   for (int i = 1; i <= 3; ++i) {
     const synth::Scene sc = synth::generate_scene(7, i, i == 3 ? synth::Style::nyucad : synth::Style::nyu);

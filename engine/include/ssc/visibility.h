@@ -44,8 +44,9 @@ struct MaskTimings {
   int64_t rays_cast = 0;  // rays given to Embree
   int64_t triangles = 0;  // triangles in the BVH
   // block_region's blocks by path: bounds-tested one by one (not settled by
-  // their group's test), evaluated voxel by voxel, and the voxels of those
-  // left to the scalar analytic test (the AVX-512 codes leave them pending).
+  // their group's test; without ground truth every block, 16 at a time),
+  // evaluated voxel by voxel, and the voxels of those left to the scalar
+  // analytic test (the AVX-512 codes leave them pending).
   int64_t blocks_tested = 0;
   int64_t blocks_by_voxel = 0;
   int64_t voxels_analytic = 0;
