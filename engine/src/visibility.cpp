@@ -833,16 +833,26 @@ class ValidCounts {
 __attribute__((always_inline, optimize("no-trapping-math"))) inline float mn(float a, float b) { return a < b ? a : b; }
 __attribute__((always_inline, optimize("no-trapping-math"))) inline float mx(float a, float b) { return a > b ? a : b; }
 
-// The pixels nearest to points whose projections lie in [ulo, uhi] x [vlo,
-// vhi], with BoundsTest's margin (far above the float error of the per-voxel
-// arithmetic): a superset, u0..u1 x v0..v1, not clamped to the image. The
-// bounds are clamped to a little beyond the image first, so that the integer
-// conversions stay defined. (observed_row's attributes, so that it inlines
-// there and vectorises; floor as truncation less one below zero, which
-// vectorises where __builtin_floorf does not.)
+// Pixel rectangles of points whose projections lie in [ulo, uhi] x [vlo, vhi]
+// (with BoundsTest's margin m, far above the float error of the per-voxel
+// arithmetic), not clamped to the image:
+// - u0..u1 x v0..v1 = floor(lo - m) .. floor(hi + m) + 1: the corners of
+//   every pixel quad holding such a projection, and every pixel whose centre
+//   is such a point;
+// - nearest nu0..nu1 x nv0..nv1 = floor(lo - m + 0.5) .. floor(hi + m + 0.5):
+//   the pixels nearest to them (std::round, halves away from zero: for
+//   projections >= 0, floor(p + 0.5)).
+// The bounds are clamped to a little beyond the image first, so that the
+// integer conversions stay defined. (observed_row's attributes, so that it
+// inlines there and vectorises; floor as truncation less one below zero,
+// which vectorises where __builtin_floorf does not.)
 struct PixelRect {
-  int u0, u1, v0, v1;
+  int u0, u1, v0, v1, nu0, nu1, nv0, nv1;
 };
+__attribute__((always_inline, optimize("no-trapping-math"))) inline int floor_int(float x) {
+  const int t = int(x);
+  return t - int(x < float(t));
+}
 __attribute__((always_inline, optimize("no-trapping-math"))) inline PixelRect pixel_rect(float ulo, float uhi,
                                                                                          float vlo, float vhi, int w,
                                                                                          int h) {
@@ -854,9 +864,8 @@ __attribute__((always_inline, optimize("no-trapping-math"))) inline PixelRect pi
   b = !(b >= -2.0f) ? -2.0f : (b > uw ? uw : b);
   c = !(c >= -2.0f) ? -2.0f : (c > vh ? vh : c);
   e = !(e >= -2.0f) ? -2.0f : (e > vh ? vh : e);
-  const int ta = int(a), tb = int(b), tc = int(c), te = int(e);
-  return PixelRect{ta - int(a < float(ta)), tb - int(b < float(tb)) + 1, tc - int(c < float(tc)),
-                   te - int(e < float(te)) + 1};
+  return PixelRect{floor_int(a),        floor_int(b) + 1,     floor_int(c),        floor_int(e) + 1,
+                   floor_int(a + 0.5f), floor_int(b + 0.5f), floor_int(c + 0.5f), floor_int(e + 0.5f)};
 }
 
 using detail::kUndecided;
@@ -867,12 +876,13 @@ using detail::kUndecidedNear;
 // (index c: +z plane c >> 1, +y row c & 1; block i's corners are i and i + 1
 // of each) against the valid-pixel counts `sat` (ValidCounts::data()):
 // - out (0): every corner behind the camera; or in front by more than 0.1 m
-//   (the box then projects into the hull of its corners') and covering no
-//   valid pixel even one pixel beyond (a voxel there is out of view or has no
-//   depth at its nearest pixel and no triangle around it, and no valid
-//   pixel's back-projection lands in the block: no surface voxel);
-// - in (1): inside the image with every pixel covered valid (each voxel gets
-//   0, 1 or -1);
+//   (the box then projects into the hull of its corners') with no valid
+//   pixel in pixel_rect's u0..u1 x v0..v1 (clamped to the image): a voxel
+//   there is out of view, or its nearest pixel has no depth and the pixel
+//   quad under it no corner with depth (no triangle, no hit), and no valid
+//   pixel's back-projection lands in the block (no surface voxel);
+// - in (1): inside the image with every pixel of pixel_rect's nearest
+//   rectangle valid (each voxel's nearest pixel has depth: 0, 1 or -1);
 // - kUndecided, or kUndecidedNear when a corner is at most 0.1 m in front.
 // The same decisions as BoundsTest, with exact counts in place of the
 // pyramid's supersets. detail::observed_row_avx512 is the same, lane by lane,
@@ -898,9 +908,9 @@ __attribute__((target_clones("arch=x86-64-v4", "default"), optimize("no-trapping
     const float vhi =
         mx(mx(mx(v0p[i], v0p[i + 1]), mx(v1p[i], v1p[i + 1])), mx(mx(v2p[i], v2p[i + 1]), mx(v3p[i], v3p[i + 1])));
     const PixelRect r = pixel_rect(ulo, uhi, vlo, vhi, w, h);
-    // One pixel beyond, clamped to the image (empty when it misses it).
-    const int a0 = r.u0 - 1 > 0 ? r.u0 - 1 : 0, a1 = r.u1 + 1 < w - 1 ? r.u1 + 1 : w - 1;
-    const int b0 = r.v0 - 1 > 0 ? r.v0 - 1 : 0, b1 = r.v1 + 1 < h - 1 ? r.v1 + 1 : h - 1;
+    // The quads' corners, clamped to the image (empty when it misses it).
+    const int a0 = r.u0 > 0 ? r.u0 : 0, a1 = r.u1 < w - 1 ? r.u1 : w - 1;
+    const int b0 = r.v0 > 0 ? r.v0 : 0, b1 = r.v1 < h - 1 ? r.v1 : h - 1;
     // (Conditions as 0/1 integers combined with & and |: && and || between
     // comparisons of different types do not vectorise.)
     const int32_t hits = int32_t(a0 <= a1) & int32_t(b0 <= b1);
@@ -909,14 +919,15 @@ __attribute__((target_clones("arch=x86-64-v4", "default"), optimize("no-trapping
     const int32_t ia0 = a0 < w ? a0 : w, ia1 = a1 + 1 > 0 ? a1 + 1 : 0, ib0 = (b0 < h ? b0 : h) * sw,
                   ib1 = (b1 + 1 > 0 ? b1 + 1 : 0) * sw;
     const int32_t any = sat[ib1 + ia1] - sat[ib0 + ia1] - sat[ib1 + ia0] + sat[ib0 + ia0];
-    // The rectangle itself, when inside the image.
+    // The nearest pixels, when inside the image (then nu0, nv0 >= 0, nu1 <= w - 1
+    // and nv1 <= h - 1; clamped all the same).
     const int32_t inside = int32_t(ulo - m >= 0.0f) & int32_t(vlo - m >= 0.0f) & int32_t(uhi + m <= float(w - 1)) &
                            int32_t(vhi + m <= float(h - 1));
-    const int c1 = r.u1 < w - 1 ? r.u1 : w - 1, d1 = r.v1 < h - 1 ? r.v1 : h - 1;
-    const int32_t e0 = r.u0 > 0 ? (r.u0 < w ? r.u0 : w) : 0, f0 = r.v0 > 0 ? (r.v0 < h ? r.v0 : h) : 0;
+    const int c1 = r.nu1 < w - 1 ? r.nu1 : w - 1, d1 = r.nv1 < h - 1 ? r.nv1 : h - 1;
+    const int32_t e0 = r.nu0 > 0 ? (r.nu0 < w ? r.nu0 : w) : 0, f0 = r.nv0 > 0 ? (r.nv0 < h ? r.nv0 : h) : 0;
     const int32_t ic0 = e0, ic1 = c1 + 1 > 0 ? c1 + 1 : 0, id0 = f0 * sw, id1 = (d1 + 1 > 0 ? d1 + 1 : 0) * sw;
     const int32_t all = sat[id1 + ic1] - sat[id0 + ic1] - sat[id1 + ic0] + sat[id0 + ic0];
-    const int32_t full = inside & int32_t(all == (c1 - r.u0 + 1) * (d1 - r.v0 + 1));
+    const int32_t full = inside & int32_t(all == (c1 - r.nu0 + 1) * (d1 - r.nv0 + 1));
     const int32_t behind = int32_t(zhi < -1e-3f), near = int32_t(!(zlo > 0.1f));
     const int32_t off_image = int32_t(uhi < -0.5f - m) | int32_t(vhi < -0.5f - m) | int32_t(ulo > float(w) - 0.5f + m) |
                               int32_t(vlo > float(h) - 0.5f + m);

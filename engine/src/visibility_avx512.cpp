@@ -214,7 +214,7 @@ bool block_codes_avx512(const VoxelCamera& G, const QuadTable& Q, int sx, int sy
 void observed_row_avx512(const float* const* zr, const float* const* ur, const float* const* vr, int n, int w, int h,
                          const int32_t* sat, uint8_t* out) {
   constexpr float m = 0.05f;
-  const __m512 vm = _mm512_set1_ps(m), lo_clamp = _mm512_set1_ps(-2.0f), uw = _mm512_set1_ps(float(w) + 1.0f),
+  const __m512 vm = _mm512_set1_ps(m), half = _mm512_set1_ps(0.5f), lo_clamp = _mm512_set1_ps(-2.0f), uw = _mm512_set1_ps(float(w) + 1.0f),
                vh = _mm512_set1_ps(float(h) + 1.0f), zero = _mm512_setzero_ps();
   const __m512i one = _mm512_set1_epi32(1), izero = _mm512_setzero_si512(), wi = _mm512_set1_epi32(w),
                 hi = _mm512_set1_epi32(h), w1 = _mm512_set1_epi32(w - 1), h1 = _mm512_set1_epi32(h - 1),
@@ -240,15 +240,15 @@ void observed_row_avx512(const float* const* zr, const float* const* ur, const f
     }
     const __m512 zlo = b[0], zhi = b[1], ulo = b[2], uhi = b[3], vlo = b[4], vhi = b[5];
     // pixel_rect
-    const __m512i u0 = ifloor(clamp(_mm512_sub_ps(ulo, vm), uw)),
-                  u1 = _mm512_add_epi32(ifloor(clamp(_mm512_add_ps(uhi, vm), uw)), one),
-                  v0 = ifloor(clamp(_mm512_sub_ps(vlo, vm), vh)),
-                  v1 = _mm512_add_epi32(ifloor(clamp(_mm512_add_ps(vhi, vm), vh)), one);
-    // One pixel beyond, clamped to the image.
-    const __m512i a0 = _mm512_max_epi32(_mm512_sub_epi32(u0, one), izero),
-                  a1 = _mm512_min_epi32(_mm512_add_epi32(u1, one), w1),
-                  b0 = _mm512_max_epi32(_mm512_sub_epi32(v0, one), izero),
-                  b1 = _mm512_min_epi32(_mm512_add_epi32(v1, one), h1);
+    const __m512 ca = clamp(_mm512_sub_ps(ulo, vm), uw), cb = clamp(_mm512_add_ps(uhi, vm), uw),
+                 cc = clamp(_mm512_sub_ps(vlo, vm), vh), ce = clamp(_mm512_add_ps(vhi, vm), vh);
+    const __m512i u0 = ifloor(ca), u1 = _mm512_add_epi32(ifloor(cb), one), v0 = ifloor(cc),
+                  v1 = _mm512_add_epi32(ifloor(ce), one);
+    const __m512i nu0 = ifloor(_mm512_add_ps(ca, half)), nu1 = ifloor(_mm512_add_ps(cb, half)),
+                  nv0 = ifloor(_mm512_add_ps(cc, half)), nv1 = ifloor(_mm512_add_ps(ce, half));
+    // The quads' corners, clamped to the image.
+    const __m512i a0 = _mm512_max_epi32(u0, izero), a1 = _mm512_min_epi32(u1, w1), b0 = _mm512_max_epi32(v0, izero),
+                  b1 = _mm512_min_epi32(v1, h1);
     const __mmask16 hits = _mm512_cmple_epi32_mask(a0, a1) & _mm512_cmple_epi32_mask(b0, b1);
     const __m512i ia0 = _mm512_min_epi32(a0, wi), ia1 = _mm512_max_epi32(_mm512_add_epi32(a1, one), izero),
                   ib0 = _mm512_mullo_epi32(_mm512_min_epi32(b0, hi), sw),
@@ -266,22 +266,22 @@ void observed_row_avx512(const float* const* zr, const float* const* ur, const f
     const __m512i any = _mm512_add_epi32(_mm512_sub_epi32(_mm512_sub_epi32(table(ka, ib1, ia1), table(ka, ib0, ia1)),
                                                           table(ka, ib1, ia0)),
                                          table(ka, ib0, ia0));
-    // The rectangle itself, when inside the image.
+    // The nearest pixels, when inside the image.
     const __mmask16 inside = _mm512_cmp_ps_mask(_mm512_sub_ps(ulo, vm), zero, _CMP_GE_OQ) &
                              _mm512_cmp_ps_mask(_mm512_sub_ps(vlo, vm), zero, _CMP_GE_OQ) &
                              _mm512_cmp_ps_mask(_mm512_add_ps(uhi, vm), _mm512_set1_ps(float(w - 1)), _CMP_LE_OQ) &
                              _mm512_cmp_ps_mask(_mm512_add_ps(vhi, vm), _mm512_set1_ps(float(h - 1)), _CMP_LE_OQ);
-    const __m512i c1 = _mm512_min_epi32(u1, w1), d1 = _mm512_min_epi32(v1, h1);
-    const __m512i e0 = _mm512_min_epi32(_mm512_max_epi32(u0, izero), wi),
-                  f0 = _mm512_min_epi32(_mm512_max_epi32(v0, izero), hi);
+    const __m512i c1 = _mm512_min_epi32(nu1, w1), d1 = _mm512_min_epi32(nv1, h1);
+    const __m512i e0 = _mm512_min_epi32(_mm512_max_epi32(nu0, izero), wi),
+                  f0 = _mm512_min_epi32(_mm512_max_epi32(nv0, izero), hi);
     const __m512i ic1 = _mm512_max_epi32(_mm512_add_epi32(c1, one), izero), id0 = _mm512_mullo_epi32(f0, sw),
                   id1 = _mm512_mullo_epi32(_mm512_max_epi32(_mm512_add_epi32(d1, one), izero), sw);
     const __mmask16 kb = ka & inside & _mm512_cmpneq_epi32_mask(any, izero);
     const __m512i all = _mm512_add_epi32(
         _mm512_sub_epi32(_mm512_sub_epi32(table(kb, id1, ic1), table(kb, id0, ic1)), table(kb, id1, e0)),
         table(kb, id0, e0));
-    const __m512i area = _mm512_mullo_epi32(_mm512_add_epi32(_mm512_sub_epi32(c1, u0), one),
-                                            _mm512_add_epi32(_mm512_sub_epi32(d1, v0), one));
+    const __m512i area = _mm512_mullo_epi32(_mm512_add_epi32(_mm512_sub_epi32(c1, nu0), one),
+                                            _mm512_add_epi32(_mm512_sub_epi32(d1, nv0), one));
     const __mmask16 full = kb & _mm512_cmpeq_epi32_mask(all, area);
     const __mmask16 none = off_image | __mmask16(~hits) | _mm512_cmpeq_epi32_mask(any, izero);
     // observed_row's priorities: behind, near, none, full, else undecided.
