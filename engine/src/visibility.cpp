@@ -795,23 +795,38 @@ class ValidCounts {
     int32_t* s = s_.data();
     std::fill(s, s + stride_, 0);
     const float* d = depth.metres.data();
-    // Row prefix sums, then the columns accumulated down in strips.
-#pragma omp parallel for schedule(static)
-    for (int v = 0; v < h; ++v) {
-      int32_t* out = s + size_t(v + 1) * size_t(stride_);
-      const float* row = d + size_t(v) * size_t(w);
-      int32_t acc = 0;
-      out[0] = 0;
-      for (int u = 0; u < w; ++u) out[u + 1] = acc += int32_t(valid_depth(row[u]));
-    }
-    constexpr int kStrip = 64;
-#pragma omp parallel for schedule(static)
-    for (int c0 = 0; c0 < stride_; c0 += kStrip) {
-      const int c1 = std::min(c0 + kStrip, stride_);
-      for (int v = 2; v <= h; ++v) {
-        int32_t* row = s + size_t(v) * size_t(stride_);
-        const int32_t* up = row - stride_;
-        for (int c = c0; c < c1; ++c) row[c] += up[c];
+    const size_t sw = size_t(stride_);
+    // Each thread a band of rows: row prefix sums added to the band's
+    // previous row (in cache), then every band after the first gets the
+    // totals of the bands above it, its rows shared out between the threads.
+#pragma omp parallel
+    {
+      const int nt = omp_get_num_threads(), t = omp_get_thread_num();
+      const int r0 = int(int64_t(h) * t / nt), r1 = int(int64_t(h) * (t + 1) / nt);
+      for (int v = r0; v < r1; ++v) {
+        int32_t* out = s + size_t(v + 1) * sw;
+        const int32_t* up = s + size_t(v) * sw;
+        const float* row = d + size_t(v) * size_t(w);
+        int32_t acc = 0;
+        out[0] = 0;
+        if (v == r0)
+          for (int u = 0; u < w; ++u) out[u + 1] = acc += int32_t(valid_depth(row[u]));
+        else
+          for (int u = 0; u < w; ++u) out[u + 1] = up[u + 1] + (acc += int32_t(valid_depth(row[u])));
+      }
+#pragma omp barrier
+      // Band b's rows, v in [h b / nt, h (b + 1) / nt), hold counts from the
+      // band's first row; the last rows of the bands above it add up to the
+      // rest. Bands in order, the later ones' rows split over the threads.
+      for (int b = 1; b < nt; ++b) {
+        const int b0 = int(int64_t(h) * b / nt), b1 = int(int64_t(h) * (b + 1) / nt);
+        const int32_t* above = s + size_t(b0) * sw;  // final: its band was done in the step before
+        const int q0 = b0 + (b1 - b0) * t / nt, q1 = b0 + (b1 - b0) * (t + 1) / nt;
+        for (int v = q0; v < q1; ++v) {
+          int32_t* out = s + size_t(v + 1) * sw;
+          for (size_t u = 1; u < sw; ++u) out[u] += above[u];
+        }
+#pragma omp barrier
       }
     }
   }
@@ -1366,13 +1381,16 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
       const int u0 = std::max(r.u0, 0), u1 = std::min(r.u1, w - 1), v0 = std::max(r.v0, 0), v1 = std::min(r.v1, h - 1);
       if (u0 > u1 || v0 > v1 || valid_counts.count(u0, v0, u1, v1) == 0) return false;
       for (int v = v0; v <= v1; ++v) {
+        if (valid_counts.count(u0, v, u1, v) == 0) continue;
+        // Only the pixels whose depth is in range go through surface_row.
         const float* row = depth.metres.data() + size_t(v) * size_t(w);
-        bool near = false;
-        for (int u = u0; u <= u1; ++u) near |= row[u] >= dlo && row[u] <= dhi;
-        if (!near) continue;
-        surface_row(u0, u1 - u0 + 1, v, row, in.fx, in.fy, in.cx, in.cy, pose.data(), origin.data(), unit, g, f,
-                    row_voxel.data(), row_block.data());
-        for (int k = 0; k <= u1 - u0; ++k)
+        int first = u1 + 1, last = u0 - 1;
+        for (int u = u0; u <= u1; ++u)
+          if (row[u] >= dlo && row[u] <= dhi) first = std::min(first, u), last = u;
+        if (first > last) continue;
+        surface_row(first, last - first + 1, v, row, in.fx, in.fy, in.cx, in.cy, pose.data(), origin.data(), unit, g,
+                    f, row_voxel.data(), row_block.data());
+        for (int k = 0; k <= last - first; ++k)
           if (row_voxel[size_t(k)] >= 0 && row_block[size_t(k)] == bi) return true;
       }
       return false;
