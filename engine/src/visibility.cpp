@@ -981,6 +981,8 @@ struct RegionBuffers {
   std::vector<uint32_t> which;
   DepthPyramid pyramid;
   ValidCounts valid_counts;
+  std::vector<float> group_lattice;     // by validity: the groups' corners (z, u, v planes)
+  std::vector<uint8_t> group_verdict;   // and their verdicts
   detail::QuadTable quad_table;
 };
 
@@ -1291,27 +1293,74 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
   int64_t n_tested = 0, n_by_voxel = 0, n_analytic = 0;  // MaskTimings' block counts
   const ValidCounts& valid_counts = buffers.valid_counts;
 
-  // By validity: every block row at once (observed_row), the verdict or
+  // Groups of kGroup^3 blocks are tested as one box first. Where the box gets
+  // one code (verdict), so does every block in it: a block's voxel centres
+  // are among the box's, its bounds lie inside the box's, and the tests read
+  // a subset of the box's pixels for a smaller rectangle, so each test the
+  // box passed the block passes too, with the same result.
+  constexpr int kGroup = 4;
+  const GridDims gg{(bg.x + kGroup - 1) / kGroup, (bg.y + kGroup - 1) / kGroup, (bg.z + kGroup - 1) / kGroup};
+
+  // By validity: the verdicts of groups, then of the blocks of groups left
+  // undecided (observed_row, 16 blocks = 4 groups per vector), the verdict or
   // kUndecided / kUndecidedNear into the mask.
   int64_t n_near = 0;
   if (by_validity) {
     const bool avx512 = detail::block_codes_available();
-#pragma omp parallel for schedule(static) reduction(+ : n_near)
-    for (int r = 0; r < bg.y * bg.z; ++r) {
-      const int by = r % bg.y, bz = r / bg.y;
+    // Verdicts of blocks i0 .. i0 + n - 1 of row (j, k) of a lattice of
+    // nx x ny planes into out.
+    const auto verdicts = [&](const float* Zp, const float* Up, const float* Vp, int nx, int ny, int j, int k, int i0,
+                              int n, uint8_t* out) {
       const float* zr[4];
       const float* ur[4];
       const float* vr[4];
       for (int c = 0; c < 4; ++c) {
-        const size_t row = (size_t(bz + (c >> 1)) * size_t(ly) + size_t(by + (c & 1))) * size_t(lx);
-        zr[c] = Z + row, ur[c] = U + row, vr[c] = V + row;
+        const size_t row = (size_t(k + (c >> 1)) * size_t(ny) + size_t(j + (c & 1))) * size_t(nx) + size_t(i0);
+        zr[c] = Zp + row, ur[c] = Up + row, vr[c] = Vp + row;
       }
+      if (avx512) detail::observed_row_avx512(zr, ur, vr, n, w, h, valid_counts.data(), out);
+      else observed_row(zr, ur, vr, n, w, h, valid_counts.data(), out);
+    };
+    // The groups' corners: every kGroup-th lattice point, the last one of
+    // each axis where the grid ends inside a group.
+    const int gx = gg.x + 1, gy = gg.y + 1, gz = gg.z + 1;
+    const size_t gcorners = size_t(gx) * size_t(gy) * size_t(gz);
+    std::vector<float>& gl = buffers.group_lattice;
+    gl.resize(3 * gcorners);
+    for (int k = 0; k < gz; ++k)
+      for (int j = 0; j < gy; ++j)
+        for (int i = 0; i < gx; ++i) {
+          const size_t from = (size_t(std::min(k * kGroup, bg.z)) * size_t(ly) + size_t(std::min(j * kGroup, bg.y))) *
+                                  size_t(lx) +
+                              size_t(std::min(i * kGroup, bg.x));
+          const size_t to = (size_t(k) * size_t(gy) + size_t(j)) * size_t(gx) + size_t(i);
+          gl[to] = Z[from], gl[gcorners + to] = U[from], gl[2 * gcorners + to] = V[from];
+        }
+    std::vector<uint8_t>& gv = buffers.group_verdict;
+    gv.resize(size_t(gg.count()));
+    for (int k = 0; k < gg.z; ++k)
+      for (int j = 0; j < gg.y; ++j)
+        verdicts(gl.data(), gl.data() + gcorners, gl.data() + 2 * gcorners, gx, gy, j, k, 0, gg.x,
+                 gv.data() + size_t(gg.index(0, j, k)));
+#pragma omp parallel for schedule(static) reduction(+ : n_near, n_tested)
+    for (int r = 0; r < bg.y * bg.z; ++r) {
+      const int by = r % bg.y, bz = r / bg.y;
       uint8_t* out = mask.data.data() + size_t(bg.index(0, by, bz));
-      if (avx512) detail::observed_row_avx512(zr, ur, vr, bg.x, w, h, valid_counts.data(), out);
-      else observed_row(zr, ur, vr, bg.x, w, h, valid_counts.data(), out);
+      const uint8_t* g_row = gv.data() + size_t(gg.index(0, by / kGroup, bz / kGroup));
+      static_assert(16 % kGroup == 0, "a vector's blocks are whole groups");
+      for (int i0 = 0; i0 < bg.x; i0 += 16) {
+        const int n = std::min(16, bg.x - i0);
+        bool settled = true;
+        for (int q = i0 / kGroup; q <= (i0 + n - 1) / kGroup; ++q) settled &= g_row[q] < kUndecided;
+        if (settled) {
+          for (int bx = i0; bx < i0 + n; ++bx) out[bx] = g_row[bx / kGroup];
+        } else {
+          verdicts(Z, U, V, lx, ly, by, bz, i0, n, out + i0);
+          n_tested += n;
+        }
+      }
       for (int bx = 0; bx < bg.x; ++bx) n_near += out[bx] == kUndecidedNear;
     }
-    n_tested = bg.count();
     // A block within 0.1 m of the camera plane: its corners' projection does
     // not bound its voxels', so the surface voxels are marked for all.
     if (n_near > 0) {
@@ -1320,21 +1369,14 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
       surface_bits = true;
     }
   }
-  // The bounds test of a box of blocks (BoundsTest above).
+  // The bounds test of a box of blocks (BoundsTest above). Otherwise (with
+  // the room) the groups get BoundsTest; with the observed rule, a box whose
+  // voxels can only be 0, 1 or -1 (all_valid) settles its blocks as well.
   const BoundsTest uniform{pyramid, Z, U, V, w, h};
-  // Otherwise groups of kGroup^3 blocks are tested as one box first. Where the
-  // box gets one code, so does every block in it: a block's voxel centres are
-  // among the box's, its bounds lie inside the box's, and the pyramid reads a
-  // subset of the box's pixels for a smaller rectangle, so each test the box
-  // passed the block passes too, with the same code. With the room but the
-  // observed rule, a box whose voxels can only be 0, 1 or -1 (all_valid)
-  // settles its blocks as well.
-  constexpr int kGroup = 4;
   struct GroupTest {
     bool one = false, all_valid = false;
     float code = 0.0f;
   };
-  const GridDims gg{(bg.x + kGroup - 1) / kGroup, (bg.y + kGroup - 1) / kGroup, (bg.z + kGroup - 1) / kGroup};
   thread_local std::vector<GroupTest> group_storage;
   std::vector<GroupTest>& groups = group_storage;
   if (!by_validity) {
