@@ -783,36 +783,43 @@ class DepthPyramid {
   std::vector<size_t> offset_;
 };
 
-// Valid-pixel counts of a depth image, exact for any rectangle (a summed-area
-// table): entry (u, v) of the (w + 1) x (h + 1) table holds the valid pixels
-// of rows < v and columns < u. 1.2 MiB at 640x480, on huge pages.
+// Valid-pixel counts of a depth image for pixel rectangles, as a summed-area
+// table modulo 2^16: entry (u, v) of the (w + 1) x (h + 1) table holds the
+// valid pixels of rows < v and columns < u, mod 65536. A rectangle's count
+// from its four corners (mod 65536) is exact when the rectangle has at most
+// kExact pixels. 600 KiB at 640x480 (a 32-bit table, 1.2 MiB, left the L2
+// cache that observed_row's gathers read it from), on huge pages.
 class ValidCounts {
  public:
+  static constexpr int kExact = 65535;
   void build(const DepthImage& depth) {
     const int w = depth.width, h = depth.height;
     stride_ = w + 1;
-    s_.resize(size_t(stride_) * size_t(h + 1));
-    int32_t* s = s_.data();
-    std::fill(s, s + stride_, 0);
+    // One entry more: observed_row_avx512 gathers 4 bytes for each 2.
+    s_.resize(size_t(stride_) * size_t(h + 1) + 1);
+    uint16_t* s = s_.data();
+    std::fill(s, s + stride_, uint16_t(0));
+    s_.back() = 0;
     const float* d = depth.metres.data();
     const size_t sw = size_t(stride_);
     // Each thread a band of rows: row prefix sums added to the band's
     // previous row (in cache), then every band after the first gets the
     // totals of the bands above it, its rows shared out between the threads.
+    // (uint16_t sums wrap: mod 65536.)
 #pragma omp parallel
     {
       const int nt = omp_get_num_threads(), t = omp_get_thread_num();
       const int r0 = int(int64_t(h) * t / nt), r1 = int(int64_t(h) * (t + 1) / nt);
       for (int v = r0; v < r1; ++v) {
-        int32_t* out = s + size_t(v + 1) * sw;
-        const int32_t* up = s + size_t(v) * sw;
+        uint16_t* out = s + size_t(v + 1) * sw;
+        const uint16_t* up = s + size_t(v) * sw;
         const float* row = d + size_t(v) * size_t(w);
-        int32_t acc = 0;
+        uint16_t acc = 0;
         out[0] = 0;
         if (v == r0)
-          for (int u = 0; u < w; ++u) out[u + 1] = acc += int32_t(valid_depth(row[u]));
+          for (int u = 0; u < w; ++u) out[u + 1] = acc = uint16_t(acc + valid_depth(row[u]));
         else
-          for (int u = 0; u < w; ++u) out[u + 1] = up[u + 1] + (acc += int32_t(valid_depth(row[u])));
+          for (int u = 0; u < w; ++u) out[u + 1] = uint16_t(up[u + 1] + (acc = uint16_t(acc + valid_depth(row[u]))));
       }
 #pragma omp barrier
       // Band b's rows, v in [h b / nt, h (b + 1) / nt), hold counts from the
@@ -820,26 +827,28 @@ class ValidCounts {
       // rest. Bands in order, the later ones' rows split over the threads.
       for (int b = 1; b < nt; ++b) {
         const int b0 = int(int64_t(h) * b / nt), b1 = int(int64_t(h) * (b + 1) / nt);
-        const int32_t* above = s + size_t(b0) * sw;  // final: its band was done in the step before
+        const uint16_t* above = s + size_t(b0) * sw;  // final: its band was done in the step before
         const int q0 = b0 + (b1 - b0) * t / nt, q1 = b0 + (b1 - b0) * (t + 1) / nt;
         for (int v = q0; v < q1; ++v) {
-          int32_t* out = s + size_t(v + 1) * sw;
-          for (size_t u = 1; u < sw; ++u) out[u] += above[u];
+          uint16_t* out = s + size_t(v + 1) * sw;
+          for (size_t u = 1; u < sw; ++u) out[u] = uint16_t(out[u] + above[u]);
         }
 #pragma omp barrier
       }
     }
   }
-  // Valid pixels in u0..u1 x v0..v1 (inclusive, inside the image).
-  int32_t count(int u0, int v0, int u1, int v1) const {
-    const int32_t* s = s_.data();
+  // Whether u0..u1 x v0..v1 (inclusive, inside the image) may hold a valid
+  // pixel: false only when it holds none.
+  bool any(int u0, int v0, int u1, int v1) const {
+    if (int64_t(u1 - u0 + 1) * int64_t(v1 - v0 + 1) > kExact) return true;
+    const uint16_t* s = s_.data();
     const size_t a = size_t(v0) * size_t(stride_), b = size_t(v1 + 1) * size_t(stride_);
-    return s[b + size_t(u1 + 1)] - s[a + size_t(u1 + 1)] - s[b + size_t(u0)] + s[a + size_t(u0)];
+    return uint16_t(s[b + size_t(u1 + 1)] - s[a + size_t(u1 + 1)] - s[b + size_t(u0)] + s[a + size_t(u0)]) != 0;
   }
-  const int32_t* data() const { return s_.data(); }
+  const uint16_t* data() const { return s_.data(); }
 
  private:
-  engine::ScratchVector<int32_t> s_;
+  engine::ScratchVector<uint16_t> s_;
   int stride_ = 0;
 };
 
@@ -889,7 +898,9 @@ using detail::kUndecidedNear;
 // The observed region's bounds test (no room) for the n blocks of one block
 // row, from the camera z, u and v of the lattice rows holding their corners
 // (index c: +z plane c >> 1, +y row c & 1; block i's corners are i and i + 1
-// of each) against the valid-pixel counts `sat` (ValidCounts::data()):
+// of each) against the valid-pixel counts `sat` (ValidCounts::data(), mod
+// 65536: a rectangle of more pixels than ValidCounts::kExact is neither out
+// nor in by its counts):
 // - out (0): every corner behind the camera; or in front by more than 0.1 m
 //   (the box then projects into the hull of its corners') with no valid
 //   pixel in pixel_rect's u0..u1 x v0..v1 (clamped to the image): a voxel
@@ -904,7 +915,7 @@ using detail::kUndecidedNear;
 // with hardware gathers (g++ 12 emulates them here, element by element).
 __attribute__((target_clones("arch=x86-64-v4", "default"), optimize("no-trapping-math"))) void observed_row(
     const float* const* zr, const float* const* ur, const float* const* vr, int n, int w, int h,
-    const int32_t* __restrict sat, uint8_t* __restrict out) {
+    const uint16_t* __restrict sat, uint8_t* __restrict out) {
   const float *z0 = zr[0], *z1 = zr[1], *z2 = zr[2], *z3 = zr[3];
   const float *u0p = ur[0], *u1p = ur[1], *u2p = ur[2], *u3p = ur[3];
   const float *v0p = vr[0], *v1p = vr[1], *v2p = vr[2], *v3p = vr[3];
@@ -933,7 +944,8 @@ __attribute__((target_clones("arch=x86-64-v4", "default"), optimize("no-trapping
     // no selects of addresses: the loads then gather).
     const int32_t ia0 = a0 < w ? a0 : w, ia1 = a1 + 1 > 0 ? a1 + 1 : 0, ib0 = (b0 < h ? b0 : h) * sw,
                   ib1 = (b1 + 1 > 0 ? b1 + 1 : 0) * sw;
-    const int32_t any = sat[ib1 + ia1] - sat[ib0 + ia1] - sat[ib1 + ia0] + sat[ib0 + ia0];
+    const int32_t any = (sat[ib1 + ia1] - sat[ib0 + ia1] - sat[ib1 + ia0] + sat[ib0 + ia0]) & 0xFFFF;
+    const int32_t any_exact = int32_t((a1 - a0 + 1) * (b1 - b0 + 1) <= ValidCounts::kExact);
     // The nearest pixels, when inside the image (then nu0, nv0 >= 0, nu1 <= w - 1
     // and nv1 <= h - 1; clamped all the same).
     const int32_t inside = int32_t(ulo - m >= 0.0f) & int32_t(vlo - m >= 0.0f) & int32_t(uhi + m <= float(w - 1)) &
@@ -941,12 +953,13 @@ __attribute__((target_clones("arch=x86-64-v4", "default"), optimize("no-trapping
     const int c1 = r.nu1 < w - 1 ? r.nu1 : w - 1, d1 = r.nv1 < h - 1 ? r.nv1 : h - 1;
     const int32_t e0 = r.nu0 > 0 ? (r.nu0 < w ? r.nu0 : w) : 0, f0 = r.nv0 > 0 ? (r.nv0 < h ? r.nv0 : h) : 0;
     const int32_t ic0 = e0, ic1 = c1 + 1 > 0 ? c1 + 1 : 0, id0 = f0 * sw, id1 = (d1 + 1 > 0 ? d1 + 1 : 0) * sw;
-    const int32_t all = sat[id1 + ic1] - sat[id0 + ic1] - sat[id1 + ic0] + sat[id0 + ic0];
-    const int32_t full = inside & int32_t(all == (c1 - r.nu0 + 1) * (d1 - r.nv0 + 1));
+    const int32_t all = (sat[id1 + ic1] - sat[id0 + ic1] - sat[id1 + ic0] + sat[id0 + ic0]) & 0xFFFF;
+    const int32_t area = (c1 - r.nu0 + 1) * (d1 - r.nv0 + 1);
+    const int32_t full = inside & int32_t(area <= ValidCounts::kExact) & int32_t(all == area);
     const int32_t behind = int32_t(zhi < -1e-3f), near = int32_t(!(zlo > 0.1f));
     const int32_t off_image = int32_t(uhi < -0.5f - m) | int32_t(vhi < -0.5f - m) | int32_t(ulo > float(w) - 0.5f + m) |
                               int32_t(vlo > float(h) - 0.5f + m);
-    const int32_t none = off_image | (hits ^ 1) | int32_t(any == 0);
+    const int32_t none = off_image | (hits ^ 1) | (any_exact & int32_t(any == 0));
     const int32_t verdict = behind ? 0 : near ? int32_t(kUndecidedNear) : none ? 0 : full ? 1 : int32_t(kUndecided);
     out[i] = uint8_t(verdict);
   }
@@ -1421,9 +1434,9 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
       const float dlo = zlo * (1.0f - 1e-5f) - 1e-4f, dhi = zhi * (1.0f + 1e-5f) + 1e-4f;
       const PixelRect r = pixel_rect(ulo, uhi, vlo, vhi, w, h);
       const int u0 = std::max(r.u0, 0), u1 = std::min(r.u1, w - 1), v0 = std::max(r.v0, 0), v1 = std::min(r.v1, h - 1);
-      if (u0 > u1 || v0 > v1 || valid_counts.count(u0, v0, u1, v1) == 0) return false;
+      if (u0 > u1 || v0 > v1 || !valid_counts.any(u0, v0, u1, v1)) return false;
       for (int v = v0; v <= v1; ++v) {
-        if (valid_counts.count(u0, v, u1, v) == 0) continue;
+        if (!valid_counts.any(u0, v, u1, v)) continue;
         // Only the pixels whose depth is in range go through surface_row.
         const float* row = depth.metres.data() + size_t(v) * size_t(w);
         int first = u1 + 1, last = u0 - 1;

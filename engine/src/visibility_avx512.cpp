@@ -212,16 +212,19 @@ bool block_codes_avx512(const VoxelCamera& G, const QuadTable& Q, int sx, int sy
 }
 
 void observed_row_avx512(const float* const* zr, const float* const* ur, const float* const* vr, int n, int w, int h,
-                         const int32_t* sat, uint8_t* out) {
+                         const uint16_t* sat, uint8_t* out) {
   constexpr float m = 0.05f;
   const __m512 vm = _mm512_set1_ps(m), half = _mm512_set1_ps(0.5f), lo_clamp = _mm512_set1_ps(-2.0f), uw = _mm512_set1_ps(float(w) + 1.0f),
                vh = _mm512_set1_ps(float(h) + 1.0f), zero = _mm512_setzero_ps();
   const __m512i one = _mm512_set1_epi32(1), izero = _mm512_setzero_si512(), wi = _mm512_set1_epi32(w),
                 hi = _mm512_set1_epi32(h), w1 = _mm512_set1_epi32(w - 1), h1 = _mm512_set1_epi32(h - 1),
                 sw = _mm512_set1_epi32(w + 1);
+  // Entry row + col of the 16-bit table: 4 bytes from its address (the table
+  // has an entry to spare at the end), the low 2 its own.
   const auto table = [&](__mmask16 k, __m512i row, __m512i col) {
-    return _mm512_mask_i32gather_epi32(izero, k, _mm512_add_epi32(row, col), sat, 4);
+    return _mm512_mask_i32gather_epi32(izero, k, _mm512_add_epi32(row, col), sat, 2);
   };
+  const __m512i low16 = _mm512_set1_epi32(0xFFFF), exact = _mm512_set1_epi32(65535);
   // pixel_rect's clamp: !(x >= -2) ? -2 : (x > top ? top : x).
   const auto clamp = [&](__m512 x, __m512 top) { return mn(mx(x, lo_clamp), top); };
   for (int i = 0; i < n; i += 16) {
@@ -263,9 +266,13 @@ void observed_row_avx512(const float* const* zr, const float* const* ur, const f
     // Only the lanes whose verdict depends on a count read the table (the
     // others' counts stay 0 and are not used).
     const __mmask16 ka = k & hits & __mmask16(~(behind | near | off_image));
-    const __m512i any = _mm512_add_epi32(_mm512_sub_epi32(_mm512_sub_epi32(table(ka, ib1, ia1), table(ka, ib0, ia1)),
-                                                          table(ka, ib1, ia0)),
-                                         table(ka, ib0, ia0));
+    const __m512i any = _mm512_and_si512(
+        _mm512_add_epi32(_mm512_sub_epi32(_mm512_sub_epi32(table(ka, ib1, ia1), table(ka, ib0, ia1)), table(ka, ib1, ia0)),
+                         table(ka, ib0, ia0)),
+        low16);
+    const __mmask16 any_exact = _mm512_cmple_epi32_mask(
+        _mm512_mullo_epi32(_mm512_add_epi32(_mm512_sub_epi32(a1, a0), one), _mm512_add_epi32(_mm512_sub_epi32(b1, b0), one)),
+        exact);
     // The nearest pixels, when inside the image.
     const __mmask16 inside = _mm512_cmp_ps_mask(_mm512_sub_ps(ulo, vm), zero, _CMP_GE_OQ) &
                              _mm512_cmp_ps_mask(_mm512_sub_ps(vlo, vm), zero, _CMP_GE_OQ) &
@@ -277,13 +284,14 @@ void observed_row_avx512(const float* const* zr, const float* const* ur, const f
     const __m512i ic1 = _mm512_max_epi32(_mm512_add_epi32(c1, one), izero), id0 = _mm512_mullo_epi32(f0, sw),
                   id1 = _mm512_mullo_epi32(_mm512_max_epi32(_mm512_add_epi32(d1, one), izero), sw);
     const __mmask16 kb = ka & inside & _mm512_cmpneq_epi32_mask(any, izero);
-    const __m512i all = _mm512_add_epi32(
-        _mm512_sub_epi32(_mm512_sub_epi32(table(kb, id1, ic1), table(kb, id0, ic1)), table(kb, id1, e0)),
-        table(kb, id0, e0));
+    const __m512i all = _mm512_and_si512(
+        _mm512_add_epi32(_mm512_sub_epi32(_mm512_sub_epi32(table(kb, id1, ic1), table(kb, id0, ic1)), table(kb, id1, e0)),
+                         table(kb, id0, e0)),
+        low16);
     const __m512i area = _mm512_mullo_epi32(_mm512_add_epi32(_mm512_sub_epi32(c1, nu0), one),
                                             _mm512_add_epi32(_mm512_sub_epi32(d1, nv0), one));
-    const __mmask16 full = kb & _mm512_cmpeq_epi32_mask(all, area);
-    const __mmask16 none = off_image | __mmask16(~hits) | _mm512_cmpeq_epi32_mask(any, izero);
+    const __mmask16 full = kb & _mm512_cmple_epi32_mask(area, exact) & _mm512_cmpeq_epi32_mask(all, area);
+    const __mmask16 none = off_image | __mmask16(~hits) | (any_exact & _mm512_cmpeq_epi32_mask(any, izero));
     // observed_row's priorities: behind, near, none, full, else undecided.
     __m512i verdict = _mm512_set1_epi32(kUndecided);
     verdict = _mm512_mask_mov_epi32(verdict, full, one);

@@ -78,9 +78,9 @@ inline constexpr uint8_t kUndecidedNear = 3;  // also, a corner within 0.1 m of 
 // same float and integer operations lane by lane: the verdicts of the n
 // blocks of one block row from the lattice rows zr/ur/vr[c] (c: +z plane
 // c >> 1, +y row c & 1; block i's corners are i and i + 1 of each) against
-// the valid-pixel counts sat ((w + 1) x (h + 1)). Only when
-// block_codes_available().
+// the valid-pixel counts sat ((w + 1) x (h + 1), mod 65536, one entry to
+// spare). Only when block_codes_available().
 void observed_row_avx512(const float* const* zr, const float* const* ur, const float* const* vr, int n, int w, int h,
-                         const int32_t* sat, uint8_t* out);
+                         const uint16_t* sat, uint8_t* out);
 
 }  // namespace ssc::detail

@@ -169,6 +169,9 @@ TEST_CASE("fast_region_equals_the_code_definition_with_isolated_pixels_next_to_t
   for (int v = 11; v < 480; v += 37)
     for (int u = 7; u < 640; u += 41, ++k) sparse.metres[size_t(v) * 640 + size_t(u)] = 0.04f + 0.01f * float(k % 20);
   check_frame("isolated pixels next to the camera", sparse, Intrinsics{}, inside);
+  // The real frame from there: blocks next to the camera cover more pixels
+  // than the valid-pixel counts hold exactly (mod 65536).
+  check_frame("NYU0001_0000 from the volume's centre", s->depth, Intrinsics{}, inside);
   // The same pixels farther away (no block near the camera plane).
   for (float& d : sparse.metres)
     if (d > 0) d += 1.5f;
