@@ -1508,8 +1508,9 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
           // Stopped early: observed, or not free (the verdict either way).
           seen = detail::block_codes_avx512(geo, quad_table, sx, sy, sz, live, stop, bc);
           const auto pop = [](uint64_t m) { return engine::popcount(m); };  // SWAR: no libgcc call
-          sum = -4 * pop(outside) - 5 * pop(above) + pop(bc.free_space & live) - pop(bc.occluded & live) -
-                2 * pop(bc.missing & live) - 3 * pop(bc.out_of_view & live);
+          if (!observed)  // (the observed rule reads no sum)
+            sum = -4 * pop(outside) - 5 * pop(above) + pop(bc.free_space & live) - pop(bc.occluded & live) -
+                  2 * pop(bc.missing & live) - 3 * pop(bc.out_of_view & live);
           if (!seen) seen = surface_settles();
           if (!seen)
             for (uint64_t m = bc.pending & live; m; m &= m - 1) {
