@@ -44,9 +44,10 @@ struct MaskTimings {
   int64_t rays_cast = 0;  // rays given to Embree
   int64_t triangles = 0;  // triangles in the BVH
   // block_region's blocks by path: bounds-tested one by one (not settled by
-  // their group's test; without ground truth every block, 16 at a time),
-  // evaluated voxel by voxel, and the voxels of those left to the scalar
-  // analytic test (the AVX-512 codes leave them pending).
+  // their group's test; without ground truth, the blocks of the vectors of 16
+  // that hold an undecided group), evaluated voxel by voxel, and the voxels of
+  // those left to the scalar analytic test (the AVX-512 codes leave them
+  // pending).
   int64_t blocks_tested = 0;
   int64_t blocks_by_voxel = 0;
   int64_t voxels_analytic = 0;
@@ -118,7 +119,8 @@ enum class BlockRule {
 // 2, 4 or 8, dividing every side of options.dims. Most blocks
 // are decided from bounds on their codes (the room counts, the block's
 // projection against a min/max pyramid of the depth, bounds on the codes a ray
-// can give) and only the rest are cast. The same errors as compute_mask_codes;
+// can give; with the observed rule and no room, exact counts of the valid
+// pixels it covers) and only the rest are cast. The same errors as compute_mask_codes;
 // the same result whatever the thread count. docs/preprocess.md.
 LabelVolume block_region(const DepthImage& depth, const Intrinsics& intrinsics, const Pose& pose,
                          const std::array<float, 3>& origin, const LabelVolume* labels, int factor, BlockRule rule,
