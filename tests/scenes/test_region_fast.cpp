@@ -237,6 +237,25 @@ TEST_CASE("block_region_counts_its_blocks_by_path_the_same_with_one_and_two_thre
   fo.mask.timings = &t[0];
   (void)frustum_region(sc.depth, Intrinsics{}, sc.bin, fo);
   CHECK(t[0].blocks_by_voxel == 2 * t[1].blocks_by_voxel);
+  // Without ground truth (the path by validity: groups, vectors of blocks).
+  MaskTimings n[3];
+  FrustumRegion nr[3];
+  for (int k = 0; k < 3; ++k) {
+    omp_set_num_threads(k + 1);
+    FrustumOptions no;
+    no.mask.timings = &n[k];
+    nr[k] = frustum_region(sc.depth, Intrinsics{}, sc.bin.pose, sc.bin.origin, no);
+  }
+  omp_set_num_threads(before);
+  CHECK(n[0].blocks_tested > 0);
+  CHECK(n[0].blocks_tested < blocks);  // the groups settle some
+  CHECK(n[0].blocks_by_voxel > 0);
+  for (int k = 1; k < 3; ++k) {
+    CHECK(n[k].blocks_tested == n[0].blocks_tested);
+    CHECK(n[k].blocks_by_voxel == n[0].blocks_by_voxel);
+    CHECK(n[k].voxels_analytic == n[0].voxels_analytic);
+    CHECK(nr[k].mask.data == nr[0].mask.data);
+  }
 }
 
 TEST_CASE("block_region_refuses_bad_factors_and_grids") {
