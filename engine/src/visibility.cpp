@@ -910,9 +910,11 @@ using detail::kUndecidedNear;
 // - in (1): inside the image with every pixel of pixel_rect's nearest
 //   rectangle valid (each voxel's nearest pixel has depth: 0, 1 or -1);
 // - kUndecided, or kUndecidedNear when a corner is at most 0.1 m in front.
-// The same decisions as BoundsTest, with exact counts in place of the
-// pyramid's supersets. detail::observed_row_avx512 is the same, lane by lane,
-// with hardware gathers (g++ 12 emulates them here, element by element).
+// BoundsTest's decisions for this rule, with exact counts in place of the
+// pyramid's supersets and tighter rectangles (T, not T widened by a pixel,
+// for out; N, not T, for in). detail::observed_row_avx512 is the same, lane
+// by lane, with hardware gathers (g++ 12 emulates them here, element by
+// element).
 __attribute__((target_clones("arch=x86-64-v4", "default"), optimize("no-trapping-math"))) void observed_row(
     const float* const* zr, const float* const* ur, const float* const* vr, int n, int w, int h,
     const uint16_t* __restrict sat, uint8_t* __restrict out) {
@@ -1228,8 +1230,9 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
   // Without ground truth the observed region needs neither the depth bounds
   // nor, for most blocks, the surface voxels: a block is settled from the
   // validity of the pixels its projection covers (valid-pixel counts, exact
-  // for any rectangle), and only a block that its voxels' own codes leave
-  // open looks for a surface voxel among the pixels it covers.
+  // for rectangles of up to ValidCounts::kExact pixels), and only a block
+  // that its voxels' own codes leave open looks for a surface voxel among the
+  // pixels it covers.
   const bool by_validity = observed && !labels;
   // One bit per voxel, block-major (a block's bits in bytes_per_block bytes):
   // 1/8 of the grid's bytes, and a block's bits share a cache line.
@@ -1308,9 +1311,11 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
 
   // Groups of kGroup^3 blocks are tested as one box first. Where the box gets
   // one code (verdict), so does every block in it: a block's voxel centres
-  // are among the box's, its bounds lie inside the box's, and the tests read
-  // a subset of the box's pixels for a smaller rectangle, so each test the
-  // box passed the block passes too, with the same result.
+  // are among the box's, its bounds lie inside the box's (up to the float
+  // rounding of the corners, far inside the margins), and the tests read a
+  // subset of the box's pixels for a smaller rectangle, so the box's verdict
+  // holds for the block. (Testing a block of a settled group again, as the
+  // vectors of 16 do, may leave it undecided instead: also safe.)
   constexpr int kGroup = 4;
   const GridDims gg{(bg.x + kGroup - 1) / kGroup, (bg.y + kGroup - 1) / kGroup, (bg.z + kGroup - 1) / kGroup};
 
@@ -1382,9 +1387,10 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
       surface_bits = true;
     }
   }
-  // The bounds test of a box of blocks (BoundsTest above). Otherwise (with
-  // the room) the groups get BoundsTest; with the observed rule, a box whose
-  // voxels can only be 0, 1 or -1 (all_valid) settles its blocks as well.
+  // The bounds test of a box of blocks (BoundsTest above). On the other path
+  // (a room, or a scored rule) the groups get BoundsTest; with the observed
+  // rule, a box whose voxels can only be 0, 1 or -1 (all_valid) settles its
+  // blocks as well.
   const BoundsTest uniform{pyramid, Z, U, V, w, h};
   struct GroupTest {
     bool one = false, all_valid = false;

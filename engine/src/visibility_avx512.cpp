@@ -283,7 +283,9 @@ void observed_row_avx512(const float* const* zr, const float* const* ur, const f
                   f0 = _mm512_min_epi32(_mm512_max_epi32(nv0, izero), hi);
     const __m512i ic1 = _mm512_max_epi32(_mm512_add_epi32(c1, one), izero), id0 = _mm512_mullo_epi32(f0, sw),
                   id1 = _mm512_mullo_epi32(_mm512_max_epi32(_mm512_add_epi32(d1, one), izero), sw);
-    const __mmask16 kb = ka & inside & _mm512_cmpneq_epi32_mask(any, izero);
+    // (Not the lanes that are out by their count: a zero count decides only
+    // up to ValidCounts::kExact pixels, as in observed_row.)
+    const __mmask16 kb = ka & inside & __mmask16(~(any_exact & _mm512_cmpeq_epi32_mask(any, izero)));
     const __m512i all = _mm512_and_si512(
         _mm512_add_epi32(_mm512_sub_epi32(_mm512_sub_epi32(table(kb, id1, ic1), table(kb, id0, ic1)), table(kb, id1, e0)),
                          table(kb, id0, e0)),

@@ -8,6 +8,8 @@
 #include <omp.h>
 
 #include <cstdio>
+#include <cstdlib>
+#include <string>
 #include <random>
 
 #include <unistd.h>
@@ -278,12 +280,48 @@ TEST_CASE("block_region_refuses_bad_factors_and_grids") {
 // are decided voxel by voxel in scalar code instead of visibility_avx512.cpp:
 // the same comparisons against the definition in a child process that runs
 // that path.
+// Without ground truth, observed_row (the scalar code, on SSC_ISA=portable)
+// and observed_row_avx512 settle the same blocks: the same blocks tested one
+// by one and left to the voxels, on the NYU frame and from the volume's
+// centre. This process computes the counts; a child on the scalar path
+// computes them again and compares (SSC_TEST_REGION_COUNTS).
+TEST_CASE("region_without_ground_truth_settles_the_same_blocks_on_the_scalar_and_vector_paths") {
+  const Sample* s = sample();
+  if (!s) return;
+  SceneBin centre = s->bin;
+  centre.pose[3] = centre.origin[0] + 2.4f;
+  centre.pose[7] = centre.origin[1] + 2.4f;
+  centre.pose[11] = centre.origin[2] + 1.44f;
+  std::string counts;
+  const SceneBin* frames[] = {&s->bin, &centre};
+  for (const SceneBin* b : frames) {
+    MaskTimings t;
+    FrustumOptions fo;
+    fo.mask.timings = &t;
+    (void)frustum_region(s->depth, Intrinsics{}, b->pose, b->origin, fo);
+    counts += std::to_string(t.blocks_tested) + " " + std::to_string(t.blocks_by_voxel) + " ";
+  }
+  if (const char* expected = std::getenv("SSC_TEST_REGION_COUNTS")) {
+    CHECK(counts == std::string(expected));
+    return;
+  }
+  if (!detail::block_codes_available()) return;  // this process already runs the scalar path
+  const test::RunResult r = test::run_shell(
+      "SSC_ISA=portable SSC_TEST_REGION_COUNTS='" + counts + "' /proc/" + std::to_string(::getpid()) +
+      "/exe -tc='region_without_ground_truth_settles_the_same_blocks*' 2>&1");
+  INFO(counts);
+  INFO(r.out);
+  CHECK(r.exit_code == 0);
+  CHECK(r.out.find("Status: SUCCESS") != std::string::npos);
+}
+
 TEST_CASE("fast_region_equals_the_code_definition_on_the_scalar_path") {
   if (!detail::block_codes_available()) return;  // this process already runs the scalar path
   const test::RunResult r = test::run_shell(
       "SSC_ISA=portable /proc/" + std::to_string(::getpid()) +
       "/exe -tc='fast_region_equals_the_code_definition_on_the_nyu_sample,"
-      "fast_region_equals_the_code_definition_with_holes*,fast_region_is_identical*' 2>&1");
+      "fast_region_equals_the_code_definition_with_holes*,fast_region_equals_the_code_definition_with_isolated*,"
+      "fast_region_is_identical*,block_region_counts*' 2>&1");
   INFO(r.out);
   CHECK(r.exit_code == 0);
   CHECK(r.out.find("Status: SUCCESS") != std::string::npos);
