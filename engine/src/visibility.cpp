@@ -27,6 +27,10 @@ void check_inputs(const DepthImage& depth, const Intrinsics& in, const Pose& pos
     fail(who, "depth is " + std::to_string(depth.width) + "x" + std::to_string(depth.height) + ", the camera expects " +
                   std::to_string(in.width) + "x" + std::to_string(in.height));
   if (depth.metres.size() != size_t(depth.width) * size_t(depth.height)) fail(who, "depth buffer does not match its size");
+  // (Pixel and table indices are 32-bit: ValidCounts, observed_row.)
+  if (depth.width <= 0 || depth.height <= 0 || depth.width > 32768 || depth.height > 32768)
+    fail(who, "absurd depth image size " + std::to_string(depth.width) + "x" + std::to_string(depth.height) +
+                  " (at most 32768 a side)");
   if (!(in.fx > 0) || !(in.fy > 0) || !std::isfinite(in.cx) || !std::isfinite(in.cy)) fail(who, "bad camera intrinsics");
   for (float v : pose)
     if (!std::isfinite(v)) fail(who, "camera pose has a non-finite entry");
@@ -1382,9 +1386,11 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
     // A block within 0.1 m of the camera plane: its corners' projection does
     // not bound its voxels', so the surface voxels are marked for all.
     if (n_near > 0) {
+      laps.lap(&MaskTimings::classify);
       surface_buffers();
       surface_marks();
       surface_bits = true;
+      laps.lap(&MaskTimings::surface);
     }
   }
   // The bounds test of a box of blocks (BoundsTest above). On the other path

@@ -269,6 +269,14 @@ TEST_CASE("block_region_refuses_bad_factors_and_grids") {
   const LabelVolume wrong(GridDims{10, 10, 10}, 0);
   CHECK_THROWS_AS(block_region(sc.depth, Intrinsics{}, sc.bin.pose, sc.bin.origin, &wrong, 4, BlockRule::scored),
                   Error);
+  // An absurd image size (its pixel indices would not fit the 32-bit tables).
+  DepthImage wide;
+  wide.width = 40000, wide.height = 1;
+  wide.metres.assign(40000, 1.0f);
+  Intrinsics wide_in;
+  wide_in.width = 40000, wide_in.height = 1;
+  CHECK_THROWS_WITH_AS(block_region(wide, wide_in, sc.bin.pose, sc.bin.origin, nullptr, 4, BlockRule::observed),
+                       doctest::Contains("absurd depth image size 40000x1"), Error);
   // A depth frame from another scene is refused with the .bin, as ssc eval refuses it.
   SceneBin turned = sc.bin;
   for (int r = 0; r < 3; ++r) turned.pose[size_t(r) * 4 + 2] = -turned.pose[size_t(r) * 4 + 2];
