@@ -984,6 +984,92 @@ int decide_sum(BlockRule rule, int64_t lo, int64_t hi, int64_t n3) {
 // one bit per voxel, at least a byte.
 constexpr int64_t surface_bytes_per_block(int64_t n3) { return n3 / 8 > 1 ? n3 / 8 : 1; }
 
+// Groups of kBlockGroup^3 blocks are tested as one box first. Where the box
+// gets one code (verdict), so does every block in it: a block's voxel centres
+// are among the box's, its bounds lie inside the box's (up to the float
+// rounding of the corners, far inside the margins), and the tests read a
+// subset of the box's pixels for a smaller rectangle, so the box's verdict
+// holds for the block. (Testing a block of a settled group again, as the
+// vectors of 16 do, may leave it undecided instead: also safe.)
+constexpr int kBlockGroup = 4;
+
+// block_region's verdicts by validity (the observed rule, no room) for every
+// block of bg into mask (bg's order): 0, 1, kUndecided or kUndecidedNear.
+// The groups first, from every kBlockGroup-th point of the lattice planes Z,
+// U, V ((bg.x + 1) x (bg.y + 1) x (bg.z + 1) block corners), then the blocks
+// of every vector of 16 (4 groups) that holds an undecided group
+// (observed_row). Returns the kUndecidedNear blocks and the blocks tested one
+// by one. group_lattice, group_verdict: the caller's buffers.
+struct ValidityVerdicts {
+  int64_t near = 0, tested = 0;
+};
+ValidityVerdicts verdicts_by_validity(const float* Z, const float* U, const float* V, GridDims bg, int w, int h,
+                                      const ValidCounts& counts, std::vector<float>& group_lattice,
+                                      std::vector<uint8_t>& group_verdict, uint8_t* mask) {
+  constexpr int kGroup = kBlockGroup;
+  const GridDims gg{(bg.x + kGroup - 1) / kGroup, (bg.y + kGroup - 1) / kGroup, (bg.z + kGroup - 1) / kGroup};
+  const int lx = bg.x + 1, ly = bg.y + 1;
+  const bool avx512 = detail::block_codes_available();
+  // Verdicts of blocks i0 .. i0 + n - 1 of row (j, k) of a lattice of
+  // nx x ny planes into out.
+  const auto verdicts = [&](const float* Zp, const float* Up, const float* Vp, int nx, int ny, int j, int k, int i0,
+                            int n, uint8_t* out) {
+    const float* zr[4];
+    const float* ur[4];
+    const float* vr[4];
+    for (int c = 0; c < 4; ++c) {
+      const size_t row = (size_t(k + (c >> 1)) * size_t(ny) + size_t(j + (c & 1))) * size_t(nx) + size_t(i0);
+      zr[c] = Zp + row, ur[c] = Up + row, vr[c] = Vp + row;
+    }
+    if (avx512) detail::observed_row_avx512(zr, ur, vr, n, w, h, counts.data(), out);
+    else observed_row(zr, ur, vr, n, w, h, counts.data(), out);
+  };
+  // The groups' corners: every kGroup-th lattice point, the last one of
+  // each axis where the grid ends inside a group.
+  const int gx = gg.x + 1, gy = gg.y + 1, gz = gg.z + 1;
+  const size_t gcorners = size_t(gx) * size_t(gy) * size_t(gz);
+  std::vector<float>& gl = group_lattice;
+  gl.resize(3 * gcorners);
+  for (int k = 0; k < gz; ++k)
+    for (int j = 0; j < gy; ++j)
+      for (int i = 0; i < gx; ++i) {
+        const size_t from =
+            (size_t(std::min(k * kGroup, bg.z)) * size_t(ly) + size_t(std::min(j * kGroup, bg.y))) * size_t(lx) +
+            size_t(std::min(i * kGroup, bg.x));
+        const size_t to = (size_t(k) * size_t(gy) + size_t(j)) * size_t(gx) + size_t(i);
+        gl[to] = Z[from], gl[gcorners + to] = U[from], gl[2 * gcorners + to] = V[from];
+      }
+  std::vector<uint8_t>& gv = group_verdict;
+  gv.resize(size_t(gg.count()));
+  for (int k = 0; k < gg.z; ++k)
+    for (int j = 0; j < gg.y; ++j)
+      verdicts(gl.data(), gl.data() + gcorners, gl.data() + 2 * gcorners, gx, gy, j, k, 0, gg.x,
+               gv.data() + size_t(gg.index(0, j, k)));
+  int64_t n_near = 0, n_tested = 0;
+  // Static: each thread's rows are the lattice planes it wrote (a dynamic
+  // schedule measured 10% slower).
+#pragma omp parallel for schedule(static) reduction(+ : n_near, n_tested)
+  for (int r = 0; r < bg.y * bg.z; ++r) {
+    const int by = r % bg.y, bz = r / bg.y;
+    uint8_t* out = mask + size_t(bg.index(0, by, bz));
+    const uint8_t* g_row = gv.data() + size_t(gg.index(0, by / kGroup, bz / kGroup));
+    static_assert(16 % kGroup == 0, "a vector's blocks are whole groups");
+    for (int i0 = 0; i0 < bg.x; i0 += 16) {
+      const int n = std::min(16, bg.x - i0);
+      bool settled = true;
+      for (int q = i0 / kGroup; q <= (i0 + n - 1) / kGroup; ++q) settled &= g_row[q] < kUndecided;
+      if (settled) {
+        for (int bx = i0; bx < i0 + n; ++bx) out[bx] = g_row[bx / kGroup];
+      } else {
+        verdicts(Z, U, V, lx, ly, by, bz, i0, n, out + i0);
+        n_tested += n;
+      }
+    }
+    for (int bx = 0; bx < bg.x; ++bx) n_near += out[bx] == kUndecidedNear;
+  }
+  return ValidityVerdicts{n_near, n_tested};
+}
+
 // block_region's per-call buffers (one set per calling thread, kept between
 // calls).
 struct RegionBuffers {
@@ -1313,76 +1399,16 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
   int64_t n_tested = 0, n_by_voxel = 0, n_analytic = 0;  // MaskTimings' block counts
   const ValidCounts& valid_counts = buffers.valid_counts;
 
-  // Groups of kGroup^3 blocks are tested as one box first. Where the box gets
-  // one code (verdict), so does every block in it: a block's voxel centres
-  // are among the box's, its bounds lie inside the box's (up to the float
-  // rounding of the corners, far inside the margins), and the tests read a
-  // subset of the box's pixels for a smaller rectangle, so the box's verdict
-  // holds for the block. (Testing a block of a settled group again, as the
-  // vectors of 16 do, may leave it undecided instead: also safe.)
-  constexpr int kGroup = 4;
+  // Groups of kGroup^3 blocks are tested as one box first (kBlockGroup).
+  constexpr int kGroup = kBlockGroup;
   const GridDims gg{(bg.x + kGroup - 1) / kGroup, (bg.y + kGroup - 1) / kGroup, (bg.z + kGroup - 1) / kGroup};
 
-  // By validity: the verdicts of groups, then of the blocks of groups left
-  // undecided (observed_row, 16 blocks = 4 groups per vector), the verdict or
-  // kUndecided / kUndecidedNear into the mask.
+  // By validity: the verdicts, or kUndecided / kUndecidedNear, into the mask.
   int64_t n_near = 0;
   if (by_validity) {
-    const bool avx512 = detail::block_codes_available();
-    // Verdicts of blocks i0 .. i0 + n - 1 of row (j, k) of a lattice of
-    // nx x ny planes into out.
-    const auto verdicts = [&](const float* Zp, const float* Up, const float* Vp, int nx, int ny, int j, int k, int i0,
-                              int n, uint8_t* out) {
-      const float* zr[4];
-      const float* ur[4];
-      const float* vr[4];
-      for (int c = 0; c < 4; ++c) {
-        const size_t row = (size_t(k + (c >> 1)) * size_t(ny) + size_t(j + (c & 1))) * size_t(nx) + size_t(i0);
-        zr[c] = Zp + row, ur[c] = Up + row, vr[c] = Vp + row;
-      }
-      if (avx512) detail::observed_row_avx512(zr, ur, vr, n, w, h, valid_counts.data(), out);
-      else observed_row(zr, ur, vr, n, w, h, valid_counts.data(), out);
-    };
-    // The groups' corners: every kGroup-th lattice point, the last one of
-    // each axis where the grid ends inside a group.
-    const int gx = gg.x + 1, gy = gg.y + 1, gz = gg.z + 1;
-    const size_t gcorners = size_t(gx) * size_t(gy) * size_t(gz);
-    std::vector<float>& gl = buffers.group_lattice;
-    gl.resize(3 * gcorners);
-    for (int k = 0; k < gz; ++k)
-      for (int j = 0; j < gy; ++j)
-        for (int i = 0; i < gx; ++i) {
-          const size_t from = (size_t(std::min(k * kGroup, bg.z)) * size_t(ly) + size_t(std::min(j * kGroup, bg.y))) *
-                                  size_t(lx) +
-                              size_t(std::min(i * kGroup, bg.x));
-          const size_t to = (size_t(k) * size_t(gy) + size_t(j)) * size_t(gx) + size_t(i);
-          gl[to] = Z[from], gl[gcorners + to] = U[from], gl[2 * gcorners + to] = V[from];
-        }
-    std::vector<uint8_t>& gv = buffers.group_verdict;
-    gv.resize(size_t(gg.count()));
-    for (int k = 0; k < gg.z; ++k)
-      for (int j = 0; j < gg.y; ++j)
-        verdicts(gl.data(), gl.data() + gcorners, gl.data() + 2 * gcorners, gx, gy, j, k, 0, gg.x,
-                 gv.data() + size_t(gg.index(0, j, k)));
-#pragma omp parallel for schedule(static) reduction(+ : n_near, n_tested)
-    for (int r = 0; r < bg.y * bg.z; ++r) {
-      const int by = r % bg.y, bz = r / bg.y;
-      uint8_t* out = mask.data.data() + size_t(bg.index(0, by, bz));
-      const uint8_t* g_row = gv.data() + size_t(gg.index(0, by / kGroup, bz / kGroup));
-      static_assert(16 % kGroup == 0, "a vector's blocks are whole groups");
-      for (int i0 = 0; i0 < bg.x; i0 += 16) {
-        const int n = std::min(16, bg.x - i0);
-        bool settled = true;
-        for (int q = i0 / kGroup; q <= (i0 + n - 1) / kGroup; ++q) settled &= g_row[q] < kUndecided;
-        if (settled) {
-          for (int bx = i0; bx < i0 + n; ++bx) out[bx] = g_row[bx / kGroup];
-        } else {
-          verdicts(Z, U, V, lx, ly, by, bz, i0, n, out + i0);
-          n_tested += n;
-        }
-      }
-      for (int bx = 0; bx < bg.x; ++bx) n_near += out[bx] == kUndecidedNear;
-    }
+    const ValidityVerdicts v = verdicts_by_validity(Z, U, V, bg, w, h, valid_counts, buffers.group_lattice,
+                                                    buffers.group_verdict, mask.data.data());
+    n_near = v.near, n_tested = v.tested;
     // A block within 0.1 m of the camera plane: its corners' projection does
     // not bound its voxels', so the surface voxels are marked for all.
     if (n_near > 0) {
