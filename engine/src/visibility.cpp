@@ -791,8 +791,9 @@ class DepthPyramid {
 // table modulo 2^16: entry (u, v) of the (w + 1) x (h + 1) table holds the
 // valid pixels of rows < v and columns < u, mod 65536. A rectangle's count
 // from its four corners (mod 65536) is exact when the rectangle has at most
-// kExact pixels. 600 KiB at 640x480 (a 32-bit table, 1.2 MiB, left the L2
-// cache that observed_row's gathers read it from), on huge pages.
+// kExact pixels. 600 KiB at 640x480, on huge pages. (A 32-bit table, 1.2
+// MiB, measured slower in 4 of 4 alternated rounds, presumably because it
+// does not stay in the L2 cache that observed_row's gathers read.)
 class ValidCounts {
  public:
   static constexpr int kExact = 65535;
