@@ -873,11 +873,12 @@ __attribute__((always_inline, optimize("no-trapping-math"))) inline float mx(flo
 //   projections >= 0, floor(p + 0.5)).
 // The bounds are clamped to a little beyond the image first, so that the
 // integer conversions stay defined. (observed_row's attributes, so that it
-// inlines there and vectorises; floor as truncation less one below zero,
-// which vectorises where __builtin_floorf does not.)
+// inlines there and vectorises.)
 struct PixelRect {
   int u0, u1, v0, v1, nu0, nu1, nv0, nv1;
 };
+// floor of a clamped bound (|x| < 2^31) as truncation less one below zero
+// (no libm call, no range select as in floor_exact).
 __attribute__((always_inline, optimize("no-trapping-math"))) inline int floor_int(float x) {
   const int t = int(x);
   return t - int(x < float(t));
@@ -885,7 +886,7 @@ __attribute__((always_inline, optimize("no-trapping-math"))) inline int floor_in
 __attribute__((always_inline, optimize("no-trapping-math"))) inline PixelRect pixel_rect(float ulo, float uhi,
                                                                                          float vlo, float vhi, int w,
                                                                                          int h) {
-  constexpr float m = 0.05f;
+  constexpr float m = detail::kBoundsMarginPx;
   const float uw = float(w) + 1.0f, vh = float(h) + 1.0f;
   // (NaN goes to -2, as in observed_row_avx512.)
   float a = ulo - m, b = uhi + m, c = vlo - m, e = vhi + m;
@@ -918,8 +919,9 @@ using detail::kUndecidedNear;
 // BoundsTest's decisions for this rule, with exact counts in place of the
 // pyramid's supersets and tighter rectangles (T, not T widened by a pixel,
 // for out; N, not T, for in). detail::observed_row_avx512 is the same, lane
-// by lane, with hardware gathers (g++ 12 emulates them here, element by
-// element).
+// by lane, with hardware gathers. g++ 12 leaves this loop scalar: it cannot
+// emulate gathers of 16-bit elements (-fopt-info-vec-all; with the 32-bit
+// table it vectorised, gathers emulated element by element).
 __attribute__((target_clones("arch=x86-64-v4", "default"), optimize("no-trapping-math"))) void observed_row(
     const float* const* zr, const float* const* ur, const float* const* vr, int n, int w, int h,
     const uint16_t* __restrict sat, uint8_t* __restrict out) {
@@ -927,7 +929,7 @@ __attribute__((target_clones("arch=x86-64-v4", "default"), optimize("no-trapping
   const float *u0p = ur[0], *u1p = ur[1], *u2p = ur[2], *u3p = ur[3];
   const float *v0p = vr[0], *v1p = vr[1], *v2p = vr[2], *v3p = vr[3];
   const int32_t sw = w + 1;
-  constexpr float m = 0.05f;
+  constexpr float m = detail::kBoundsMarginPx;
 #pragma omp simd
   for (int i = 0; i < n; ++i) {
     const float zlo = mn(mn(mn(z0[i], z0[i + 1]), mn(z1[i], z1[i + 1])), mn(mn(z2[i], z2[i + 1]), mn(z3[i], z3[i + 1])));
@@ -963,7 +965,7 @@ __attribute__((target_clones("arch=x86-64-v4", "default"), optimize("no-trapping
     const int32_t all = (sat[id1 + ic1] - sat[id0 + ic1] - sat[id1 + ic0] + sat[id0 + ic0]) & 0xFFFF;
     const int32_t area = (c1 - r.nu0 + 1) * (d1 - r.nv0 + 1);
     const int32_t full = inside & int32_t(area <= ValidCounts::kExact) & int32_t(all == area);
-    const int32_t behind = int32_t(zhi < -1e-3f), near = int32_t(!(zlo > 0.1f));
+    const int32_t behind = int32_t(zhi < detail::kBehindZ), near = int32_t(!(zlo > detail::kFrontZ));
     const int32_t off_image = int32_t(uhi < -0.5f - m) | int32_t(vhi < -0.5f - m) | int32_t(ulo > float(w) - 0.5f + m) |
                               int32_t(vlo > float(h) - 0.5f + m);
     const int32_t none = off_image | (hits ^ 1) | (any_exact & int32_t(any == 0));
@@ -1218,6 +1220,28 @@ SurfaceCounts mark_surface_voxels(const DepthImage& depth, const Intrinsics& in,
   return SurfaceCounts{valid, inside};
 }
 
+// The camera z, u and v bounds of a box from its 8 corners' (indices into
+// the lattice planes Z, U, V).
+struct CornerHull {
+  float zlo, zhi, ulo, uhi, vlo, vhi;
+};
+CornerHull corner_hull(const float* Z, const float* U, const float* V, const size_t* corner) {
+  const float inf = std::numeric_limits<float>::infinity();
+  CornerHull b{inf, -inf, inf, -inf, inf, -inf};
+  for (int k = 0; k < 8; ++k) {
+    const size_t i = corner[k];
+    b.zlo = std::min(b.zlo, Z[i]), b.zhi = std::max(b.zhi, Z[i]);
+    b.ulo = std::min(b.ulo, U[i]), b.uhi = std::max(b.uhi, U[i]);
+    b.vlo = std::min(b.vlo, V[i]), b.vhi = std::max(b.vhi, V[i]);
+  }
+  return b;
+}
+// Camera z bounds with a margin far above the float error of the per-voxel
+// arithmetic (and of the corners' rounding): every voxel (and point) of the
+// box lies between depth_below(zlo) and depth_above(zhi).
+inline float depth_below(float zlo) { return zlo * (1.0f - 1e-5f) - 1e-4f; }
+inline float depth_above(float zhi) { return zhi * (1.0f + 1e-5f) + 1e-4f; }
+
 // Whether every voxel centre inside the box with these 8 corners (camera z,
 // u, v each) gets one code c from compute_mask_codes' pass 1 or from a ray
 // (surface and room aside): all behind the camera or out of the image (-3),
@@ -1233,21 +1257,16 @@ struct BoundsTest {
   const DepthPyramid& pyramid;
   const float *Z, *U, *V;  // the lattice's planes
   int w, h;
-  float margin_px = 0.05f;
+  static constexpr float margin_px = detail::kBoundsMarginPx;
   bool operator()(const size_t* corner, float& c, bool& all_valid) const {
     all_valid = false;
-    float zlo = std::numeric_limits<float>::infinity(), zhi = -zlo, ulo = zlo, uhi = -zlo, vlo = zlo, vhi = -zlo;
-    for (int k = 0; k < 8; ++k) {
-      const size_t i = corner[k];
-      zlo = std::min(zlo, Z[i]), zhi = std::max(zhi, Z[i]);
-      ulo = std::min(ulo, U[i]), uhi = std::max(uhi, U[i]);
-      vlo = std::min(vlo, V[i]), vhi = std::max(vhi, V[i]);
-    }
-    if (zhi < -1e-3f) {
+    const CornerHull b = corner_hull(Z, U, V, corner);
+    const float zlo = b.zlo, zhi = b.zhi, ulo = b.ulo, uhi = b.uhi, vlo = b.vlo, vhi = b.vhi;
+    if (zhi < detail::kBehindZ) {
       c = mask_code::out_of_view;
       return true;
     }
-    if (!(zlo > 0.1f)) return false;
+    if (!(zlo > detail::kFrontZ)) return false;
     if (uhi < -0.5f - margin_px || vhi < -0.5f - margin_px || ulo > float(w) - 0.5f + margin_px ||
         vlo > float(h) - 0.5f + margin_px) {
       c = mask_code::out_of_view;
@@ -1261,11 +1280,11 @@ struct BoundsTest {
               v1 = std::min(int(std::floor(vhi + margin_px)) + 1, h - 1);
     const DepthPyramid::Summary q = pyramid.query(u0, v0, u1, v1);
     all_valid = q.all;
-    if (q.all && zhi * (1.0f + 1e-5f) + 1e-4f < q.lo) {
+    if (q.all && depth_above(zhi) < q.lo) {
       c = mask_code::free_space;
       return true;
     }
-    if (q.all && zlo * (1.0f - 1e-5f) - 1e-4f > q.hi) {
+    if (q.all && depth_below(zlo) > q.hi) {
       c = mask_code::occluded;
       return true;
     }
@@ -1341,9 +1360,12 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
 
   // The room: the ceiling row, and per block the voxels outside the room (-4)
   // and inside it above the ceiling (-5).
+  // (Not read by validity: no room.)
   const int ceil_y = labels ? ceiling_row(*labels) : g.y - 1;
-  n_outside.assign(size_t(bg.count()), 0);
-  n_above.assign(size_t(bg.count()), 0);
+  if (!by_validity) {
+    n_outside.assign(size_t(bg.count()), 0);
+    n_above.assign(size_t(bg.count()), 0);
+  }
   if (labels) count_room_voxels(*labels, f, bg, ceil_y, n_outside, n_above);
   laps.lap(&MaskTimings::room);
 
@@ -1452,7 +1474,7 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
 #pragma omp parallel
   {
     std::vector<PendingRay> mine;
-    std::vector<int32_t> row_voxel(static_cast<size_t>(w)), row_block(static_cast<size_t>(w));  // has_surface's
+    thread_local std::vector<int32_t> row_voxel, row_block;  // has_surface's, sized on first use
     detail::BlockCodes bc;
     // Whether a surface voxel lies in block bi, without the surface bits (by
     // validity, no block near the camera plane): the pixels whose
@@ -1461,17 +1483,14 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
     // corners'), each through surface_row's arithmetic.
     const auto has_surface = [&](int bx, int by, int bz, int32_t bi) {
       const int x[2] = {bx, bx + 1}, y[2] = {by, by + 1}, z[2] = {bz, bz + 1};
-      float ulo = std::numeric_limits<float>::infinity(), uhi = -ulo, vlo = ulo, vhi = -ulo, zlo = ulo, zhi = -ulo;
-      for (int c = 0; c < 8; ++c) {
-        const size_t i = corner_index(x, y, z, c);
-        ulo = std::min(ulo, U[i]), uhi = std::max(uhi, U[i]), vlo = std::min(vlo, V[i]), vhi = std::max(vhi, V[i]);
-        zlo = std::min(zlo, Z[i]), zhi = std::max(zhi, Z[i]);
-      }
+      size_t cs[8];
+      for (int c = 0; c < 8; ++c) cs[c] = corner_index(x, y, z, c);
+      const CornerHull b = corner_hull(Z, U, V, cs);
       // A pixel's back-projection has its depth as camera z, inside the
-      // corners' z range when it lands in the block (margins far above the
-      // float error).
-      const float dlo = zlo * (1.0f - 1e-5f) - 1e-4f, dhi = zhi * (1.0f + 1e-5f) + 1e-4f;
-      const PixelRect r = pixel_rect(ulo, uhi, vlo, vhi, w, h);
+      // corners' z range when it lands in the block.
+      const float dlo = depth_below(b.zlo), dhi = depth_above(b.zhi);
+      row_voxel.resize(size_t(w)), row_block.resize(size_t(w));
+      const PixelRect r = pixel_rect(b.ulo, b.uhi, b.vlo, b.vhi, w, h);
       const int u0 = std::max(r.u0, 0), u1 = std::min(r.u1, w - 1), v0 = std::max(r.v0, 0), v1 = std::min(r.v1, h - 1);
       if (u0 > u1 || v0 > v1 || !valid_counts.any(u0, v0, u1, v1)) return false;
       for (int v = v0; v <= v1; ++v) {

@@ -213,7 +213,7 @@ bool block_codes_avx512(const VoxelCamera& G, const QuadTable& Q, int sx, int sy
 
 void observed_row_avx512(const float* const* zr, const float* const* ur, const float* const* vr, int n, int w, int h,
                          const uint16_t* sat, uint8_t* out) {
-  constexpr float m = 0.05f;
+  constexpr float m = kBoundsMarginPx;
   const __m512 vm = _mm512_set1_ps(m), half = _mm512_set1_ps(0.5f), lo_clamp = _mm512_set1_ps(-2.0f), uw = _mm512_set1_ps(float(w) + 1.0f),
                vh = _mm512_set1_ps(float(h) + 1.0f), zero = _mm512_setzero_ps();
   const __m512i one = _mm512_set1_epi32(1), izero = _mm512_setzero_si512(), wi = _mm512_set1_epi32(w),
@@ -256,8 +256,8 @@ void observed_row_avx512(const float* const* zr, const float* const* ur, const f
     const __m512i ia0 = _mm512_min_epi32(a0, wi), ia1 = _mm512_max_epi32(_mm512_add_epi32(a1, one), izero),
                   ib0 = _mm512_mullo_epi32(_mm512_min_epi32(b0, hi), sw),
                   ib1 = _mm512_mullo_epi32(_mm512_max_epi32(_mm512_add_epi32(b1, one), izero), sw);
-    const __mmask16 behind = _mm512_cmp_ps_mask(zhi, _mm512_set1_ps(-1e-3f), _CMP_LT_OQ);
-    const __mmask16 near = _mm512_cmp_ps_mask(zlo, _mm512_set1_ps(0.1f), _CMP_NGT_UQ);  // !(zlo > 0.1)
+    const __mmask16 behind = _mm512_cmp_ps_mask(zhi, _mm512_set1_ps(kBehindZ), _CMP_LT_OQ);
+    const __mmask16 near = _mm512_cmp_ps_mask(zlo, _mm512_set1_ps(kFrontZ), _CMP_NGT_UQ);  // !(zlo > kFrontZ)
     const __mmask16 off_image =
         _mm512_cmp_ps_mask(uhi, _mm512_set1_ps(-0.5f - m), _CMP_LT_OQ) |
         _mm512_cmp_ps_mask(vhi, _mm512_set1_ps(-0.5f - m), _CMP_LT_OQ) |

@@ -24,6 +24,15 @@ struct VoxelCamera {
 // without Embree (VoxelGeometry::analytic in visibility.cpp).
 inline constexpr float kQuadEdge = 0.01f;
 
+// The bounds tests on a box of blocks from its corners' projections
+// (BoundsTest, observed_row, observed_row_avx512): the margin in pixels (far
+// above the float error of the per-voxel arithmetic), the camera z below
+// which every corner is behind the camera, and the z above which every corner
+// must be for the box to project into the hull of its corners'.
+inline constexpr float kBoundsMarginPx = 0.05f;
+inline constexpr float kBehindZ = -1e-3f;
+inline constexpr float kFrontZ = 0.1f;
+
 // The 64 voxels of a 4x4x4 block, lane (dz * 4 + dy) * 4 + dx, as bit masks
 // of the code compute_mask_codes gives each (room and surface aside): out of
 // view (-3), free (1), occluded (-1), missing depth (-2: the nearest pixel
