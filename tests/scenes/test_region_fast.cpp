@@ -110,6 +110,23 @@ const Sample* sample() {
   return s ? &*s : nullptr;
 }
 
+// The camera at the volume's centre (world x, y, z = grid z, x, y of the
+// 240x144x240 grid at 0.02 m): blocks on every side of the camera plane.
+SceneBin camera_at_volume_centre(const SceneBin& bin) {
+  SceneBin c = bin;
+  c.pose[3] = c.origin[0] + 2.4f;
+  c.pose[7] = c.origin[1] + 2.4f;
+  c.pose[11] = c.origin[2] + 1.44f;
+  return c;
+}
+
+// This test binary's test cases `cases` again, in a child on the scalar path
+// (SSC_ISA=portable), with `env` ("NAME='value' ", or "") in its environment.
+test::RunResult run_on_scalar_path(const std::string& cases, const std::string& env = "") {
+  return test::run_shell("SSC_ISA=portable " + env + "/proc/" + std::to_string(::getpid()) + "/exe -tc='" + cases +
+                         "' 2>&1");
+}
+
 }  // namespace
 
 TEST_CASE("fast_region_equals_the_code_definition_on_the_nyu_sample") {
@@ -160,11 +177,7 @@ TEST_CASE("fast_region_equals_the_code_definition_with_holes_and_poses_out_of_th
 TEST_CASE("fast_region_equals_the_code_definition_with_isolated_pixels_next_to_the_camera") {
   const Sample* s = sample();
   if (!s) return;
-  // The camera at the volume's centre (world x, y, z = grid z, x, y).
-  SceneBin inside = s->bin;
-  inside.pose[3] = inside.origin[0] + 2.4f;
-  inside.pose[7] = inside.origin[1] + 2.4f;
-  inside.pose[11] = inside.origin[2] + 1.44f;
+  const SceneBin inside = camera_at_volume_centre(s->bin);
   DepthImage sparse = s->depth;
   std::fill(sparse.metres.begin(), sparse.metres.end(), 0.0f);
   int k = 0;
@@ -284,10 +297,6 @@ TEST_CASE("block_region_refuses_bad_factors_and_grids") {
   CHECK_THROWS_AS(frustum_region(sc.depth, Intrinsics{}, turned, {}), Error);
 }
 
-// Without AVX-512 (or with SSC_ISA=avx2|portable) the blocks of the 60 grid
-// are decided voxel by voxel in scalar code instead of visibility_avx512.cpp:
-// the same comparisons against the definition in a child process that runs
-// that path.
 // Without ground truth, observed_row (the scalar code, on SSC_ISA=portable)
 // and observed_row_avx512 settle the same blocks: the same blocks tested one
 // by one and left to the voxels, on the NYU frame and from the volume's
@@ -296,10 +305,7 @@ TEST_CASE("block_region_refuses_bad_factors_and_grids") {
 TEST_CASE("region_without_ground_truth_settles_the_same_blocks_on_the_scalar_and_vector_paths") {
   const Sample* s = sample();
   if (!s) return;
-  SceneBin centre = s->bin;
-  centre.pose[3] = centre.origin[0] + 2.4f;
-  centre.pose[7] = centre.origin[1] + 2.4f;
-  centre.pose[11] = centre.origin[2] + 1.44f;
+  const SceneBin centre = camera_at_volume_centre(s->bin);
   std::string counts;
   const SceneBin* frames[] = {&s->bin, &centre};
   for (const SceneBin* b : frames) {
@@ -314,22 +320,23 @@ TEST_CASE("region_without_ground_truth_settles_the_same_blocks_on_the_scalar_and
     return;
   }
   if (!detail::block_codes_available()) return;  // this process already runs the scalar path
-  const test::RunResult r = test::run_shell(
-      "SSC_ISA=portable SSC_TEST_REGION_COUNTS='" + counts + "' /proc/" + std::to_string(::getpid()) +
-      "/exe -tc='region_without_ground_truth_settles_the_same_blocks*' 2>&1");
+  const test::RunResult r =
+      run_on_scalar_path("region_without_ground_truth_settles_the_same_blocks*", "SSC_TEST_REGION_COUNTS='" + counts + "' ");
   INFO(counts);
   INFO(r.out);
   CHECK(r.exit_code == 0);
   CHECK(r.out.find("Status: SUCCESS") != std::string::npos);
 }
 
+// Without AVX-512 (or with SSC_ISA=avx2|portable) the blocks of the 60 grid
+// are decided voxel by voxel in scalar code instead of visibility_avx512.cpp:
+// the same comparisons against the definition in a child process that runs
+// that path.
 TEST_CASE("fast_region_equals_the_code_definition_on_the_scalar_path") {
   if (!detail::block_codes_available()) return;  // this process already runs the scalar path
-  const test::RunResult r = test::run_shell(
-      "SSC_ISA=portable /proc/" + std::to_string(::getpid()) +
-      "/exe -tc='fast_region_equals_the_code_definition_on_the_nyu_sample,"
-      "fast_region_equals_the_code_definition_with_holes*,fast_region_equals_the_code_definition_with_isolated*,"
-      "fast_region_is_identical*,block_region_counts*' 2>&1");
+  const test::RunResult r = run_on_scalar_path(
+      "fast_region_equals_the_code_definition_on_the_nyu_sample,fast_region_equals_the_code_definition_with_holes*,"
+      "fast_region_equals_the_code_definition_with_isolated*,fast_region_is_identical*,block_region_counts*");
   INFO(r.out);
   CHECK(r.exit_code == 0);
   CHECK(r.out.find("Status: SUCCESS") != std::string::npos);
