@@ -628,12 +628,12 @@ surface_row(
   }
 }
 
-// Camera z, u and v of the block corners (i, j, k), i = 0 .. n-1, in double
-// (block_region's tests keep margins far above the float error), into three
-// rows (the lattice's z, u and v planes).
+// Camera z, u and v of the block corners (i0 + i, j, k), i = 0 .. n-1, in
+// double (block_region's tests keep margins far above the float error), into
+// three rows (the lattice's z, u and v planes).
 __attribute__((target_clones("arch=x86-64-v4", "default"), optimize("no-trapping-math", "fp-contract=off"))) void
-lattice_row(int k, int j, int n, int f, float unit, const float* pose, const float* origin, const Intrinsics& in,
-            float* __restrict rz, float* __restrict ru, float* __restrict rv) {
+lattice_row(int k, int j, int i0, int n, int f, float unit, const float* pose, const float* origin,
+            const Intrinsics& in, float* __restrict rz, float* __restrict ru, float* __restrict rv) {
   const double wx = double(k) * f * unit + origin[0] - pose[3];
   const double wz = double(j) * f * unit + origin[2] - pose[11];
   const double fu = in.fx, fv = in.fy, cu = in.cx, cv = in.cy, step = double(f) * unit;
@@ -642,7 +642,7 @@ lattice_row(int k, int j, int n, int f, float unit, const float* pose, const flo
                p9 = pose[9], p10 = pose[10];
 #pragma omp simd
   for (int i = 0; i < n; ++i) {
-    const double wy = double(i) * step + oy;
+    const double wy = double(i0 + i) * step + oy;
     const double cx = p0 * wx + p4 * wy + p8 * wz;
     const double cy = p1 * wx + p5 * wy + p9 * wz;
     const double cz = p2 * wx + p6 * wy + p10 * wz;
@@ -815,10 +815,15 @@ class ValidCounts {
     {
       const int nt = omp_get_num_threads(), t = omp_get_thread_num();
       const int r0 = int(int64_t(h) * t / nt), r1 = int(int64_t(h) * (t + 1) / nt);
+      const bool avx512 = detail::block_codes_available();
       for (int v = r0; v < r1; ++v) {
         uint16_t* out = s + size_t(v + 1) * sw;
         const uint16_t* up = s + size_t(v) * sw;
         const float* row = d + size_t(v) * size_t(w);
+        if (avx512) {
+          detail::valid_prefix_row_avx512(row, w, v == r0 ? nullptr : up, out);
+          continue;
+        }
         uint16_t acc = 0;
         out[0] = 0;
         if (v == r0)
@@ -998,77 +1003,141 @@ constexpr int kBlockGroup = 4;
 
 // block_region's verdicts by validity (the observed rule, no room) for every
 // block of bg into mask (bg's order): 0, 1, kUndecided or kUndecidedNear.
-// The groups first, from every kBlockGroup-th point of the lattice planes Z,
-// U, V ((bg.x + 1) x (bg.y + 1) x (bg.z + 1) block corners), then the blocks
+// The groups first, from every kBlockGroup-th block corner, then the blocks
 // of every vector of 16 (4 groups) that holds an undecided group
-// (observed_row). Returns the kUndecidedNear blocks and the blocks tested one
-// by one. group_lattice, group_verdict: the caller's buffers.
+// (observed_row); of those left undecided, the ones whose sample voxel (f / 2,
+// f / 2, f / 2) has a nearest pixel with depth are in (that voxel is 0, 1 or
+// -1). The corners come from `corners` where a test reads them. Returns the
+// kUndecidedNear blocks and the blocks tested one by one. group_lattice,
+// group_verdict: the caller's buffers.
 struct ValidityVerdicts {
   int64_t near = 0, tested = 0;
 };
-ValidityVerdicts verdicts_by_validity(const float* Z, const float* U, const float* V, GridDims bg, int w, int h,
+
+// The block corners' camera z, u and v from the pose (lattice_row), for the
+// tests that compute them where they read them instead of keeping the whole
+// lattice (by validity).
+struct CornerRows {
+  int f;
+  float unit;
+  const float* pose;
+  const float* origin;
+  const Intrinsics* in;
+  void operator()(int k, int j, int i0, int n, float* z, float* u, float* v) const {
+    lattice_row(k, j, i0, n, f, unit, pose, origin, *in, z, u, v);
+  }
+};
+
+ValidityVerdicts verdicts_by_validity(const CornerRows& corners, GridDims bg, const VoxelGeometry& geo,
                                       const ValidCounts& counts, std::vector<float>& group_lattice,
                                       std::vector<uint8_t>& group_verdict, uint8_t* mask) {
+  const int w = geo.w, h = geo.h, f = corners.f;
   constexpr int kGroup = kBlockGroup;
   const GridDims gg{(bg.x + kGroup - 1) / kGroup, (bg.y + kGroup - 1) / kGroup, (bg.z + kGroup - 1) / kGroup};
   const int lx = bg.x + 1, ly = bg.y + 1;
   const bool avx512 = detail::block_codes_available();
-  // Verdicts of blocks i0 .. i0 + n - 1 of row (j, k) of a lattice of
-  // nx x ny planes into out.
-  const auto verdicts = [&](const float* Zp, const float* Up, const float* Vp, int nx, int ny, int j, int k, int i0,
-                            int n, uint8_t* out) {
-    const float* zr[4];
-    const float* ur[4];
-    const float* vr[4];
-    for (int c = 0; c < 4; ++c) {
-      const size_t row = (size_t(k + (c >> 1)) * size_t(ny) + size_t(j + (c & 1))) * size_t(nx) + size_t(i0);
-      zr[c] = Zp + row, ur[c] = Up + row, vr[c] = Vp + row;
-    }
+  // Verdicts of n blocks into out from the lattice rows holding their
+  // corners (c: +z plane c >> 1, +y row c & 1; block i's corners are i and
+  // i + 1 of each).
+  const auto verdicts = [&](const float* const* zr, const float* const* ur, const float* const* vr, int n,
+                            uint8_t* out) {
     if (avx512) detail::observed_row_avx512(zr, ur, vr, n, w, h, counts.data(), out);
     else observed_row(zr, ur, vr, n, w, h, counts.data(), out);
   };
   // The groups' corners: every kGroup-th lattice point, the last one of
-  // each axis where the grid ends inside a group.
+  // each axis where the grid ends inside a group (from the lattice rows
+  // through them).
   const int gx = gg.x + 1, gy = gg.y + 1, gz = gg.z + 1;
   const size_t gcorners = size_t(gx) * size_t(gy) * size_t(gz);
   std::vector<float>& gl = group_lattice;
-  gl.resize(3 * gcorners);
+  gl.resize(3 * gcorners + 3 * size_t(lx));
+  float* const tz = gl.data() + 3 * gcorners;
+  float* const tu = tz + lx;
+  float* const tv = tu + lx;
   for (int k = 0; k < gz; ++k)
-    for (int j = 0; j < gy; ++j)
+    for (int j = 0; j < gy; ++j) {
+      corners(std::min(k * kGroup, bg.z), std::min(j * kGroup, bg.y), 0, lx, tz, tu, tv);
       for (int i = 0; i < gx; ++i) {
-        const size_t from =
-            (size_t(std::min(k * kGroup, bg.z)) * size_t(ly) + size_t(std::min(j * kGroup, bg.y))) * size_t(lx) +
-            size_t(std::min(i * kGroup, bg.x));
+        const size_t from = size_t(std::min(i * kGroup, bg.x));
         const size_t to = (size_t(k) * size_t(gy) + size_t(j)) * size_t(gx) + size_t(i);
-        gl[to] = Z[from], gl[gcorners + to] = U[from], gl[2 * gcorners + to] = V[from];
+        gl[to] = tz[from], gl[gcorners + to] = tu[from], gl[2 * gcorners + to] = tv[from];
       }
+    }
   std::vector<uint8_t>& gv = group_verdict;
   gv.resize(size_t(gg.count()));
   for (int k = 0; k < gg.z; ++k)
-    for (int j = 0; j < gg.y; ++j)
-      verdicts(gl.data(), gl.data() + gcorners, gl.data() + 2 * gcorners, gx, gy, j, k, 0, gg.x,
-               gv.data() + size_t(gg.index(0, j, k)));
-  int64_t n_near = 0, n_tested = 0;
-  // Static: each thread's rows are the lattice planes it wrote (a dynamic
-  // schedule measured 10% slower).
-#pragma omp parallel for schedule(static) reduction(+ : n_near, n_tested)
-  for (int r = 0; r < bg.y * bg.z; ++r) {
-    const int by = r % bg.y, bz = r / bg.y;
-    uint8_t* out = mask + size_t(bg.index(0, by, bz));
-    const uint8_t* g_row = gv.data() + size_t(gg.index(0, by / kGroup, bz / kGroup));
-    static_assert(16 % kGroup == 0, "a vector's blocks are whole groups");
-    for (int i0 = 0; i0 < bg.x; i0 += 16) {
-      const int n = std::min(16, bg.x - i0);
-      bool settled = true;
-      for (int q = i0 / kGroup; q <= (i0 + n - 1) / kGroup; ++q) settled &= g_row[q] < kUndecided;
-      if (settled) {
-        for (int bx = i0; bx < i0 + n; ++bx) out[bx] = g_row[bx / kGroup];
-      } else {
-        verdicts(Z, U, V, lx, ly, by, bz, i0, n, out + i0);
-        n_tested += n;
+    for (int j = 0; j < gg.y; ++j) {
+      const float* zr[4];
+      const float* ur[4];
+      const float* vr[4];
+      for (int c = 0; c < 4; ++c) {
+        const size_t row = (size_t(k + (c >> 1)) * size_t(gy) + size_t(j + (c & 1))) * size_t(gx);
+        zr[c] = gl.data() + row, ur[c] = gl.data() + gcorners + row, vr[c] = gl.data() + 2 * gcorners + row;
       }
+      verdicts(zr, ur, vr, gg.x, gv.data() + size_t(gg.index(0, j, k)));
     }
-    for (int bx = 0; bx < bg.x; ++bx) n_near += out[bx] == kUndecidedNear;
+  int64_t n_near = 0, n_tested = 0;
+  // The blocks' corners are computed row by row where a vector needs them,
+  // into two planes per thread (plane k in slot k % 2), kept while the
+  // thread's rows (static: consecutive) read them: a row of blocks reads the
+  // rows by and by + 1 of the planes bz and bz + 1.
+  thread_local std::vector<float> row_storage;
+  thread_local std::vector<int> row_plane;
+#pragma omp parallel reduction(+ : n_near, n_tested)
+  {
+    std::vector<float>& rows = row_storage;
+    std::vector<int>& plane_of = row_plane;  // per slot: the plane its rows hold, -1 none
+    rows.resize(size_t(2 * ly) * 3 * size_t(lx));
+    plane_of.assign(size_t(2 * ly), -1);
+    const auto row = [&](int j, int k) -> float* {
+      const size_t slot = size_t(k % 2) * size_t(ly) + size_t(j);
+      float* r = rows.data() + slot * 3 * size_t(lx);
+      if (plane_of[slot] != k) corners(k, j, 0, lx, r, r + lx, r + 2 * lx), plane_of[slot] = k;
+      return r;
+    };
+#pragma omp for schedule(static)
+    for (int r = 0; r < bg.y * bg.z; ++r) {
+      const int by = r % bg.y, bz = r / bg.y;
+      uint8_t* out = mask + size_t(bg.index(0, by, bz));
+      const uint8_t* g_row = gv.data() + size_t(gg.index(0, by / kGroup, bz / kGroup));
+      static_assert(16 % kGroup == 0, "a vector's blocks are whole groups");
+      const float* zr[4] = {nullptr, nullptr, nullptr, nullptr};
+      const float* ur[4];
+      const float* vr[4];
+      for (int i0 = 0; i0 < bg.x; i0 += 16) {
+        const int n = std::min(16, bg.x - i0);
+        bool settled = true;
+        for (int q = i0 / kGroup; q <= (i0 + n - 1) / kGroup; ++q) settled &= g_row[q] < kUndecided;
+        if (settled) {
+          for (int bx = i0; bx < i0 + n; ++bx) out[bx] = g_row[bx / kGroup];
+          continue;
+        }
+        if (!zr[0])
+          for (int c = 0; c < 4; ++c) {
+            const float* p = row(by + (c & 1), bz + (c >> 1));
+            zr[c] = p, ur[c] = p + lx, vr[c] = p + 2 * lx;
+          }
+        const float* zi[4] = {zr[0] + i0, zr[1] + i0, zr[2] + i0, zr[3] + i0};
+        const float* ui[4] = {ur[0] + i0, ur[1] + i0, ur[2] + i0, ur[3] + i0};
+        const float* vi[4] = {vr[0] + i0, vr[1] + i0, vr[2] + i0, vr[3] + i0};
+        verdicts(zi, ui, vi, n, out + i0);
+        n_tested += n;
+        // The undecided ones: in when their sample voxel's nearest pixel has
+        // depth (about half of them on the NYU frame).
+        if (avx512) {
+          detail::observed_sample_avx512(geo, i0, n, by, bz, f, out + i0);
+        } else {
+          for (int bx = i0; bx < i0 + n; ++bx) {
+            if (out[bx] < kUndecided) continue;
+            float dir[3];
+            bool dn_valid = false;
+            geo.code(bx * f + f / 2, by * f + f / 2, bz * f + f / 2, dir, dn_valid);
+            if (dn_valid) out[bx] = 1;
+          }
+        }
+      }
+      for (int bx = 0; bx < bg.x; ++bx) n_near += out[bx] == kUndecidedNear;
+    }
   }
   return ValidityVerdicts{n_near, n_tested};
 }
@@ -1385,15 +1454,17 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
 
   // Block corners in the camera (double precision; the tests below keep
   // margins far above the float error of the per-voxel arithmetic).
+  // (By validity each test computes the corners it reads: CornerRows.)
   const int lx = bg.x + 1, ly = bg.y + 1, lz = bg.z + 1;
-  const size_t corners = size_t(lx) * size_t(ly) * size_t(lz);
+  const size_t corners = by_validity ? 0 : size_t(lx) * size_t(ly) * size_t(lz);
   lattice.resize(corners * 3);
   const float *Z = lattice.data(), *U = Z + corners, *V = U + corners;
+  const CornerRows corner_rows{f, unit, pose.data(), origin.data(), &in};
 #pragma omp parallel for schedule(static)
-  for (int k = 0; k < lz; ++k)
+  for (int k = 0; k < (by_validity ? 0 : lz); ++k)
     for (int j = 0; j < ly; ++j) {
       const size_t row = (size_t(k) * size_t(ly) + size_t(j)) * size_t(lx);
-      lattice_row(k, j, lx, f, unit, pose.data(), origin.data(), in, lattice.data() + row,
+      lattice_row(k, j, 0, lx, f, unit, pose.data(), origin.data(), in, lattice.data() + row,
                   lattice.data() + corners + row, lattice.data() + 2 * corners + row);
     }
   // The lattice index of corner c (bit 0: +x, 1: +y, 2: +z) of the box of
@@ -1429,7 +1500,7 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
   // By validity: the verdicts, or kUndecided / kUndecidedNear, into the mask.
   int64_t n_near = 0;
   if (by_validity) {
-    const ValidityVerdicts v = verdicts_by_validity(Z, U, V, bg, w, h, valid_counts, buffers.group_lattice,
+    const ValidityVerdicts v = verdicts_by_validity(corner_rows, bg, geo, valid_counts, buffers.group_lattice,
                                                     buffers.group_verdict, mask.data.data());
     n_near = v.near, n_tested = v.tested;
     // A block within 0.1 m of the camera plane: its corners' projection does
@@ -1482,10 +1553,11 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
     // covers (a box in front of the camera projects into the hull of its
     // corners'), each through surface_row's arithmetic.
     const auto has_surface = [&](int bx, int by, int bz, int32_t bi) {
-      const int x[2] = {bx, bx + 1}, y[2] = {by, by + 1}, z[2] = {bz, bz + 1};
-      size_t cs[8];
-      for (int c = 0; c < 8; ++c) cs[c] = corner_index(x, y, z, c);
-      const CornerHull b = corner_hull(Z, U, V, cs);
+      // Its corners (c: bit 0 +x, bit 1 +y, bit 2 +z), two per lattice row.
+      float cz[8], cu[8], cv[8];
+      for (int c = 0; c < 8; c += 2) corner_rows(bz + (c >> 2), by + (c >> 1 & 1), bx, 2, cz + c, cu + c, cv + c);
+      static constexpr size_t kCorners[8] = {0, 1, 2, 3, 4, 5, 6, 7};
+      const CornerHull b = corner_hull(cz, cu, cv, kCorners);
       // A pixel's back-projection has its depth as camera z, inside the
       // corners' z range when it lands in the block.
       const float dlo = depth_below(b.zlo), dhi = depth_above(b.zhi);
@@ -1498,9 +1570,13 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
         // Only the pixels whose depth is in range go through surface_row.
         const float* row = depth.metres.data() + size_t(v) * size_t(w);
         int first = u1 + 1, last = u0 - 1;
-        for (int u = u0; u <= u1; ++u)
-          if (row[u] >= dlo && row[u] <= dhi) first = std::min(first, u), last = u;
-        if (first > last) continue;
+        if (simd) {
+          if (!detail::depth_span_avx512(row, u0, u1, dlo, dhi, first, last)) continue;
+        } else {
+          for (int u = u0; u <= u1; ++u)
+            if (row[u] >= dlo && row[u] <= dhi) first = std::min(first, u), last = u;
+          if (first > last) continue;
+        }
         surface_row(first, last - first + 1, v, row, in.fx, in.fy, in.cx, in.cy, pose.data(), origin.data(), unit, g,
                     f, row_voxel.data(), row_block.data());
         for (int k = 0; k <= last - first; ++k)

@@ -61,6 +61,56 @@ inline __m512 gather(__mmask16 m, __m512i u, __m512i v, __m512i w, const float* 
   return _mm512_mask_i32gather_ps(_mm512_setzero_ps(), m, pixel_index(u, v, w), d, 4);
 }
 
+// A voxel centre in the camera frame from its world offsets (wx, wy, wz),
+// VoxelGeometry::code's sums left to right, and its projection.
+struct Centre {
+  __m512 x, y, z, pu, pv;
+};
+inline Centre camera_centre(const VoxelCamera& G, __m512 wx, __m512 wy, __m512 wz) {
+  Centre c;
+  c.x = _mm512_add_ps(
+      _mm512_add_ps(_mm512_mul_ps(_mm512_set1_ps(G.r00), wx), _mm512_mul_ps(_mm512_set1_ps(G.r10), wy)),
+      _mm512_mul_ps(_mm512_set1_ps(G.r20), wz));
+  c.y = _mm512_add_ps(
+      _mm512_add_ps(_mm512_mul_ps(_mm512_set1_ps(G.r01), wx), _mm512_mul_ps(_mm512_set1_ps(G.r11), wy)),
+      _mm512_mul_ps(_mm512_set1_ps(G.r21), wz));
+  c.z = _mm512_add_ps(
+      _mm512_add_ps(_mm512_mul_ps(_mm512_set1_ps(G.r02), wx), _mm512_mul_ps(_mm512_set1_ps(G.r12), wy)),
+      _mm512_mul_ps(_mm512_set1_ps(G.r22), wz));
+  c.pu = _mm512_add_ps(_mm512_div_ps(_mm512_mul_ps(_mm512_set1_ps(G.fx), c.x), c.z), _mm512_set1_ps(G.cx));
+  c.pv = _mm512_add_ps(_mm512_div_ps(_mm512_mul_ps(_mm512_set1_ps(G.fy), c.y), c.z), _mm512_set1_ps(G.cy));
+  return c;
+}
+
+// code_from's nearest pixel (ru, rv) of the lanes of `lanes` in front of the
+// camera (in_image: those whose nearest pixel is inside the image), with the
+// truncations (tu, tv) and fractions (fu, fv) of the projection.
+struct Nearest {
+  __m512i tu, tv, ru, rv;
+  __m512 fu, fv;
+  __mmask16 in_image;
+};
+inline Nearest nearest_pixel(const VoxelCamera& G, const Centre& c, __mmask16 lanes) {
+  const __m512 half = _mm512_set1_ps(0.5f), big = _mm512_set1_ps(8388608.0f);
+  const __m512i zero_i = _mm512_setzero_si512(), one_i = _mm512_set1_epi32(1);
+  Nearest n;
+  // |pu|, |pv| < 2^23 (NaN fails), then round and floor in integers.
+  __mmask16 m = _mm512_mask_cmp_ps_mask(lanes, c.z, _mm512_setzero_ps(), _CMP_GT_OQ);
+  m = _mm512_mask_cmp_ps_mask(m, _mm512_abs_ps(c.pu), big, _CMP_LT_OQ);
+  m = _mm512_mask_cmp_ps_mask(m, _mm512_abs_ps(c.pv), big, _CMP_LT_OQ);
+  n.tu = _mm512_maskz_cvttps_epi32(m, c.pu), n.tv = _mm512_maskz_cvttps_epi32(m, c.pv);
+  n.fu = _mm512_sub_ps(c.pu, _mm512_cvtepi32_ps(n.tu)), n.fv = _mm512_sub_ps(c.pv, _mm512_cvtepi32_ps(n.tv));
+  n.ru = _mm512_sub_epi32(_mm512_mask_add_epi32(n.tu, _mm512_cmp_ps_mask(n.fu, half, _CMP_GE_OQ), n.tu, one_i),
+                          _mm512_maskz_mov_epi32(_mm512_cmp_ps_mask(n.fu, _mm512_set1_ps(-0.5f), _CMP_LE_OQ), one_i));
+  n.rv = _mm512_sub_epi32(_mm512_mask_add_epi32(n.tv, _mm512_cmp_ps_mask(n.fv, half, _CMP_GE_OQ), n.tv, one_i),
+                          _mm512_maskz_mov_epi32(_mm512_cmp_ps_mask(n.fv, _mm512_set1_ps(-0.5f), _CMP_LE_OQ), one_i));
+  m = _mm512_mask_cmpge_epi32_mask(m, n.ru, zero_i);
+  m = _mm512_mask_cmpge_epi32_mask(m, n.rv, zero_i);
+  m = _mm512_mask_cmple_epi32_mask(m, n.ru, _mm512_set1_epi32(G.w - 1));
+  n.in_image = _mm512_mask_cmple_epi32_mask(m, n.rv, _mm512_set1_epi32(G.h - 1));
+  return n;
+}
+
 }  // namespace
 
 void QuadTable::build(const float* d, int w, int h) {
@@ -116,43 +166,21 @@ bool block_codes_avx512(const VoxelCamera& G, const QuadTable& Q, int sx, int sy
       _mm512_set1_ps(G.tz));
   const __m512i zero_i = _mm512_setzero_si512(), one_i = _mm512_set1_epi32(1);
   const __m512i wm1 = _mm512_set1_epi32(G.w - 1), hm1 = _mm512_set1_epi32(G.h - 1), wi = _mm512_set1_epi32(G.w);
-  const __m512 big = _mm512_set1_ps(8388608.0f), zero = _mm512_setzero_ps();
+  const __m512 zero = _mm512_setzero_ps();
   const __m512 kedge = _mm512_set1_ps(kQuadEdge);
   for (int dz = 0; dz < 4; ++dz) {
     const float wxs = (float(sz + dz) + 0.5f) * G.unit + G.o0 - G.tx;
     const __m512 wx = _mm512_set1_ps(wxs);
     // ccx = r00 wx + r10 wy + r20 wz, left to right, and the same for y and z.
-    const __m512 ccx = _mm512_add_ps(
-        _mm512_add_ps(_mm512_mul_ps(_mm512_set1_ps(G.r00), wx), _mm512_mul_ps(_mm512_set1_ps(G.r10), wy)),
-        _mm512_mul_ps(_mm512_set1_ps(G.r20), wz));
-    const __m512 ccy = _mm512_add_ps(
-        _mm512_add_ps(_mm512_mul_ps(_mm512_set1_ps(G.r01), wx), _mm512_mul_ps(_mm512_set1_ps(G.r11), wy)),
-        _mm512_mul_ps(_mm512_set1_ps(G.r21), wz));
-    const __m512 ccz = _mm512_add_ps(
-        _mm512_add_ps(_mm512_mul_ps(_mm512_set1_ps(G.r02), wx), _mm512_mul_ps(_mm512_set1_ps(G.r12), wy)),
-        _mm512_mul_ps(_mm512_set1_ps(G.r22), wz));
-    _mm512_storeu_ps(out.x + 16 * dz, ccx);
-    _mm512_storeu_ps(out.y + 16 * dz, ccy);
+    const Centre cc = camera_centre(G, wx, wy, wz);
+    const __m512 ccz = cc.z, pu = cc.pu, pv = cc.pv;
+    _mm512_storeu_ps(out.x + 16 * dz, cc.x);
+    _mm512_storeu_ps(out.y + 16 * dz, cc.y);
     _mm512_storeu_ps(out.z + 16 * dz, ccz);
-    const __mmask16 front = _mm512_cmp_ps_mask(ccz, zero, _CMP_GT_OQ);
-    const __m512 pu = _mm512_add_ps(_mm512_div_ps(_mm512_mul_ps(_mm512_set1_ps(G.fx), ccx), ccz), _mm512_set1_ps(G.cx));
-    const __m512 pv = _mm512_add_ps(_mm512_div_ps(_mm512_mul_ps(_mm512_set1_ps(G.fy), ccy), ccz), _mm512_set1_ps(G.cy));
-    // |pu|, |pv| < 2^23 (NaN fails), then round and floor in integers.
-    __mmask16 m = _mm512_mask_cmp_ps_mask(front, _mm512_abs_ps(pu), big, _CMP_LT_OQ);
-    m = _mm512_mask_cmp_ps_mask(m, _mm512_abs_ps(pv), big, _CMP_LT_OQ);
-    const __m512i tu = _mm512_maskz_cvttps_epi32(m, pu), tv = _mm512_maskz_cvttps_epi32(m, pv);
-    const __m512 fu = _mm512_sub_ps(pu, _mm512_cvtepi32_ps(tu)), fv = _mm512_sub_ps(pv, _mm512_cvtepi32_ps(tv));
-    const __m512i ru = _mm512_sub_epi32(
-        _mm512_mask_add_epi32(tu, _mm512_cmp_ps_mask(fu, half, _CMP_GE_OQ), tu, one_i),
-        _mm512_maskz_mov_epi32(_mm512_cmp_ps_mask(fu, _mm512_set1_ps(-0.5f), _CMP_LE_OQ), one_i));
-    const __m512i rv = _mm512_sub_epi32(
-        _mm512_mask_add_epi32(tv, _mm512_cmp_ps_mask(fv, half, _CMP_GE_OQ), tv, one_i),
-        _mm512_maskz_mov_epi32(_mm512_cmp_ps_mask(fv, _mm512_set1_ps(-0.5f), _CMP_LE_OQ), one_i));
-    m = _mm512_mask_cmpge_epi32_mask(m, ru, zero_i);
-    m = _mm512_mask_cmpge_epi32_mask(m, rv, zero_i);
-    m = _mm512_mask_cmple_epi32_mask(m, ru, wm1);
-    m = _mm512_mask_cmple_epi32_mask(m, rv, hm1);
-    const __mmask16 in_image = m;
+    const Nearest np = nearest_pixel(G, cc, __mmask16(0xFFFF));
+    const __m512i tu = np.tu, tv = np.tv, ru = np.ru, rv = np.rv;
+    const __m512 fu = np.fu, fv = np.fv;
+    const __mmask16 in_image = np.in_image;
     const __m512 dn = gather(in_image, ru, rv, wi, G.d);
     const __mmask16 dn_valid = valid_lanes(in_image, dn);
     // Nearest pixel valid: its depth and the valid corners of the clamped quad
@@ -209,6 +237,80 @@ bool block_codes_avx512(const VoxelCamera& G, const QuadTable& Q, int sx, int sy
       return true;
   }
   return false;
+}
+
+void observed_sample_avx512(const VoxelCamera& G, int i0, int n, int by, int bz, int f, uint8_t* out) {
+  const __m512i lane = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+  const __m512 half = _mm512_set1_ps(0.5f), unit = _mm512_set1_ps(G.unit);
+  const __m512i wi = _mm512_set1_epi32(G.w);
+  const int c = f / 2;
+  // VoxelGeometry::code: wy from x, wz from y, wx from z.
+  const float wzs = (float(by * f + c) + 0.5f) * G.unit + G.o2 - G.tz;
+  const float wxs = (float(bz * f + c) + 0.5f) * G.unit + G.o0 - G.tx;
+  const __m512 wx = _mm512_set1_ps(wxs), wz = _mm512_set1_ps(wzs);
+  for (int i = 0; i < n; i += 16) {
+    const __mmask16 k = n - i >= 16 ? __mmask16(0xFFFF) : __mmask16((1u << (n - i)) - 1);
+    const __m128i v8 = _mm_maskz_loadu_epi8(k, out + i);
+    const __mmask16 open = _mm_mask_cmpge_epu8_mask(k, v8, _mm_set1_epi8(char(kUndecided)));
+    if (!open) continue;
+    const __m512i vx = _mm512_add_epi32(_mm512_mullo_epi32(_mm512_add_epi32(_mm512_set1_epi32(i0 + i), lane),
+                                                           _mm512_set1_epi32(f)),
+                                        _mm512_set1_epi32(c));
+    const __m512 wy = _mm512_sub_ps(
+        _mm512_add_ps(_mm512_mul_ps(_mm512_add_ps(_mm512_cvtepi32_ps(vx), half), unit), _mm512_set1_ps(G.o1)),
+        _mm512_set1_ps(G.ty));
+    const Nearest np = nearest_pixel(G, camera_centre(G, wx, wy, wz), open);
+    const __mmask16 m = np.in_image;
+    const __mmask16 in = valid_lanes(m, gather(m, np.ru, np.rv, wi, G.d));
+    if (in) _mm_mask_storeu_epi8(out + i, in, _mm_set1_epi8(1));
+  }
+}
+
+void valid_prefix_row_avx512(const float* d, int w, const uint16_t* up, uint16_t* out) {
+  // Inclusive prefix sums of 32 16-bit lanes: lane i += lane i - s for s =
+  // 1, 2, 4, 8, 16.
+  __m512i shift[5];
+  __mmask32 keep[5];
+  for (int q = 0; q < 5; ++q) {
+    const int sh = 1 << q;
+    alignas(64) uint16_t idx[32];
+    for (int i = 0; i < 32; ++i) idx[i] = uint16_t(i >= sh ? i - sh : 0);
+    shift[q] = _mm512_load_si512(idx);
+    keep[q] = __mmask32(0xFFFFFFFFu << sh);
+  }
+  out[0] = 0;
+  uint16_t carry = 0;
+  for (int u = 0; u < w; u += 32) {
+    const int n = w - u < 32 ? w - u : 32;
+    const __mmask32 k = __mmask32(n >= 32 ? 0xFFFFFFFFu : (1u << n) - 1);
+    const __mmask16 k1 = __mmask16(k), k2 = __mmask16(k >> 16);
+    const __mmask16 va = valid_lanes(k1, _mm512_maskz_loadu_ps(k1, d + u));
+    const __mmask16 vb = valid_lanes(k2, _mm512_maskz_loadu_ps(k2, d + u + 16));
+    const __mmask32 m = __mmask32(uint32_t(va) | (uint32_t(vb) << 16));
+    __m512i x = _mm512_maskz_set1_epi16(m, 1);
+    for (int q = 0; q < 5; ++q) x = _mm512_add_epi16(x, _mm512_maskz_permutexvar_epi16(keep[q], shift[q], x));
+    x = _mm512_add_epi16(x, _mm512_set1_epi16(short(carry)));
+    if (up) x = _mm512_add_epi16(x, _mm512_maskz_loadu_epi16(k, up + u + 1));
+    _mm512_mask_storeu_epi16(out + u + 1, k, x);
+    carry = uint16_t(carry + __builtin_popcount(uint32_t(m)));
+  }
+}
+
+bool depth_span_avx512(const float* d, int u0, int u1, float lo, float hi, int& first, int& last) {
+  const __m512 vlo = _mm512_set1_ps(lo), vhi = _mm512_set1_ps(hi);
+  int a = -1, b = -1;
+  for (int u = u0; u <= u1; u += 16) {
+    const int n = u1 + 1 - u < 16 ? u1 + 1 - u : 16;
+    const __mmask16 k = __mmask16(n >= 16 ? 0xFFFF : (1u << n) - 1);
+    const __m512 x = _mm512_maskz_loadu_ps(k, d + u);
+    const __mmask16 in = _mm512_mask_cmp_ps_mask(_mm512_mask_cmp_ps_mask(k, x, vlo, _CMP_GE_OQ), x, vhi, _CMP_LE_OQ);
+    if (!in) continue;
+    if (a < 0) a = u + __builtin_ctz(uint32_t(in));
+    b = u + 31 - __builtin_clz(uint32_t(in));
+  }
+  if (a < 0) return false;
+  first = a, last = b;
+  return true;
 }
 
 void observed_row_avx512(const float* const* zr, const float* const* ur, const float* const* vr, int n, int w, int h,

@@ -92,4 +92,21 @@ inline constexpr uint8_t kUndecidedNear = 3;  // also, a corner within 0.1 m of 
 void observed_row_avx512(const float* const* zr, const float* const* ur, const float* const* vr, int n, int w, int h,
                          const uint16_t* sat, uint8_t* out);
 
+// After observed_row_avx512, the blocks i0 .. i0 + n - 1 of block row (by,
+// bz) left undecided (out[i] >= kUndecided) whose sample voxel, the one at
+// (f / 2, f / 2, f / 2) in the block, has a nearest pixel with depth: set to 1
+// (that voxel is 0, 1 or -1: the block is in). Lane by lane the same IEEE
+// operations as VoxelGeometry::code (no contraction). Only when
+// block_codes_available().
+void observed_sample_avx512(const VoxelCamera& cam, int i0, int n, int by, int bz, int f, uint8_t* out);
+
+// One row of ValidCounts' table: out[0] = 0 and out[u + 1] = up[u + 1] + the
+// number of valid depths (d > 0 and finite) among d[0 .. u], mod 65536 (up
+// nullptr: 0). Only when block_codes_available().
+void valid_prefix_row_avx512(const float* d, int w, const uint16_t* up, uint16_t* out);
+
+// Whether a depth of d[u0 .. u1] lies in [lo, hi] (no NaN does), and then
+// the first and the last such u. Only when block_codes_available().
+bool depth_span_avx512(const float* d, int u0, int u1, float lo, float hi, int& first, int& last);
+
 }  // namespace ssc::detail

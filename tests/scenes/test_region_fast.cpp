@@ -7,10 +7,13 @@
 #include <doctest/doctest.h>
 #include <omp.h>
 
+#include <cmath>
 #include <cstdio>
 #include <cstdlib>
-#include <string>
+#include <limits>
 #include <random>
+#include <string>
+#include <vector>
 
 #include <unistd.h>
 
@@ -340,4 +343,49 @@ TEST_CASE("fast_region_equals_the_code_definition_on_the_scalar_path") {
   INFO(r.out);
   CHECK(r.exit_code == 0);
   CHECK(r.out.find("Status: SUCCESS") != std::string::npos);
+}
+
+// The AVX-512 helpers of the region without ground truth against plain loops:
+// ValidCounts' row prefix (valid depths counted mod 65536 onto the row above)
+// and has_surface's span of depths in range, over widths around the 16- and
+// 32-lane edges, with zeros, negatives, NaN and infinities.
+TEST_CASE("valid_prefix_row_and_depth_span_avx512_equal_plain_loops") {
+  if (!detail::block_codes_available()) return;
+  std::mt19937 rng(7);
+  const float nan = std::numeric_limits<float>::quiet_NaN(), inf = std::numeric_limits<float>::infinity();
+  const float odd[] = {0.0f, -1.0f, nan, inf, -inf, -0.0f, std::numeric_limits<float>::denorm_min()};
+  for (int w : {1, 2, 15, 16, 17, 31, 32, 33, 63, 64, 65, 640, 641}) {
+    CAPTURE(w);
+    std::vector<float> d(size_t(w) + 32, 5.0f);  // beyond w: never read as valid
+    for (int u = 0; u < w; ++u) {
+      const int r = int(rng() % 10);
+      d[size_t(u)] = r < 5 ? 0.5f + float(rng() % 1000) * 0.004f : odd[r % 7];
+    }
+    std::vector<uint16_t> up(size_t(w) + 1), out(size_t(w) + 1, 12345), with_up(size_t(w) + 1, 12345);
+    for (auto& x : up) x = uint16_t(rng());
+    detail::valid_prefix_row_avx512(d.data(), w, nullptr, out.data());
+    detail::valid_prefix_row_avx512(d.data(), w, up.data(), with_up.data());
+    uint16_t acc = 0;
+    CHECK(out[0] == 0);
+    CHECK(with_up[0] == 0);
+    for (int u = 0; u < w; ++u) {
+      const float x = d[size_t(u)];
+      acc = uint16_t(acc + (x > 0.0f && std::isfinite(x)));
+      CHECK(out[size_t(u) + 1] == acc);
+      CHECK(with_up[size_t(u) + 1] == uint16_t(up[size_t(u) + 1] + acc));
+    }
+    for (int trial = 0; trial < 40; ++trial) {
+      const int u0 = int(rng() % uint32_t(w)), u1 = u0 + int(rng() % uint32_t(w - u0));
+      const float lo = 0.5f + float(rng() % 1000) * 0.004f, hi = lo + float(rng() % 100) * 0.01f;
+      int first = -7, last = -7, f0 = -1, l0 = -1;
+      for (int u = u0; u <= u1; ++u)
+        if (d[size_t(u)] >= lo && d[size_t(u)] <= hi) f0 = f0 < 0 ? u : f0, l0 = u;
+      const bool any = detail::depth_span_avx512(d.data(), u0, u1, lo, hi, first, last);
+      CHECK(any == (f0 >= 0));
+      if (any) {
+        CHECK(first == f0);
+        CHECK(last == l0);
+      }
+    }
+  }
 }
