@@ -1,6 +1,7 @@
 // The evaluated region of the frustum policy, from SSCNet's evaluation codes.
 #include "ssc/frustum.h"
 
+#include <cstdint>
 #include <string>
 
 #include "ssc/formats/error.h"
@@ -17,6 +18,14 @@ int block_factor(const FrustumOptions& o) {
     if (g.x * f == kGrid240.x && g.y * f == kGrid240.y && g.z * f == kGrid240.z) return f;
   fail(label_for(o), "output grid " + std::to_string(g.x) + "x" + std::to_string(g.y) + "x" + std::to_string(g.z) +
                          " is not 240x144x240 divided by 1, 2, 4 or 8");
+}
+
+// The voxels with mask 1 (the mask holds 0 and 1). A local sum: summed into
+// FrustumRegion::active the loop stays scalar (a uint8_t store may alias it).
+int64_t ones(const LabelVolume& mask) {
+  int64_t n = 0;
+  for (uint8_t v : mask.data) n += v;
+  return n;
 }
 
 MaskOptions mask_options(const FrustumOptions& o) {
@@ -42,7 +51,7 @@ FrustumRegion frustum_region(const DepthImage& depth, const Intrinsics& intrinsi
   // on the block means c: -1 <= c < 1; with include_free also c == 1.
   r.mask = block_region(depth, intrinsics, scene.pose, scene.origin, &scene.labels, factor,
                         options.include_free ? BlockRule::scored_or_free : BlockRule::scored, mask_options(options));
-  for (uint8_t v : r.mask.data) r.active += v;
+  r.active = ones(r.mask);
   return r;
 }
 
@@ -54,7 +63,7 @@ FrustumRegion frustum_region(const DepthImage& depth, const Intrinsics& intrinsi
   FrustumRegion r;
   r.room_known = false;
   r.mask = block_region(depth, intrinsics, pose, origin, nullptr, f, BlockRule::observed, mask_options(options));
-  for (uint8_t v : r.mask.data) r.active += v;
+  r.active = ones(r.mask);
   return r;
 }
 

@@ -1050,32 +1050,9 @@ ValidityVerdicts verdicts_by_validity(const CornerRows& corners, GridDims bg, co
   const int gx = gg.x + 1, gy = gg.y + 1, gz = gg.z + 1;
   const size_t gcorners = size_t(gx) * size_t(gy) * size_t(gz);
   std::vector<float>& gl = group_lattice;
-  gl.resize(3 * gcorners + 3 * size_t(lx));
-  float* const tz = gl.data() + 3 * gcorners;
-  float* const tu = tz + lx;
-  float* const tv = tu + lx;
-  for (int k = 0; k < gz; ++k)
-    for (int j = 0; j < gy; ++j) {
-      corners(std::min(k * kGroup, bg.z), std::min(j * kGroup, bg.y), 0, lx, tz, tu, tv);
-      for (int i = 0; i < gx; ++i) {
-        const size_t from = size_t(std::min(i * kGroup, bg.x));
-        const size_t to = (size_t(k) * size_t(gy) + size_t(j)) * size_t(gx) + size_t(i);
-        gl[to] = tz[from], gl[gcorners + to] = tu[from], gl[2 * gcorners + to] = tv[from];
-      }
-    }
+  gl.resize(3 * gcorners);
   std::vector<uint8_t>& gv = group_verdict;
   gv.resize(size_t(gg.count()));
-  for (int k = 0; k < gg.z; ++k)
-    for (int j = 0; j < gg.y; ++j) {
-      const float* zr[4];
-      const float* ur[4];
-      const float* vr[4];
-      for (int c = 0; c < 4; ++c) {
-        const size_t row = (size_t(k + (c >> 1)) * size_t(gy) + size_t(j + (c & 1))) * size_t(gx);
-        zr[c] = gl.data() + row, ur[c] = gl.data() + gcorners + row, vr[c] = gl.data() + 2 * gcorners + row;
-      }
-      verdicts(zr, ur, vr, gg.x, gv.data() + size_t(gg.index(0, j, k)));
-    }
   int64_t n_near = 0, n_tested = 0;
   // The blocks' corners are computed row by row where a vector needs them,
   // into two planes per thread (plane k in slot k % 2), kept while the
@@ -1089,6 +1066,30 @@ ValidityVerdicts verdicts_by_validity(const CornerRows& corners, GridDims bg, co
     std::vector<int>& plane_of = row_plane;  // per slot: the plane its rows hold, -1 none
     rows.resize(size_t(2 * ly) * 3 * size_t(lx));
     plane_of.assign(size_t(2 * ly), -1);
+    // The groups' corners (through the first slot) and verdicts.
+#pragma omp for schedule(static)
+    for (int r = 0; r < gy * gz; ++r) {
+      const int j = r % gy, k = r / gy;
+      float* t = rows.data();
+      corners(std::min(k * kGroup, bg.z), std::min(j * kGroup, bg.y), 0, lx, t, t + lx, t + 2 * lx);
+      for (int i = 0; i < gx; ++i) {
+        const size_t from = size_t(std::min(i * kGroup, bg.x));
+        const size_t to = size_t(r) * size_t(gx) + size_t(i);
+        gl[to] = t[from], gl[gcorners + to] = t[lx + from], gl[2 * gcorners + to] = t[2 * lx + from];
+      }
+    }
+#pragma omp for schedule(static)
+    for (int r = 0; r < gg.y * gg.z; ++r) {
+      const int j = r % gg.y, k = r / gg.y;
+      const float* zr[4];
+      const float* ur[4];
+      const float* vr[4];
+      for (int c = 0; c < 4; ++c) {
+        const size_t row = (size_t(k + (c >> 1)) * size_t(gy) + size_t(j + (c & 1))) * size_t(gx);
+        zr[c] = gl.data() + row, ur[c] = gl.data() + gcorners + row, vr[c] = gl.data() + 2 * gcorners + row;
+      }
+      verdicts(zr, ur, vr, gg.x, gv.data() + size_t(gg.index(0, j, k)));
+    }
     const auto row = [&](int j, int k) -> float* {
       const size_t slot = size_t(k % 2) * size_t(ly) + size_t(j);
       float* r = rows.data() + slot * 3 * size_t(lx);
