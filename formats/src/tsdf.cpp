@@ -195,8 +195,6 @@ void compute_tsdf_into(TsdfResult& result, const DepthImage& depth, const Intrin
   if (!(intrinsics.fx > 0) || !(intrinsics.fy > 0) || !std::isfinite(intrinsics.cx) || !std::isfinite(intrinsics.cy) ||
       !std::isfinite(intrinsics.fx) || !std::isfinite(intrinsics.fy))
     throw Error("tsdf: intrinsics must be finite with positive focal lengths");
-  if (!all_depths_ok(depth.metres.data(), depth.metres.size()))
-    throw Error("tsdf: depth holds NaN, inf or a negative value");
 
   const GridDims dims = options.dims;
   const int X = dims.x, Y = dims.y, Z = dims.z;
@@ -246,19 +244,24 @@ void compute_tsdf_into(TsdfResult& result, const DepthImage& depth, const Intrin
   } clear_at_exit{surface, marked};
   // The voxel of every pixel (or -1), rows in parallel (static split), each
   // row marked as soon as it is known. Only ones are stored (relaxed atomic
-  // byte stores), so the order of the marks does not matter.
+  // byte stores), so the order of the marks does not matter. Each row is
+  // checked for NaN, inf and negative depths on the way (a bad row's marks
+  // are cleared with the others when the error is thrown).
   uint8_t* surf = surface.data();
+  int bad_rows = 0;
 #pragma omp parallel
   {
     std::vector<int32_t> row_voxels(by_list ? 0 : size_t(W));
-#pragma omp for schedule(static)
+#pragma omp for schedule(static) reduction(+ : bad_rows)
     for (int py = 0; py < H; ++py) {
+      bad_rows += !all_depths_ok(dm + size_t(py) * size_t(W), size_t(W));
       int32_t* vox = by_list ? marked.data() + size_t(py) * size_t(W) : row_voxels.data();
       backproject_row(W, py, dm + size_t(py) * size_t(W), fx, fy, cx, cy, P, origin.data(), unit, dims, vox);
       for (int px = 0; px < W; ++px)
         if (vox[px] >= 0) __atomic_store_n(&surf[size_t(vox[px])], uint8_t(1), __ATOMIC_RELAXED);
     }
   }
+  if (bad_rows > 0) throw Error("tsdf: depth holds NaN, inf or a negative value");
 
   const int T = options.truncation_voxels;
   thread_local std::vector<uint16_t> d2_storage;

@@ -3,6 +3,7 @@
 
 #include <cmath>
 #include <algorithm>
+#include <limits>
 #include <optional>
 #include <random>
 #include <thread>
@@ -298,4 +299,36 @@ TEST_CASE("ftsdf_reused_scratch_gives_the_same_result_as_a_fresh_thread") {
   ssc::compute_tsdf_into(b, s->depth, ssc::Intrinsics{}, s->bin.pose, s->bin.origin);  // reuses b's volumes too
   CHECK(b.tsdf.data == a.tsdf.data);
   CHECK(b.unflipped.data == a.unflipped.data);
+}
+
+// A NaN, infinite or negative depth anywhere is refused (the check runs row by
+// row inside the back-projection pass), and the surface marks the refused
+// frame left are cleared: the next frame on the same thread's scratch, on
+// either grid (cleared whole or by its list), is the fresh result.
+TEST_CASE("ftsdf_refuses_nan_inf_and_negative_depths_in_any_row_and_leaves_no_marks") {
+  auto s = load_sample();
+  if (!s) return;
+  for (const ssc::GridDims grid : {ssc::GridDims{60, 36, 60}, ssc::kGrid240}) {
+    CAPTURE(grid.x);
+    ssc::TsdfOptions opt;
+    opt.dims = grid;
+    opt.voxel_size = grid.x == 60 ? 0.08f : 0.02f;
+    opt.truncation_voxels = grid.x == 60 ? 3 : 12;
+    ssc::TsdfResult fresh;
+    std::thread([&] { ssc::compute_tsdf_into(fresh, s->depth, ssc::Intrinsics{}, s->bin.pose, s->bin.origin, opt); })
+        .join();
+    const size_t n = s->depth.metres.size(), w = size_t(s->depth.width);
+    for (const float v : {std::nanf(""), std::numeric_limits<float>::infinity(), -0.5f})
+      for (const size_t at : {size_t(0), n / 2 + 7, n - 1, n - w}) {
+        ssc::DepthImage d = s->depth;
+        d.metres[at] = v;
+        ssc::TsdfResult r;
+        CHECK_THROWS_WITH_AS(ssc::compute_tsdf_into(r, d, ssc::Intrinsics{}, s->bin.pose, s->bin.origin, opt),
+                             doctest::Contains("depth holds NaN, inf or a negative value"), ssc::Error);
+      }
+    ssc::TsdfResult after;
+    ssc::compute_tsdf_into(after, s->depth, ssc::Intrinsics{}, s->bin.pose, s->bin.origin, opt);
+    CHECK(after.tsdf.data == fresh.tsdf.data);
+    CHECK(after.unflipped.data == fresh.unflipped.data);
+  }
 }

@@ -120,7 +120,7 @@ enum class BlockRule {
 // are decided from bounds on their codes (the room counts, the block's
 // projection against a min/max pyramid of the depth, bounds on the codes a ray
 // can give; with the observed rule and no room, exact counts of the valid
-// pixels it covers) and only the rest are cast. The same errors as compute_mask_codes;
+// pixels it covers, then one sample voxel) and only the rest are cast. The same errors as compute_mask_codes;
 // the same result whatever the thread count. docs/preprocess.md.
 LabelVolume block_region(const DepthImage& depth, const Intrinsics& intrinsics, const Pose& pose,
                          const std::array<float, 3>& origin, const LabelVolume* labels, int factor, BlockRule rule,
