@@ -28,6 +28,7 @@
 #include <utility>
 #include <vector>
 
+#include "kernels/cpu_features.h"
 #include "ssc/engine.h"
 #include "ssc/formats/error.h"
 #include "ssc/formats/sscnet.h"
@@ -196,14 +197,15 @@ int main(int argc, char** argv) {
     const std::time_t now = std::time(nullptr);
     std::strftime(when, sizeof when, "%Y-%m-%d %H:%M:%S UTC", std::gmtime(&now));
 
+    const char* isa = engine::isa_name(engine::selected_isa());
     if (json) {
       std::printf("{\"frame\": \"%s\", \"model\": \"%s\", \"arch\": \"%s\", \"input_grid\": [%d, %d, %d], "
-                  "\"input_voxel_size\": %g, \"output_grid\": [%d, %d, %d], \"threads\": %d, \"runs\": %d, "
+                  "\"input_voxel_size\": %g, \"output_grid\": [%d, %d, %d], \"threads\": %d, \"isa\": \"%s\", \"runs\": %d, "
                   "\"warmup\": %d, \"date\": \"%s\", \"load_start\": %.2f, \"load_end\": %.2f, "
                   "\"read_depth_ms\": %.3f, \"read_bin_ms\": %.3f, \"first_call_ms\": {\"tsdf\": %.3f, "
                   "\"region_bin\": %.3f, \"region_nogt\": %.3f}",
                   frame.c_str(), model_path.c_str(), info.arch.c_str(), topt.dims.x, topt.dims.y, topt.dims.z,
-                  double(topt.voxel_size), out_grid.x, out_grid.y, out_grid.z, threads, runs, warmup, when, load0[0],
+                  double(topt.voxel_size), out_grid.x, out_grid.y, out_grid.z, threads, isa, runs, warmup, when, load0[0],
                   load1[0], read_depth_s * ms, read_bin_s * ms, first_tsdf * ms, first_bin * ms, first_nogt * ms);
       for (const Series* s : {&s_tsdf, &s_bin, &s_nogt, &s_sum}) {
         std::string key = s == &s_tsdf ? "tsdf" : s == &s_bin ? "region_bin" : s == &s_nogt ? "region_nogt" : "tsdf_plus_region_bin";
@@ -235,9 +237,9 @@ int main(int argc, char** argv) {
     std::printf("## bench_preprocess: %s, %s (%s: input %dx%dx%d at %.2f m, output %dx%dx%d)\n\n", frame.c_str(),
                 model_path.c_str(), info.arch.c_str(), topt.dims.x, topt.dims.y, topt.dims.z, double(topt.voxel_size),
                 out_grid.x, out_grid.y, out_grid.z);
-    std::printf("%s; %d threads; %d runs after %d warm-up; load average %.2f at start, %.2f at end. Reading (not "
-                "timed below): depth %.1f ms, .bin %.1f ms.\n\n",
-                when, threads, runs, warmup, load0[0], load1[0], read_depth_s * ms, read_bin_s * ms);
+    std::printf("%s; %d threads; ISA %s (the engine's choice; target_clones pick by CPU); %d runs after %d warm-up; "
+                "load average %.2f at start, %.2f at end. Reading (not timed below): depth %.1f ms, .bin %.1f ms.\n\n",
+                when, threads, isa, runs, warmup, load0[0], load1[0], read_depth_s * ms, read_bin_s * ms);
     std::printf("| stage | median ms | min ms | max ms | CPU median ms |\n|---|---:|---:|---:|---:|\n");
     const auto row = [&](const char* name, const std::vector<double>& w, const std::vector<double>* c) {
       if (c)
