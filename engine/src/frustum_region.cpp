@@ -21,7 +21,8 @@ int block_factor(const FrustumOptions& o) {
 }
 
 // The voxels with mask 1 (the mask holds 0 and 1). A local sum: summed into
-// FrustumRegion::active the loop stays scalar (a uint8_t store may alias it).
+// FrustumRegion::active the loop stays scalar (the int64_t store may alias
+// the mask's bytes, which are unsigned char).
 int64_t ones(const LabelVolume& mask) {
   int64_t n = 0;
   for (uint8_t v : mask.data) n += v;

@@ -811,11 +811,13 @@ class ValidCounts {
     // previous row (in cache), then every band after the first gets the
     // totals of the bands above it, its rows shared out between the threads.
     // (uint16_t sums wrap: mod 65536.)
+    // (The ISA is read here, not in the threads: an SSC_ISA the CPU lacks is
+    // an ssc::Error, which must not be thrown inside the parallel region.)
+    const bool avx512 = detail::block_codes_available();
 #pragma omp parallel
     {
       const int nt = omp_get_num_threads(), t = omp_get_thread_num();
       const int r0 = int(int64_t(h) * t / nt), r1 = int(int64_t(h) * (t + 1) / nt);
-      const bool avx512 = detail::block_codes_available();
       for (int v = r0; v < r1; ++v) {
         uint16_t* out = s + size_t(v + 1) * sw;
         const uint16_t* up = s + size_t(v) * sw;
@@ -1461,7 +1463,7 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
   lattice.resize(corners * 3);
   const float *Z = lattice.data(), *U = Z + corners, *V = U + corners;
   const CornerRows corner_rows{f, unit, pose.data(), origin.data(), &in};
-#pragma omp parallel for schedule(static)
+#pragma omp parallel for schedule(static) if (!by_validity)
   for (int k = 0; k < (by_validity ? 0 : lz); ++k)
     for (int j = 0; j < ly; ++j) {
       const size_t row = (size_t(k) * size_t(ly) + size_t(j)) * size_t(lx);

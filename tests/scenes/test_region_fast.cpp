@@ -358,8 +358,7 @@ TEST_CASE("valid_prefix_row_and_depth_span_avx512_equal_plain_loops") {
     CAPTURE(w);
     std::vector<float> d(size_t(w) + 32, 5.0f);  // beyond w: never read as valid
     for (int u = 0; u < w; ++u) {
-      const int r = int(rng() % 10);
-      d[size_t(u)] = r < 5 ? 0.5f + float(rng() % 1000) * 0.004f : odd[r % 7];
+      d[size_t(u)] = rng() % 2 ? 0.5f + float(rng() % 1000) * 0.004f : odd[rng() % 7];
     }
     std::vector<uint16_t> up(size_t(w) + 1), out(size_t(w) + 1, 12345), with_up(size_t(w) + 1, 12345);
     for (auto& x : up) x = uint16_t(rng());
