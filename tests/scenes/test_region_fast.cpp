@@ -388,3 +388,22 @@ TEST_CASE("valid_prefix_row_and_depth_span_avx512_equal_plain_loops") {
     }
   }
 }
+
+// A bad SSC_ISA is a one-line ssc::Error, also when the region without ground
+// truth is the process's first engine call (its ISA was once first read
+// inside a parallel region, where a throw ends in std::terminate). The child
+// (SSC_TEST_BAD_ISA) makes that call first.
+TEST_CASE("region_without_ground_truth_as_first_call_reports_a_bad_SSC_ISA_as_an_error") {
+  const Sample* s = sample();
+  if (!s) return;
+  if (std::getenv("SSC_TEST_BAD_ISA")) {
+    CHECK_THROWS_WITH_AS(frustum_region(s->depth, Intrinsics{}, s->bin.pose, s->bin.origin, {}),
+                         doctest::Contains("unknown instruction set 'sse9'"), ssc::Error);
+    return;
+  }
+  const test::RunResult r = test::run_shell("SSC_ISA=sse9 SSC_TEST_BAD_ISA=1 /proc/" + std::to_string(::getpid()) +
+                                            "/exe -tc='region_without_ground_truth_as_first_call*' 2>&1");
+  INFO(r.out);
+  CHECK(r.exit_code == 0);
+  CHECK(r.out.find("Status: SUCCESS") != std::string::npos);
+}
