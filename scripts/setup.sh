@@ -17,7 +17,7 @@ packages=(
   libeigen3-dev libembree-dev libcereal-dev doctest-dev libpng-dev zlib1g-dev libcli11-dev
   libopenmpi-dev openmpi-bin    # data-parallel training (ssc train under mpirun) and its test
   python3-torch python3-numpy   # golden tests and the PyTorch peer benchmark only
-  qemu-user                     # scripts/emulated_cpus.sh (CI): the binaries on CPUs without AVX-512
+  qemu-user                     # scripts/emulated_cpus.sh: the binaries on CPUs without AVX-512
 )
 missing=()
 for p in "${packages[@]}"; do

@@ -852,6 +852,10 @@ TEST_CASE("bf16_weights_are_ignored_where_the_kernel_has_no_bf16_path") {
                                              : pack_conv_weights_bf16(w.data(), K, cin, 16);
     DenseConvGeometry dg;
     dg.in_x = in.x, dg.in_y = in.y, dg.in_z = in.z, dg.out_x = out.x, dg.out_y = out.y, dg.out_z = out.z;
+    // (Without these the geometry is 1x1x1 against K = 27: the AVX2 kernel's
+    // table then held 26 unwritten entries a row, found under an emulated
+    // Haswell by scripts/emulated_cpus.sh.)
+    dg.kernel = g.kernel, dg.stride = g.stride, dg.dilation = g.dilation, dg.padding = g.padding;
     AlignedFloats scratch(conv_kernel_scratch_floats(cin, K, 16));
     ConvKernelArgs a;
     a.in = x.data();
