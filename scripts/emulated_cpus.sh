@@ -10,7 +10,7 @@
 # the NYU sample bit for bit against the native run (bench_preprocess's
 # FNV-1a checksums), `ssc infer`'s labels of the sample with the bundled
 # Real-Time model (dense and frustum) byte for byte against the native run's
-# (the logits differ in their last bits between ISAs, the labels do not), and
+# (the logits differ by a few 1e-6 between ISAs, the labels do not), and
 # test cases that compare the fast code with its reference or definition.
 # Test cases that start child processes (SSC_ISA re-runs, scalar-path
 # children, the ssc and python3 programs) are left out: under qemu-user a

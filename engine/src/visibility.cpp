@@ -1463,13 +1463,15 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
   lattice.resize(corners * 3);
   const float *Z = lattice.data(), *U = Z + corners, *V = U + corners;
   const CornerRows corner_rows{f, unit, pose.data(), origin.data(), &in};
-#pragma omp parallel for schedule(static) if (!by_validity)
-  for (int k = 0; k < (by_validity ? 0 : lz); ++k)
-    for (int j = 0; j < ly; ++j) {
-      const size_t row = (size_t(k) * size_t(ly) + size_t(j)) * size_t(lx);
-      lattice_row(k, j, 0, lx, f, unit, pose.data(), origin.data(), in, lattice.data() + row,
-                  lattice.data() + corners + row, lattice.data() + 2 * corners + row);
-    }
+  if (!by_validity) {
+#pragma omp parallel for schedule(static)
+    for (int k = 0; k < lz; ++k)
+      for (int j = 0; j < ly; ++j) {
+        const size_t row = (size_t(k) * size_t(ly) + size_t(j)) * size_t(lx);
+        corner_rows(k, j, 0, lx, lattice.data() + row, lattice.data() + corners + row,
+                    lattice.data() + 2 * corners + row);
+      }
+  }
   // The lattice index of corner c (bit 0: +x, 1: +y, 2: +z) of the box of
   // blocks [x0, x1) x [y0, y1) x [z0, z1).
   const auto corner_index = [lx, ly](const int* x, const int* y, const int* z, int c) {
@@ -1542,7 +1544,8 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
     }
   }
   // Blocks of 4^3 voxels go through the AVX-512 evaluation where the CPU has it.
-  const bool simd = f == 4 && detail::block_codes_available();
+  const bool avx512 = detail::block_codes_available();
+  const bool simd = f == 4 && avx512;
   const detail::QuadTable& quad_table = buffers.quad_table;  // this thread's, also in the threads below
   if (simd && !observed) buffers.quad_table.build(depth.metres.data(), w, h);  // observed: not read
 #pragma omp parallel
@@ -1573,7 +1576,7 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
         // Only the pixels whose depth is in range go through surface_row.
         const float* row = depth.metres.data() + size_t(v) * size_t(w);
         int first = u1 + 1, last = u0 - 1;
-        if (simd) {
+        if (avx512) {  // (any block size)
           if (!detail::depth_span_avx512(row, u0, u1, dlo, dhi, first, last)) continue;
         } else {
           for (int u = u0; u <= u1; ++u)
