@@ -151,7 +151,10 @@ int main(int argc, char** argv) {
     getloadavg(load0, 3);
 
     Series s_tsdf{"F-TSDF"}, s_bin{"region with .bin"}, s_nogt{"region without ground truth"},
-        s_sum{"F-TSDF + region (.bin)"};
+        s_sum{"F-TSDF + region (.bin)"}, s_codes{"region from codes computed earlier (ssc infer --codes)"};
+    // The evaluation codes at the output grid, as `ssc masks --res 60` writes
+    // them (not timed: computed once, as a user would before the runs).
+    const FloatVolume codes = compute_eval_codes(depth, intr, scene, out_grid.x);
     std::vector<std::vector<double>> parts_bin(std::size(kParts)), parts_nogt(std::size(kParts));
     MaskTimings last_bin{}, last_nogt{};
     // The first call of the process (cold buffers, first Embree use): what a
@@ -159,7 +162,7 @@ int main(int argc, char** argv) {
     double first_tsdf = 0, first_bin = 0, first_nogt = 0;
     MaskTimings first_tb{};  // the cold .bin region by stage
     TsdfResult kept;
-    FrustumRegion r_bin, r_nogt;
+    FrustumRegion r_bin, r_nogt, r_codes;
     for (int run = -warmup; run < runs; ++run) {
       FrustumOptions fo;
       fo.output_grid = out_grid;
@@ -175,11 +178,15 @@ int main(int argc, char** argv) {
       fo.mask.timings = &tn;
       r_nogt = frustum_region(depth, intr, scene.pose, scene.origin, fo);
       const double w3 = wall_now(), c3 = cpu_now();
+      fo.mask.timings = nullptr;
+      r_codes = frustum_region_from_codes(codes, fo);
+      const double w4 = wall_now(), c4 = cpu_now();
       if (run == -warmup) first_tsdf = w1 - w0, first_bin = w2 - w1, first_nogt = w3 - w2, first_tb = tb;
       if (run < 0) continue;
       s_tsdf.wall.push_back(w1 - w0), s_tsdf.cpu.push_back(c1 - c0);
       s_bin.wall.push_back(w2 - w1), s_bin.cpu.push_back(c2 - c1);
       s_nogt.wall.push_back(w3 - w2), s_nogt.cpu.push_back(c3 - c2);
+      s_codes.wall.push_back(w4 - w3), s_codes.cpu.push_back(c4 - c3);
       s_sum.wall.push_back(w2 - w0), s_sum.cpu.push_back(c2 - c0);
       for (size_t k = 0; k < std::size(kParts); ++k) {
         parts_bin[k].push_back(tb.*(kParts[k].field));
@@ -188,6 +195,7 @@ int main(int argc, char** argv) {
       last_bin = tb, last_nogt = tn;
     }
     getloadavg(load1, 3);
+    if (r_codes.mask.data != r_bin.mask.data) throw Error("the region from the codes differs from the region with the .bin");
 
     const uint64_t h_tsdf = fnv(kept.tsdf.data.data(), kept.tsdf.data.size() * sizeof(float));
     const uint64_t h_bin = fnv(r_bin.mask.data.data(), r_bin.mask.data.size());
@@ -207,8 +215,12 @@ int main(int argc, char** argv) {
                   frame.c_str(), model_path.c_str(), info.arch.c_str(), topt.dims.x, topt.dims.y, topt.dims.z,
                   double(topt.voxel_size), out_grid.x, out_grid.y, out_grid.z, threads, isa, runs, warmup, when, load0[0],
                   load1[0], read_depth_s * ms, read_bin_s * ms, first_tsdf * ms, first_bin * ms, first_nogt * ms);
-      for (const Series* s : {&s_tsdf, &s_bin, &s_nogt, &s_sum}) {
-        std::string key = s == &s_tsdf ? "tsdf" : s == &s_bin ? "region_bin" : s == &s_nogt ? "region_nogt" : "tsdf_plus_region_bin";
+      for (const Series* s : {&s_tsdf, &s_bin, &s_nogt, &s_sum, &s_codes}) {
+        std::string key = s == &s_tsdf   ? "tsdf"
+                          : s == &s_bin  ? "region_bin"
+                          : s == &s_nogt ? "region_nogt"
+                          : s == &s_sum  ? "tsdf_plus_region_bin"
+                                         : "region_codes";
         std::printf(", \"%s\": {\"median_ms\": %.4f, \"min_ms\": %.4f, \"max_ms\": %.4f, \"cpu_median_ms\": %.4f}",
                     key.c_str(), median(s->wall) * ms, vmin(s->wall) * ms, vmax(s->wall) * ms, median(s->cpu) * ms);
       }
@@ -262,6 +274,7 @@ int main(int argc, char** argv) {
       }
     }
     row(s_sum.name.c_str(), s_sum.wall, &s_sum.cpu);
+    row(s_codes.name.c_str(), s_codes.wall, &s_codes.cpu);
     std::printf("\nRays cast: %lld (.bin), %lld (no ground truth); BVH triangles: %lld, %lld. Region: %lld (.bin), "
                 "%lld (no ground truth) of %lld voxels.\n",
                 (long long)last_bin.rays_cast, (long long)last_nogt.rays_cast, (long long)last_bin.triangles,

@@ -3,7 +3,8 @@
 the frame of the Real-Time models.
 
 Each round runs, alternated in one process tree on this machine:
-  bench_preprocess --json                 (F-TSDF, region with the .bin, region without ground truth)
+  bench_preprocess --json                 (F-TSDF, region with the .bin, region without ground truth,
+                                           region from codes computed earlier: ssc infer --codes)
   ssc bench --model M --policy frustum --depth F --bin B
                                           (forward on the NYU frame in its .bin region; fixed, so the plan is cached)
   ssc bench --model M --policy frustum    (forward on built-in NYU-style scenes cycled: a new plan every run)
@@ -14,7 +15,9 @@ Each round runs, alternated in one process tree on this machine:
 for every model given. Each row pairs a forward with the preprocessing it
 needs (the dense policy needs the F-TSDF only); the fraction is
 preprocessing / (preprocessing + forward), with medians over the rounds (each
-figure itself a median of its runs).
+figure itself a median of its runs). The region from codes computed earlier
+(`ssc masks --res 60`, then `ssc infer --codes`) is the .bin's region bit for
+bit (bench_preprocess checks it), so it is paired with the same forward.
 
   benchmarks/preprocess_fraction.py [--build build] [--models realtime,cgs-realtime] [--rounds 3]
                                     [--runs 20] [--threads 2] [--out PREFIX]
@@ -63,7 +66,7 @@ def main():
         if not os.path.exists(p):
             sys.exit(f"preprocess_fraction: {p}: not found")
     models = [m for m in a.models.split(",") if m]
-    pre = {"tsdf": [], "region_bin": [], "region_nogt": []}
+    pre = {"tsdf": [], "region_bin": [], "region_nogt": [], "region_codes": []}
     kinds_all = ["nyu", "scenes", "observed", "dense"]
     fwd = {m: {k: [] for k in kinds_all} for m in models}
     steps = a.rounds * (1 + len(kinds_all) * len(models))
@@ -95,9 +98,12 @@ def main():
     print("", file=sys.stderr)
     med = statistics.median
     p_tsdf, p_bin, p_nogt = med(pre["tsdf"]), med(pre["region_bin"]), med(pre["region_nogt"])
+    p_codes = med(pre["region_codes"])
     rows = []
     cases = (("nyu", "frustum", "NYU frame (region fixed, plan cached)", "with the .bin", p_tsdf + p_bin),
              ("scenes", "frustum", "built-in scenes (new plan per run)", "with the .bin", p_tsdf + p_bin),
+             ("nyu", "frustum", "NYU frame (region fixed, plan cached)", "the .bin's, from codes computed earlier",
+              p_tsdf + p_codes),
              ("observed", "frustum", "NYU frame (region fixed, plan cached)", "without ground truth", p_tsdf + p_nogt),
              ("dense", "dense", "NYU frame", "none (F-TSDF only)", p_tsdf))
     for m in models:
@@ -109,8 +115,9 @@ def main():
     head = (f"## F-TSDF + region against the frame ({when})\n\n"
             f"{platform.node()}, {os.cpu_count()} CPUs, {a.threads} threads; {a.rounds} rounds alternated; "
             f"frame {a.frame}. Preprocessing medians: F-TSDF {p_tsdf:.3f} ms, region with the .bin {p_bin:.3f} ms, "
-            f"without ground truth {p_nogt:.3f} ms (per round: F-TSDF {pre['tsdf']}, .bin {pre['region_bin']}, "
-            f"no ground truth {pre['region_nogt']}).\n\n")
+            f"without ground truth {p_nogt:.3f} ms, from codes computed earlier {p_codes:.3f} ms (per round: F-TSDF "
+            f"{pre['tsdf']}, .bin {pre['region_bin']}, no ground truth {pre['region_nogt']}, codes "
+            f"{pre['region_codes']}).\n\n")
     md = head + "| model | policy | forward measured on | region | F-TSDF + region ms | forward ms | fraction of the frame |\n"
     md += "|---|---|---|---|---:|---:|---:|\n"
     for x in rows:

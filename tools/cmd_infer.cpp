@@ -32,14 +32,15 @@ using ssc::tools::float_array;
 using ssc::tools::parse_ranks;
 
 struct Options {
-  std::string model, depth, bin, pose, origin, intrinsics, depth_format, policy = "dense", precision = "fp32", ranks, out, logits, render;
+  std::string model, depth, bin, pose, origin, intrinsics, depth_format, policy = "dense", precision = "fp32", ranks, out, logits, render,
+      codes;
   int threads = 0;
   bool include_free = false, direct = false, no_match_check = false, quiet = false;
 };
 
 // One frame to infer: where its inputs are and where its outputs go.
 struct Frame {
-  std::string name, depth, bin, out, logits, render;
+  std::string name, depth, bin, out, logits, render, codes;
 };
 
 bool ends_with(const std::string& s, const std::string& suffix) {
@@ -116,11 +117,16 @@ class Inferer {
       ssc::fail(f.depth, "depth image has no valid pixel");
 
     // Camera and voxel origin: from the .bin, else --pose/--origin. The frustum
-    // policy with a .bin needs its labels (the room); otherwise the header does.
-    const bool need_room = ro_.policy == ssc::Policy::frustum && !f.bin.empty();
+    // policy with a .bin needs its labels (the room), unless the region comes
+    // from codes computed earlier (--codes); otherwise the header does.
+    const bool frustum = ro_.policy == ssc::Policy::frustum;
+    const bool need_room = frustum && !f.bin.empty() && f.codes.empty();
     ssc::SceneBin scene;
     if (!f.bin.empty()) scene = need_room ? ssc::read_scene_bin(f.bin) : ssc::read_scene_bin_header(f.bin);
     else scene.pose = pose_, scene.origin = origin_;
+    // Read, like the .bin, before the clock starts.
+    ssc::FloatVolume codes;
+    if (frustum && !f.codes.empty()) codes = ssc::read_float_volume(f.codes, out_grid_);
 
     auto t0 = clock::now();
     try {
@@ -134,14 +140,15 @@ class Inferer {
     res.tsdf_s = std::chrono::duration<double>(t1 - t0).count();
 
     ssc::FrustumRegion region;
-    if (ro_.policy == ssc::Policy::frustum) {
+    if (frustum) {
       ssc::FrustumOptions fo;
       fo.output_grid = out_grid_;
       fo.include_free = o_.include_free;
-      fo.mask.name = f.depth;
+      fo.mask.name = f.codes.empty() ? f.depth : f.codes;
       if (o_.no_match_check) fo.mask.min_room_agreement = 0;
-      region = need_room ? ssc::frustum_region(depth, intr, scene, fo)
-                         : ssc::frustum_region(depth, intr, scene.pose, scene.origin, fo);
+      if (!f.codes.empty()) region = ssc::frustum_region_from_codes(codes, fo);
+      else if (need_room) region = ssc::frustum_region(depth, intr, scene, fo);
+      else region = ssc::frustum_region(depth, intr, scene.pose, scene.origin, fo);
       ro_.region = &region.mask;
       res.active_fraction = region.active_fraction();
     }
@@ -219,6 +226,10 @@ std::vector<Frame> directory_frames(const Options& o) {
     f.out = (fs::path(o.out) / (n + ".npy")).string();
     if (!o.logits.empty()) f.logits = (fs::path(o.logits) / (n + ".npy")).string();
     if (!o.render.empty()) f.render = (fs::path(o.render) / (n + ".png")).string();
+    if (!o.codes.empty()) {
+      f.codes = (fs::path(o.codes) / (n + ".npy")).string();
+      if (!fs::is_regular_file(f.codes, ec)) ssc::fail(f.codes, "missing: no mask codes for frame " + f.depth);
+    }
     // Headers are cheap: a corrupt .bin fails now rather than after the frames before it.
     ssc::read_scene_bin_header(f.bin);
     frames.push_back(f);
@@ -238,6 +249,11 @@ void run(const Options& o) {
   const bool dir_mode = fs::is_directory(o.depth, ec);
   if (!dir_mode && !fs::exists(o.depth, ec)) ssc::fail(o.depth, "no such file or directory");
   if (o.include_free && o.policy != "frustum") throw ssc::Error("--include-free is only used with --policy frustum");
+  if (!o.codes.empty() && o.policy != "frustum") throw ssc::Error("--codes is only used with --policy frustum");
+  if (!o.codes.empty() && dir_mode && !fs::is_directory(o.codes, ec))
+    ssc::fail(o.codes, "is not a directory: with a --depth directory, --codes is a directory of NAME.npy");
+  if (!o.codes.empty() && !dir_mode && fs::is_directory(o.codes, ec))
+    ssc::fail(o.codes, "is a directory: for one frame, --codes is one .npy file");
 
   std::vector<Frame> frames;
   if (dir_mode) {
@@ -257,6 +273,7 @@ void run(const Options& o) {
     f.out = o.out;
     f.logits = o.logits;
     f.render = o.render;
+    f.codes = o.codes;
     frames.push_back(f);
   }
 
@@ -301,13 +318,16 @@ ssc::tools::Command reg(
       app.add_option("--policy", o->policy, "dense or frustum (only the voxels the evaluated region needs)")->default_val("dense");
       app.add_option("--precision", o->precision, "fp32 (default) or bf16: 16/32/64-channel convs in bfloat16 (AVX512_BF16)");
       app.add_flag("--direct", o->direct, "fp32 3x3x3 convs summed directly, not as Winograd F(2x2x2,3x3x3) (labels may differ at ties)");
-      app.add_flag("--include-free", o->include_free, "frustum with a .bin: also the all-free blocks eval does not score");
+      app.add_option("--codes", o->codes,
+                     "frustum: the region from evaluation codes computed earlier (ssc masks --res 60: float32 (60, 36, 60)) "
+                     "instead of from the .bin's room; with a --depth directory, a directory of NAME.npy (as ssc eval --codes)");
+      app.add_flag("--include-free", o->include_free, "frustum with a .bin or --codes: also the all-free blocks eval does not score");
       app.add_option("--ranks", o->ranks, "coarse ranks used by the refinement, e.g. 1,2,3 or none (default: all the model has)");
       app.add_option("--threads", o->threads, "OpenMP threads (default: all); labels are the same for any value");
       app.add_option("--out", o->out, "labels, uint8 .npy (60, 36, 60); with a --depth directory, the output directory")->required();
       app.add_option("--logits", o->logits, "also the fine logits, float32 .npy (12, 60, 36, 60) (a directory in directory mode)");
       app.add_option("--render", o->render, "also a picture of the labels, PNG (a directory in directory mode)");
-      app.add_flag("--no-match-check", o->no_match_check, "frustum: do not refuse a depth frame that does not fall into the .bin's room");
+      app.add_flag("--no-match-check", o->no_match_check, "frustum with a .bin: do not refuse a depth frame that does not fall into its room (with --codes, ssc masks made that check)");
       app.add_flag("--quiet", o->quiet, "no progress bar and no summary");
       return [o] { run(*o); };
     });

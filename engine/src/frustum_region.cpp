@@ -1,6 +1,7 @@
 // The evaluated region of the frustum policy, from SSCNet's evaluation codes.
 #include "ssc/frustum.h"
 
+#include <cmath>
 #include <cstdint>
 #include <string>
 
@@ -24,8 +25,11 @@ int block_factor(const FrustumOptions& o) {
 // FrustumRegion::active the loop stays scalar (the int64_t store may alias
 // the mask's bytes, which are unsigned char).
 int64_t ones(const LabelVolume& mask) {
+  const uint8_t* m = mask.data.data();
+  const size_t size = mask.data.size();
   int64_t n = 0;
-  for (uint8_t v : mask.data) n += v;
+#pragma omp simd reduction(+ : n)
+  for (size_t i = 0; i < size; ++i) n += m[i];
   return n;
 }
 
@@ -34,6 +38,23 @@ MaskOptions mask_options(const FrustumOptions& o) {
   m.dims = kGrid240;  // the codes are defined on SSCNet's 0.02 m grid
   m.voxel_size = 0.02f;
   return m;
+}
+
+// Whether every code is a block mean of mask codes, in [-5, 1] (NaN is not).
+// Comparisons as 0/1 integers combined with | and no early exit, so that the
+// loop vectorises (no-trapping-math: both comparisons of every lane are made).
+__attribute__((optimize("no-trapping-math"))) bool codes_valid(const float* c, size_t n) {
+  int32_t bad = 0;
+#pragma omp simd reduction(| : bad)
+  for (size_t i = 0; i < n; ++i) bad |= int32_t(c[i] < -5.0f) | int32_t(!(c[i] <= 1.0f));
+  return bad == 0;
+}
+
+// The region rule on valid codes: -1 <= c < top.
+__attribute__((optimize("no-trapping-math"))) void threshold_codes(const float* __restrict c, size_t n, float top,
+                                                                   uint8_t* __restrict m) {
+#pragma omp simd
+  for (size_t i = 0; i < n; ++i) m[i] = uint8_t(int32_t(c[i] >= -1.0f) & int32_t(c[i] < top));
 }
 
 }  // namespace
@@ -64,6 +85,30 @@ FrustumRegion frustum_region(const DepthImage& depth, const Intrinsics& intrinsi
   FrustumRegion r;
   r.room_known = false;
   r.mask = block_region(depth, intrinsics, pose, origin, nullptr, f, BlockRule::observed, mask_options(options));
+  r.active = ones(r.mask);
+  return r;
+}
+
+FrustumRegion frustum_region_from_codes(const FloatVolume& codes, const FrustumOptions& options) {
+  const std::string who = label_for(options);
+  const GridDims g = options.output_grid;
+  if (!(codes.dims == g))
+    fail(who, "mask codes are " + std::to_string(codes.dims.x) + "x" + std::to_string(codes.dims.y) + "x" +
+                  std::to_string(codes.dims.z) + " but the model's output grid is " + std::to_string(g.x) + "x" +
+                  std::to_string(g.y) + "x" + std::to_string(g.z));
+  const size_t n = size_t(g.count());
+  if (codes.data.size() != n) fail(who, "mask code data does not match its dimensions");
+  FrustumRegion r;
+  r.room_known = true;
+  r.mask = LabelVolume(g, 0);
+  const float* c = codes.data.data();
+  if (!codes_valid(c, n)) {
+    size_t i = 0;
+    while (c[i] >= -5.0f && c[i] <= 1.0f) ++i;
+    fail(who, std::string("mask code ") + (std::isnan(c[i]) ? std::string("NaN") : std::to_string(c[i])) + " at voxel " +
+                  std::to_string(i) + " is not a mean of evaluation codes (-5..1)");
+  }
+  threshold_codes(c, n, options.include_free ? 2.0f : 1.0f, r.mask.data.data());  // include_free: also c == 1
   r.active = ones(r.mask);
   return r;
 }

@@ -134,6 +134,18 @@ std::string numbers(const float* v, int n) {
   return s;
 }
 
+// `ssc infer ARGS --out OUT` must fail with one line holding `needle`, and write nothing.
+void expect_infer_error(std::vector<std::string> args, const std::string& out, const std::string& needle) {
+  args.insert(args.begin(), "infer");
+  args.push_back("--out");
+  args.push_back(out);
+  const auto r = test::run_ssc(args);
+  CHECK_MESSAGE(r.exit_code != 0, needle);
+  CHECK_MESSAGE(r.err.find(needle) != std::string::npos, r.err);
+  CHECK_MESSAGE(std::count(r.err.begin(), r.err.end(), '\n') <= 1, r.err);
+  CHECK_FALSE(fs::exists(out));
+}
+
 }  // namespace
 
 TEST_CASE("infer_labels_a_synthetic_frame_exactly_as_the_engine_does_on_its_ftsdf") {
@@ -278,15 +290,7 @@ TEST_CASE("infer_refuses_wrong_models_grids_depth_sizes_and_missing_or_corrupt_f
   const std::string work = test::temp_dir("infer-bad-out");
   const std::string good = tiny_model(work);
   auto expect_error = [&](std::vector<std::string> args, const std::string& needle) {
-    const std::string out = work + "/o.npy";
-    args.insert(args.begin(), "infer");
-    args.push_back("--out");
-    args.push_back(out);
-    const auto r = test::run_ssc(args);
-    CHECK_MESSAGE(r.exit_code != 0, needle);
-    CHECK_MESSAGE(r.err.find(needle) != std::string::npos, r.err);
-    CHECK_MESSAGE(std::count(r.err.begin(), r.err.end(), '\n') <= 1, r.err);
-    CHECK_FALSE(fs::exists(out));
+    expect_infer_error(std::move(args), work + "/o.npy", needle);
   };
   // A model whose output is not the 60x36x60 grid ssc eval scores.
   expect_error({"--model", tiny_model(work, kGrid60, 2), "--depth", png, "--bin", bin}, "60x36x60");
@@ -410,4 +414,95 @@ TEST_CASE("infer_frustum_without_a_bin_uses_the_observed_frustum_and_equals_dens
   }
   CHECK(mismatch == 0);
   CHECK(outside_nonzero == 0);
+}
+
+TEST_CASE("infer_frustum_from_precomputed_codes_equals_the_bin_region_and_refuses_bad_codes") {
+  const std::string scenes = synth_scenes("infer-codes", 2, 9);
+  const std::string work = test::temp_dir("infer-codes-out");
+  const std::string model = tiny_model(work);
+  const auto names = scene_names(scenes);
+  REQUIRE(names.size() == 2);
+  // Codes computed earlier, as a user would: ssc masks --res 60, a NAME.npy per frame.
+  const std::string codes = work + "/codes";
+  fs::create_directories(codes);
+  for (const std::string& nm : names) {
+    const auto r = test::run_ssc({"masks", "--depth", scenes + "/" + nm + ".png", "--bin", scenes + "/" + nm + ".bin",
+                                  "--res", "60", "--out", codes + "/" + nm + ".npy", "--quiet"});
+    REQUIRE_MESSAGE(r.exit_code == 0, r.err);
+  }
+  // The engine: the same mask bit for bit as the region from the .bin, with and without the all-free blocks.
+  for (const std::string& nm : names) {
+    const SceneBin scene = read_scene_bin(scenes + "/" + nm + ".bin");
+    const DepthImage depth = read_depth(scenes + "/" + nm + ".png");
+    const FloatVolume c = read_float_volume(codes + "/" + nm + ".npy", kGrid60);
+    for (bool free : {false, true}) {
+      FrustumOptions fo;
+      fo.include_free = free;
+      const FrustumRegion want = frustum_region(depth, Intrinsics{}, scene, fo);
+      const FrustumRegion got = frustum_region_from_codes(c, fo);
+      CHECK(got.room_known);
+      CHECK(got.active == want.active);
+      CHECK(got.mask.data == want.mask.data);
+      CHECK(want.active > 0);
+    }
+  }
+  // ssc infer: --codes gives the .bin region's labels and logits byte for byte,
+  // also with --pose/--origin (the codes, not the camera, define the region).
+  const std::string nm = names[0];
+  const std::string png = scenes + "/" + nm + ".png", bin = scenes + "/" + nm + ".bin";
+  const SceneBin header = read_scene_bin_header(bin);
+  const std::vector<std::vector<std::string>> ways = {
+      {"--bin", bin},
+      {"--bin", bin, "--codes", codes + "/" + nm + ".npy"},
+      {"--pose", numbers(header.pose.data(), 16), "--origin", numbers(header.origin.data(), 3), "--codes",
+       codes + "/" + nm + ".npy"}};
+  for (size_t k = 0; k < ways.size(); ++k) {
+    std::vector<std::string> args = {"infer", "--model", model, "--depth", png, "--policy", "frustum", "--out",
+                                     work + "/w" + std::to_string(k) + ".npy", "--logits",
+                                     work + "/wl" + std::to_string(k) + ".npy", "--quiet"};
+    args.insert(args.end(), ways[k].begin(), ways[k].end());
+    const auto r = test::run_ssc(args);
+    REQUIRE_MESSAGE(r.exit_code == 0, r.err);
+  }
+  for (const char* k : {"1", "2"}) {
+    CHECK(slurp(work + "/w" + k + ".npy") == slurp(work + "/w0.npy"));
+    CHECK(slurp(work + "/wl" + k + ".npy") == slurp(work + "/wl0.npy"));
+  }
+  // Directory mode: --codes DIR, the same files as without it.
+  auto r = test::run_ssc({"infer", "--model", model, "--depth", scenes, "--policy", "frustum", "--out", work + "/pa", "--quiet"});
+  REQUIRE_MESSAGE(r.exit_code == 0, r.err);
+  r = test::run_ssc({"infer", "--model", model, "--depth", scenes, "--policy", "frustum", "--codes", codes, "--out",
+                     work + "/pb", "--quiet"});
+  REQUIRE_MESSAGE(r.exit_code == 0, r.err);
+  for (const std::string& n : names) CHECK(slurp(work + "/pa/" + n + ".npy") == slurp(work + "/pb/" + n + ".npy"));
+
+  // Bad codes: one line naming the file, no output.
+  auto expect_error = [&](std::vector<std::string> args, const std::string& needle) {
+    args.insert(args.begin(), {"--model", model});
+    expect_infer_error(std::move(args), work + "/bad-out", needle);
+  };
+  const FloatVolume good = read_float_volume(codes + "/" + nm + ".npy", kGrid60);
+  FloatVolume nan_codes = good, big_codes = good;
+  nan_codes.data[777] = std::nanf("");
+  big_codes.data[5] = 2.5f;
+  write_volume(work + "/nan.npy", nan_codes);
+  write_volume(work + "/big.npy", big_codes);
+  FloatVolume fine(kGrid240, 1.0f);
+  write_volume(work + "/fine.npy", fine);
+  const std::vector<std::string> frame = {"--depth", png, "--bin", bin, "--policy", "frustum", "--codes"};
+  auto with = [&](const std::string& file) {
+    std::vector<std::string> a = frame;
+    a.push_back(file);
+    return a;
+  };
+  expect_error(with(work + "/nan.npy"), "nan.npy: mask code NaN at voxel 777");
+  expect_error(with(work + "/big.npy"), "big.npy: mask code 2.5");
+  expect_error(with(work + "/fine.npy"), "fine.npy");
+  expect_error(with(work + "/none.npy"), "none.npy");
+  expect_error(with(codes), "is a directory");
+  expect_error({"--depth", png, "--bin", bin, "--policy", "dense", "--codes", codes + "/" + nm + ".npy"},
+               "--codes is only used with --policy frustum");
+  expect_error({"--depth", scenes, "--policy", "frustum", "--codes", codes + "/" + nm + ".npy"}, "is not a directory");
+  fs::remove(codes + "/" + names[1] + ".npy");
+  expect_error({"--depth", scenes, "--policy", "frustum", "--codes", codes}, names[1] + ".npy: missing");
 }

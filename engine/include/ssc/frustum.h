@@ -2,11 +2,13 @@
 // a uint8 mask at the output grid, derived from SSCNet's evaluation codes
 // (ssc/visibility.h, computed with Embree on the 240x144x240 grid and averaged
 // over each block of the output grid, as `ssc eval` does). See docs/infer.md.
-// Both functions decide the blocks with ssc::block_region, which gives exactly
-// that mask without computing the full-resolution codes (docs/preprocess.md).
+// The first two decide the blocks with ssc::block_region, which gives exactly
+// that mask without computing the full-resolution codes (docs/preprocess.md);
+// the third thresholds codes computed earlier.
 //
 //   ssc::FrustumRegion r = ssc::frustum_region(depth, intr, bin, {});          // what ssc eval scores
 //   ssc::FrustumRegion r = ssc::frustum_region(depth, intr, pose, origin, {}); // no ground truth
+//   ssc::FrustumRegion r = ssc::frustum_region_from_codes(codes60, {});         // codes computed earlier
 //   ro.policy = ssc::Policy::frustum; ro.region = &r.mask;
 #pragma once
 #include <array>
@@ -53,5 +55,15 @@ FrustumRegion frustum_region(const DepthImage& depth, const Intrinsics& intrinsi
 // score for any ground truth with this pose and origin.
 FrustumRegion frustum_region(const DepthImage& depth, const Intrinsics& intrinsics, const Pose& pose,
                              const std::array<float, 3>& origin, const FrustumOptions& options = {});
+
+// From evaluation codes computed earlier at the output grid (`ssc masks --res
+// 60`, i.e. compute_eval_codes(..., 60), or a dataset's own block-mean codes
+// such as SSCNet's _vol_d4): the same rule as the first overload, -1 <= code < 1
+// (<= 1 with include_free), so on codes from compute_eval_codes it gives that
+// overload's mask bit for bit, with no depth and no ray. The codes must be this
+// frame's; nothing here can check that. Refuses (ssc::Error naming
+// options.mask.name) codes whose grid is not the output grid, and a NaN or a
+// value outside [-5, 1] (not a mean of mask codes).
+FrustumRegion frustum_region_from_codes(const FloatVolume& codes, const FrustumOptions& options = {});
 
 }  // namespace ssc
