@@ -1,5 +1,7 @@
 #include "edt.h"
 
+#include <omp.h>
+
 #include <algorithm>
 #include <limits>
 
@@ -54,25 +56,34 @@ void envelope_line(const uint16_t* f, int n, uint16_t* out, int cap, int* v, dou
 // envelopes, whose branches cost more here. The same values.
 constexpr int kWindowLimit = 4;
 
-// out[x] = min over |d| <= limit, 0 <= j + d < n, of src[(j + d) * stride + x]
-// + d^2 (kEdtFar entries absent), kEdtFar above cap; x = 0 .. len-1. Also
-// built for x86-64-v4 (target_clones: integers, the same values).
-__attribute__((target_clones("arch=x86-64-v4", "default"))) void window_min_row(const uint16_t* src, int64_t stride,
-                                                                                int n, int j, int limit, int cap,
-                                                                                int64_t len, uint16_t* __restrict out) {
-  const int d0 = std::max(-limit, -j), d1 = std::min(limit, n - 1 - j);
-  for (int64_t x = 0; x < len; ++x) out[x] = kEdtFar;
-  for (int d = d0; d <= d1; ++d) {
-    const uint16_t* s = src + int64_t(j + d) * stride;
+// out[k - k0] = min over |d| <= limit with 0 <= k + d * step < total of
+// src[k + d * step] + d^2 (kEdtFar entries absent), kEdtFar above cap, for k in
+// [k0, k1). With step the row length and total a slice's size, that is the
+// window along y of every row of the slice; with step a plane and total the
+// grid's size, along z. One long run per d (a slice or a share of the grid)
+// instead of a call per row. Also built for x86-64-v4 (target_clones:
+// integers, the same values).
+__attribute__((target_clones("arch=x86-64-v4", "default"))) void window_min_span(const uint16_t* src, int64_t total,
+                                                                                 int64_t step, int limit, int cap,
+                                                                                 int64_t k0, int64_t k1,
+                                                                                 uint16_t* __restrict out) {
+  const int64_t len = k1 - k0;
+  for (int64_t i = 0; i < len; ++i) out[i] = kEdtFar;
+  for (int d = -limit; d <= limit; ++d) {
+    const int64_t shift = int64_t(d) * step;
+    const int64_t lo = std::max(k0, -shift), hi = std::min(k1, total - shift);
+    if (lo >= hi) continue;
+    const uint16_t* s = src + (lo + shift);
+    uint16_t* o = out + (lo - k0);
     const int add = d * d;
 #pragma omp simd
-    for (int64_t x = 0; x < len; ++x) {
-      const int v = s[x] == kEdtFar ? int(kEdtFar) : int(s[x]) + add;
-      out[x] = uint16_t(v < int(out[x]) ? v : int(out[x]));
+    for (int64_t i = 0; i < hi - lo; ++i) {
+      const int v = s[i] == kEdtFar ? int(kEdtFar) : int(s[i]) + add;
+      o[i] = uint16_t(v < int(o[i]) ? v : int(o[i]));
     }
   }
 #pragma omp simd
-  for (int64_t x = 0; x < len; ++x) out[x] = int(out[x]) > cap ? kEdtFar : out[x];
+  for (int64_t i = 0; i < len; ++i) out[i] = int(out[i]) > cap ? kEdtFar : out[i];
 }
 
 // Along x for one row: d^2 to the nearest mask voxel within the window.
@@ -89,24 +100,24 @@ __attribute__((target_clones("arch=x86-64-v4", "default"))) void window_row_x(co
 
 void windowed_edt(const std::vector<uint8_t>& mask, GridDims dims, int limit, int cap, std::vector<uint16_t>& g) {
   const int X = dims.x, Y = dims.y, Z = dims.z;
-  const int64_t plane = int64_t(X) * Y;
-#pragma omp parallel for schedule(static)
-  for (int64_t row = 0; row < int64_t(Y) * Z; ++row) window_row_x(mask.data() + row * X, X, limit, g.data() + row * X);
-  // Along y within each z slice (g -> tmp), then along z, rows of whole
-  // planes (tmp -> g): each pass reads one buffer whole and writes the other.
+  const int64_t plane = int64_t(X) * Y, N = plane * Z;
+  // Along x, row by row (mask -> g); along y, a z slice per iteration (g ->
+  // tmp); along z, the grid in one static share per thread (tmp -> g). Each
+  // pass reads what the one before wrote (the barriers of the omp for).
   thread_local std::vector<uint16_t> tmp_storage;
   std::vector<uint16_t>& tmp = tmp_storage;
   detail::reserve_huge(tmp, g.size());
   tmp.resize(g.size());  // every element is written by the y pass
-  for (int pass = 0; pass < 2; ++pass) {
-    const uint16_t* src = pass == 0 ? g.data() : tmp.data();
-    uint16_t* dst = pass == 0 ? tmp.data() : g.data();
-    const int n = pass == 0 ? Y : Z;
-    const int64_t stride = pass == 0 ? X : plane, len = pass == 0 ? X : plane, slices = pass == 0 ? Z : 1;
-#pragma omp parallel for schedule(static) collapse(2)
-    for (int64_t l = 0; l < slices; ++l)
-      for (int j = 0; j < n; ++j)
-        window_min_row(src + l * plane, stride, n, j, limit, cap, len, dst + l * plane + j * stride);
+#pragma omp parallel
+  {
+#pragma omp for schedule(static)
+    for (int64_t row = 0; row < int64_t(Y) * Z; ++row) window_row_x(mask.data() + row * X, X, limit, g.data() + row * X);
+#pragma omp for schedule(static)
+    for (int64_t z = 0; z < Z; ++z)
+      window_min_span(g.data() + z * plane, plane, X, limit, cap, 0, plane, tmp.data() + z * plane);
+    const int nt = omp_get_num_threads(), t = omp_get_thread_num();
+    const int64_t k0 = N * t / nt, k1 = N * (t + 1) / nt;
+    window_min_span(tmp.data(), N, plane, limit, cap, k0, k1, g.data() + k0);
   }
 }
 

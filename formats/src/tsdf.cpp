@@ -72,7 +72,9 @@ project_row(
 // operations per lane as SSCNet's scalar loop (no reassociation, no
 // contraction; see project_row), so the same voxels; also built for
 // x86-64-v4 (AVX-512), chosen at load time (target_clones): the same values.
-__attribute__((target_clones("arch=x86-64-v4", "default"), optimize("no-trapping-math", "fp-contract=off"))) void
+// Returns whether every depth of the row is finite and not negative (checked
+// in the same pass: a separate one over the depths cost 4-5% of the F-TSDF).
+__attribute__((target_clones("arch=x86-64-v4", "default"), optimize("no-trapping-math", "fp-contract=off"))) bool
 backproject_row(
     int W, int py, const float* __restrict d, float fx, float fy, float cx, float cy, const float* P,
     const float* origin, float unit, GridDims dims, int32_t* __restrict out) {
@@ -82,9 +84,11 @@ backproject_row(
   const float o0 = origin[0], o1 = origin[1], o2 = origin[2];
   const float X = float(dims.x), Y = float(dims.y), Z = float(dims.z);
   const int32_t dx = dims.x, dy = dims.y;
-#pragma omp simd
+  int32_t bad = 0;
+#pragma omp simd reduction(| : bad)
   for (int px = 0; px < W; ++px) {
     const float dd = d[px];
+    bad |= int32_t(!(dd >= 0.0f)) | int32_t(!(dd <= 3.402823466e38f));  // NaN, negative, inf
     const float c0 = (float(px) - cx) * dd / fx;
     const float c1 = vy * dd / fy;
     const float c2 = dd;
@@ -107,20 +111,21 @@ backproject_row(
     const int32_t idx = (iz * dy + iy) * dx + ix;
     out[px] = in ? idx : -1;
   }
+  return bad == 0;
 }
 
-// The F-TSDF of one voxel row from the pixel each voxel sees (project_row),
-// the surface marks and the squared distances: SSCNet's per-voxel rule, then
-// tsdfTransform into `flipped` when given. The same IEEE operations per voxel
+// The F-TSDF of n consecutive voxels (a plane's rows) from the pixel each
+// voxel sees (project_row), the surface marks and the squared distances:
+// SSCNet's per-voxel rule, then tsdfTransform into `flipped` when given. The same IEEE operations per voxel
 // as SSCNet's scalar code, both sides of every select computed so that the
 // row vectorises (no-trapping-math; the file is built with -fno-math-errno,
 // so sqrtf needs no libm call); also built for x86-64-v4 (target_clones).
 __attribute__((target_clones("arch=x86-64-v4", "default"), optimize("no-trapping-math", "fp-contract=off"))) void
-tsdf_row(int X, const uint8_t* __restrict surface, const int32_t* __restrict pix, const float* __restrict czs,
+tsdf_row(int n, const uint8_t* __restrict surface, const int32_t* __restrict pix, const float* __restrict czs,
          const uint16_t* __restrict d2, const float* __restrict dm, float min_depth, float max_depth, float untouched,
          float search_region, bool clamp, float* __restrict out, float* __restrict flipped) {
 #pragma omp simd
-  for (int x = 0; x < X; ++x) {
+  for (int x = 0; x < n; ++x) {
     const int32_t p = pix[x];
     const float pd = dm[p >= 0 ? p : 0];
     // A voxel that sees no pixel, or a depth outside [min, max] (incl.
@@ -138,7 +143,7 @@ tsdf_row(int X, const uint8_t* __restrict surface, const int32_t* __restrict pix
     out[x] = surface[x] ? 0.0f : seen ? near : untouched;
   }
   if (!flipped) return;
-  for (int x = 0; x < X; ++x) {
+  for (int x = 0; x < n; ++x) {
     // tsdfTransform: sign 1 near zero, else v/|v|; double max(0.001, 1.0 - |v|).
     const float v = out[x], av = __builtin_fabsf(v);
     const float s = double(av) < 0.001 ? 1.0f : v / av;
@@ -146,14 +151,6 @@ tsdf_row(int X, const uint8_t* __restrict surface, const int32_t* __restrict pix
     const double mag = clamp ? (0.001 < m ? m : 0.001) : m;
     flipped[x] = static_cast<float>(double(s) * mag);
   }
-}
-
-// No NaN, inf or negative depth (one pass that vectorises).
-__attribute__((optimize("no-trapping-math"))) bool all_depths_ok(const float* d, size_t n) {
-  int32_t bad = 0;
-#pragma omp simd reduction(| : bad)
-  for (size_t i = 0; i < n; ++i) bad |= int32_t(!(d[i] >= 0.0f && d[i] <= 3.402823466e38f));
-  return bad == 0;
 }
 
 void check_options(const TsdfOptions& o) {
@@ -254,9 +251,8 @@ void compute_tsdf_into(TsdfResult& result, const DepthImage& depth, const Intrin
     std::vector<int32_t> row_voxels(by_list ? 0 : size_t(W));
 #pragma omp for schedule(static) reduction(+ : bad_rows)
     for (int py = 0; py < H; ++py) {
-      bad_rows += !all_depths_ok(dm + size_t(py) * size_t(W), size_t(W));
       int32_t* vox = by_list ? marked.data() + size_t(py) * size_t(W) : row_voxels.data();
-      backproject_row(W, py, dm + size_t(py) * size_t(W), fx, fy, cx, cy, P, origin.data(), unit, dims, vox);
+      bad_rows += !backproject_row(W, py, dm + size_t(py) * size_t(W), fx, fy, cx, cy, P, origin.data(), unit, dims, vox);
       for (int px = 0; px < W; ++px)
         if (vox[px] >= 0) __atomic_store_n(&surf[size_t(vox[px])], uint8_t(1), __ATOMIC_RELAXED);
     }
@@ -286,10 +282,14 @@ void compute_tsdf_into(TsdfResult& result, const DepthImage& depth, const Intrin
   std::vector<float> b1x(static_cast<size_t>(X));
   for (int x = 0; x < X; ++x) b1x[size_t(x)] = (float(x) * unit + origin[1]) - P[7];
 
+  // A plane's rows are projected one by one, then its voxels go through
+  // tsdf_row in one call (X * Y contiguous voxels: long vector loops, where a
+  // 60-voxel row spent much of its call in the loop's head and tail).
 #pragma omp parallel
   {
-    std::vector<float> czs(static_cast<size_t>(X));
-    std::vector<int32_t> pix(static_cast<size_t>(X));
+    const size_t plane = size_t(X) * size_t(Y);
+    std::vector<float> czs(plane);
+    std::vector<int32_t> pix(plane);
 #pragma omp for schedule(static)
     for (int z = 0; z < Z; ++z) {
       // Voxel min corner in world coordinates (grid x, y, z = world Y, Z, X),
@@ -300,12 +300,12 @@ void compute_tsdf_into(TsdfResult& result, const DepthImage& depth, const Intrin
       for (int y = 0; y < Y; ++y) {
         const float b2 = (float(y) * unit + origin[2]) - P[11];
         const float e0 = P[8] * b2, e1 = P[9] * b2, e2 = P[10] * b2;
-        project_row(X, b1x.data(), a0, a1, a2, e0, e1, e2, P[4], P[5], P[6], fx, fy, cx, cy, W, H, pix.data(),
-                    czs.data());
-        const size_t row = size_t(dims.index(0, y, z));
-        tsdf_row(X, surface.data() + row, pix.data(), czs.data(), d2.data() + row, dm, min_depth, max_depth,
-                 untouched, search_region, clamp, out + row, flipped ? flipped + row : nullptr);
+        project_row(X, b1x.data(), a0, a1, a2, e0, e1, e2, P[4], P[5], P[6], fx, fy, cx, cy, W, H,
+                    pix.data() + size_t(y) * size_t(X), czs.data() + size_t(y) * size_t(X));
       }
+      const size_t first = size_t(dims.index(0, 0, z));
+      tsdf_row(int(plane), surface.data() + first, pix.data(), czs.data(), d2.data() + first, dm, min_depth, max_depth,
+               untouched, search_region, clamp, out + first, flipped ? flipped + first : nullptr);
     }
   }
   if (!options.flip) result.tsdf.data = result.unflipped.data;

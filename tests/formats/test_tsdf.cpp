@@ -120,6 +120,20 @@ TEST_CASE("squared_edt_matches_brute_force_on_random_masks") {
     const auto empty = ssc::detail::squared_edt(std::vector<uint8_t>(size_t(dims.count()), 0), dims, cap);
     CHECK(std::all_of(empty.begin(), empty.end(), [](uint16_t v) { return v == ssc::detail::kEdtFar; }));
   }
+  // The same values with 1, 2 and 3 threads (the windows' z pass splits the
+  // grid into one share per thread).
+  std::vector<uint8_t> mask(size_t(dims.count()), 0);
+  for (auto& m : mask) m = (rng() % 50) == 0;
+  const int threads = omp_get_max_threads();
+  for (int cap : {8, 24, 143}) {
+    const auto two = ssc::detail::squared_edt(mask, dims, cap);
+    for (int t : {1, 3}) {
+      omp_set_num_threads(t);
+      const auto other = ssc::detail::squared_edt(mask, dims, cap);
+      omp_set_num_threads(threads);
+      CHECK(other == two);
+    }
+  }
 }
 
 TEST_CASE("nyu_sample_ftsdf_matches_sscnet_cube_search_voxel_for_voxel") {
