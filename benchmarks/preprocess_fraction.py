@@ -82,8 +82,9 @@ def main():
                     if m is None:
                         d = run_json([bench, "--sample", a.sample, "--frame", a.frame, "--runs", str(2 * a.runs),
                                       "--threads", str(a.threads), "--json"])
-                        for k in pre:
-                            pre[k].append(d[k]["median_ms"])
+                        for k in pre:  # (an older bench_preprocess has no region_codes)
+                            if k in d:
+                                pre[k].append(d[k]["median_ms"])
                         continue
                     jp = os.path.join(tmp, "b.json")
                     cmd = [ssc, "bench", "--model", os.path.join(ROOT, "models", m + ".sscm"),
@@ -98,16 +99,18 @@ def main():
     print("", file=sys.stderr)
     med = statistics.median
     p_tsdf, p_bin, p_nogt = med(pre["tsdf"]), med(pre["region_bin"]), med(pre["region_nogt"])
-    p_codes = med(pre["region_codes"])
+    p_codes = med(pre["region_codes"]) if pre["region_codes"] else None
     rows = []
     cases = (("nyu", "frustum", "NYU frame (region fixed, plan cached)", "with the .bin", p_tsdf + p_bin),
              ("scenes", "frustum", "built-in scenes (new plan per run)", "with the .bin", p_tsdf + p_bin),
              ("nyu", "frustum", "NYU frame (region fixed, plan cached)", "the .bin's, from codes computed earlier",
-              p_tsdf + p_codes),
+              None if p_codes is None else p_tsdf + p_codes),
              ("observed", "frustum", "NYU frame (region fixed, plan cached)", "without ground truth", p_tsdf + p_nogt),
              ("dense", "dense", "NYU frame", "none (F-TSDF only)", p_tsdf))
     for m in models:
         for kind, policy, label, region, pms in cases:
+            if pms is None:
+                continue
             f = med(fwd[m][kind])
             rows.append({"model": m, "policy": policy, "frame": label, "region": region, "preprocess_ms": round(pms, 3),
                          "forward_ms": round(f, 3), "fraction": round(pms / (pms + f), 4)})
@@ -115,7 +118,8 @@ def main():
     head = (f"## F-TSDF + region against the frame ({when})\n\n"
             f"{platform.node()}, {os.cpu_count()} CPUs, {a.threads} threads; {a.rounds} rounds alternated; "
             f"frame {a.frame}. Preprocessing medians: F-TSDF {p_tsdf:.3f} ms, region with the .bin {p_bin:.3f} ms, "
-            f"without ground truth {p_nogt:.3f} ms, from codes computed earlier {p_codes:.3f} ms (per round: F-TSDF "
+            f"without ground truth {p_nogt:.3f} ms, from codes computed earlier "
+            f"{'-' if p_codes is None else f'{p_codes:.3f}'} ms (per round: F-TSDF "
             f"{pre['tsdf']}, .bin {pre['region_bin']}, no ground truth {pre['region_nogt']}, codes "
             f"{pre['region_codes']}).\n\n")
     md = head + "| model | policy | forward measured on | region | F-TSDF + region ms | forward ms | fraction of the frame |\n"

@@ -32,8 +32,8 @@ using ssc::tools::float_array;
 using ssc::tools::parse_ranks;
 
 struct Options {
-  std::string model, depth, bin, pose, origin, intrinsics, depth_format, policy = "dense", precision = "fp32", ranks, out, logits, render,
-      codes;
+  std::string model, depth, bin, pose, origin, intrinsics, depth_format, policy = "dense", precision = "fp32", ranks, out,
+      logits, render, codes;
   int threads = 0;
   bool include_free = false, direct = false, no_match_check = false, quiet = false;
 };
@@ -64,6 +64,18 @@ void make_dir(const std::string& dir, const char* what) {
   std::error_code ec;
   fs::create_directories(dir, ec);
   if (!fs::is_directory(dir, ec)) ssc::fail(dir, std::string("cannot create the ") + what + " directory");
+}
+
+// The region of codes file `path` (ssc::Error naming it when it is not one).
+ssc::FrustumRegion region_from_codes(const std::string& path, const ssc::FloatVolume& codes, const Options& o) {
+  ssc::FrustumOptions fo;
+  fo.output_grid = ssc::kGrid60;  // the only output grid ssc infer takes
+  fo.include_free = o.include_free;
+  fo.mask.name = path;
+  return ssc::frustum_region_from_codes(codes, fo);
+}
+void check_codes(const std::string& path, const Options& o) {
+  region_from_codes(path, ssc::read_float_volume(path, ssc::kGrid60), o);
 }
 
 // Everything shared by the frames of one command: the model, loaded once, one
@@ -146,7 +158,7 @@ class Inferer {
       fo.include_free = o_.include_free;
       fo.mask.name = f.codes.empty() ? f.depth : f.codes;
       if (o_.no_match_check) fo.mask.min_room_agreement = 0;
-      if (!f.codes.empty()) region = ssc::frustum_region_from_codes(codes, fo);
+      if (!f.codes.empty()) region = region_from_codes(f.codes, codes, o_);
       else if (need_room) region = ssc::frustum_region(depth, intr, scene, fo);
       else region = ssc::frustum_region(depth, intr, scene.pose, scene.origin, fo);
       ro_.region = &region.mask;
@@ -229,6 +241,7 @@ std::vector<Frame> directory_frames(const Options& o) {
     if (!o.codes.empty()) {
       f.codes = (fs::path(o.codes) / (n + ".npy")).string();
       if (!fs::is_regular_file(f.codes, ec)) ssc::fail(f.codes, "missing: no mask codes for frame " + f.depth);
+      check_codes(f.codes, o);  // now, rather than after the frames before it
     }
     // Headers are cheap: a corrupt .bin fails now rather than after the frames before it.
     ssc::read_scene_bin_header(f.bin);
@@ -250,10 +263,17 @@ void run(const Options& o) {
   if (!dir_mode && !fs::exists(o.depth, ec)) ssc::fail(o.depth, "no such file or directory");
   if (o.include_free && o.policy != "frustum") throw ssc::Error("--include-free is only used with --policy frustum");
   if (!o.codes.empty() && o.policy != "frustum") throw ssc::Error("--codes is only used with --policy frustum");
-  if (!o.codes.empty() && dir_mode && !fs::is_directory(o.codes, ec))
-    ssc::fail(o.codes, "is not a directory: with a --depth directory, --codes is a directory of NAME.npy");
-  if (!o.codes.empty() && !dir_mode && fs::is_directory(o.codes, ec))
-    ssc::fail(o.codes, "is a directory: for one frame, --codes is one .npy file");
+  if (!o.codes.empty()) {
+    if (dir_mode && !fs::is_directory(o.codes, ec))
+      ssc::fail(o.codes, fs::exists(o.codes, ec) ? "is not a directory: with a --depth directory, --codes is a directory of NAME.npy"
+                                                 : "no such directory");
+    if (!dir_mode && fs::is_directory(o.codes, ec))
+      ssc::fail(o.codes, "is a directory: for one frame, --codes is one .npy file");
+    // The outputs must not overwrite the codes (the same file, or the same directory of NAME.npy).
+    for (const std::string* out : {&o.out, &o.logits})
+      if (!out->empty() && fs::exists(*out, ec) && fs::equivalent(*out, o.codes, ec))
+        ssc::fail(*out, "is the --codes " + std::string(dir_mode ? "directory" : "file") + ": the output would overwrite the codes");
+  }
 
   std::vector<Frame> frames;
   if (dir_mode) {

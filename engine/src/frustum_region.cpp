@@ -1,8 +1,8 @@
 // The evaluated region of the frustum policy, from SSCNet's evaluation codes.
 #include "ssc/frustum.h"
 
-#include <cmath>
 #include <cstdint>
+#include <cstdio>
 #include <string>
 
 #include "ssc/formats/error.h"
@@ -91,6 +91,7 @@ FrustumRegion frustum_region(const DepthImage& depth, const Intrinsics& intrinsi
 
 FrustumRegion frustum_region_from_codes(const FloatVolume& codes, const FrustumOptions& options) {
   const std::string who = label_for(options);
+  block_factor(options);  // the output grids the other two take
   const GridDims g = options.output_grid;
   if (!(codes.dims == g))
     fail(who, "mask codes are " + std::to_string(codes.dims.x) + "x" + std::to_string(codes.dims.y) + "x" +
@@ -104,9 +105,11 @@ FrustumRegion frustum_region_from_codes(const FloatVolume& codes, const FrustumO
   const float* c = codes.data.data();
   if (!codes_valid(c, n)) {
     size_t i = 0;
-    while (c[i] >= -5.0f && c[i] <= 1.0f) ++i;
-    fail(who, std::string("mask code ") + (std::isnan(c[i]) ? std::string("NaN") : std::to_string(c[i])) + " at voxel " +
-                  std::to_string(i) + " is not a mean of evaluation codes (-5..1)");
+    while (i + 1 < n && c[i] >= -5.0f && c[i] <= 1.0f) ++i;
+    char value[32];
+    std::snprintf(value, sizeof value, "%.9g", double(c[i]));  // nan, inf, 1.00000012
+    fail(who, std::string("mask code ") + value + " at voxel " + std::to_string(i) +
+                  " is not a mean of evaluation codes (-5..1)");
   }
   threshold_codes(c, n, options.include_free ? 2.0f : 1.0f, r.mask.data.data());  // include_free: also c == 1
   r.active = ones(r.mask);

@@ -52,8 +52,9 @@ void envelope_line(const uint16_t* f, int n, uint16_t* out, int cap, int* v, dou
 // The transform for a small cap (1-D limit at most kWindowLimit; the 60
 // grid's truncation of 3 voxels gives cap 8, limit 2): a term d^2 + f with
 // |d| > limit exceeds the cap, so each pass is the minimum over the window
-// |d| <= limit, taken across whole rows (vectorised) instead of scans and
-// envelopes, whose branches cost more here. The same values.
+// |d| <= limit, taken over long runs (vectorised: rows along x, a slice or the
+// grid along y and z) instead of scans and envelopes, whose branches cost more
+// here. The same values.
 constexpr int kWindowLimit = 4;
 
 // out[k - k0] = min over |d| <= limit with 0 <= k + d * step < total of
@@ -103,7 +104,8 @@ void windowed_edt(const std::vector<uint8_t>& mask, GridDims dims, int limit, in
   const int64_t plane = int64_t(X) * Y, N = plane * Z;
   // Along x, row by row (mask -> g); along y, a z slice per iteration (g ->
   // tmp); along z, the grid in one static share per thread (tmp -> g). Each
-  // pass reads what the one before wrote (the barriers of the omp for).
+  // pass reads what the one before wrote, across the threads' shares: the
+  // implicit barriers at the end of the two omp for loops (no nowait).
   thread_local std::vector<uint16_t> tmp_storage;
   std::vector<uint16_t>& tmp = tmp_storage;
   detail::reserve_huge(tmp, g.size());

@@ -116,40 +116,41 @@ backproject_row(
 
 // The F-TSDF of n consecutive voxels (a plane's rows) from the pixel each
 // voxel sees (project_row), the surface marks and the squared distances:
-// SSCNet's per-voxel rule, then tsdfTransform into `flipped` when given. The same IEEE operations per voxel
-// as SSCNet's scalar code, both sides of every select computed so that the
-// row vectorises (no-trapping-math; the file is built with -fno-math-errno,
-// so sqrtf needs no libm call); also built for x86-64-v4 (target_clones).
+// SSCNet's per-voxel rule, then tsdfTransform into `flipped` when given. The
+// same IEEE operations per voxel as SSCNet's scalar code, both sides of every
+// select computed so that the loop vectorises (no-trapping-math; the file is
+// built with -fno-math-errno, so sqrtf needs no libm call); also built for
+// x86-64-v4 (target_clones).
 __attribute__((target_clones("arch=x86-64-v4", "default"), optimize("no-trapping-math", "fp-contract=off"))) void
 tsdf_row(int n, const uint8_t* __restrict surface, const int32_t* __restrict pix, const float* __restrict czs,
          const uint16_t* __restrict d2, const float* __restrict dm, float min_depth, float max_depth, float untouched,
          float search_region, bool clamp, float* __restrict out, float* __restrict flipped) {
 #pragma omp simd
-  for (int x = 0; x < n; ++x) {
-    const int32_t p = pix[x];
+  for (int i = 0; i < n; ++i) {
+    const int32_t p = pix[i];
     const float pd = dm[p >= 0 ? p : 0];
     // A voxel that sees no pixel, or a depth outside [min, max] (incl.
     // missing), stays untouched.
     const bool seen = p >= 0 && pd >= min_depth && pd <= max_depth;
-    const float diff = pd - czs[x];
+    const float diff = pd - czs[i];
     const float ad = __builtin_fabsf(diff);
     // SSCNet compares the float difference with the double 0.0001.
     const float sign = double(ad) < 0.0001 ? 1.0f : diff / ad;
     // sqrtf of the integer squared distance / T, as SSCNet's cube search;
     // only distances below the truncation are kept.
-    const uint16_t dd = d2[x];
+    const uint16_t dd = d2[i];
     const float t = __builtin_sqrtf(float(dd)) / search_region;
     const float near = dd != detail::kEdtFar && t < 1.0f ? t * sign : sign;
-    out[x] = surface[x] ? 0.0f : seen ? near : untouched;
+    out[i] = surface[i] ? 0.0f : seen ? near : untouched;
   }
   if (!flipped) return;
-  for (int x = 0; x < n; ++x) {
+  for (int i = 0; i < n; ++i) {
     // tsdfTransform: sign 1 near zero, else v/|v|; double max(0.001, 1.0 - |v|).
-    const float v = out[x], av = __builtin_fabsf(v);
+    const float v = out[i], av = __builtin_fabsf(v);
     const float s = double(av) < 0.001 ? 1.0f : v / av;
     const double m = 1.0 - double(av);
     const double mag = clamp ? (0.001 < m ? m : 0.001) : m;
-    flipped[x] = static_cast<float>(double(s) * mag);
+    flipped[i] = static_cast<float>(double(s) * mag);
   }
 }
 

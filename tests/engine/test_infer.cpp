@@ -482,27 +482,98 @@ TEST_CASE("infer_frustum_from_precomputed_codes_equals_the_bin_region_and_refuse
     expect_infer_error(std::move(args), work + "/bad-out", needle);
   };
   const FloatVolume good = read_float_volume(codes + "/" + nm + ".npy", kGrid60);
-  FloatVolume nan_codes = good, big_codes = good;
-  nan_codes.data[777] = std::nanf("");
-  big_codes.data[5] = 2.5f;
-  write_volume(work + "/nan.npy", nan_codes);
-  write_volume(work + "/big.npy", big_codes);
-  FloatVolume fine(kGrid240, 1.0f);
-  write_volume(work + "/fine.npy", fine);
+  const size_t last = good.data.size() - 1;
+  const auto write_bad = [&](const std::string& file, size_t at, float v) {
+    FloatVolume c = good;
+    c.data[at] = v;
+    write_volume(work + "/" + file, c);
+  };
+  write_bad("nan.npy", 777, std::nanf(""));
+  write_bad("big.npy", 5, 2.5f);
+  write_bad("low.npy", 9, -5.5f);
+  write_bad("inf.npy", 11, INFINITY);
+  write_bad("tail.npy", last, std::nanf(""));  // the vector loop's last voxel
+  write_volume(work + "/grid.npy", FloatVolume(GridDims{60, 36, 59}, 1.0f));
   const std::vector<std::string> frame = {"--depth", png, "--bin", bin, "--policy", "frustum", "--codes"};
   auto with = [&](const std::string& file) {
     std::vector<std::string> a = frame;
     a.push_back(file);
     return a;
   };
-  expect_error(with(work + "/nan.npy"), "nan.npy: mask code NaN at voxel 777");
-  expect_error(with(work + "/big.npy"), "big.npy: mask code 2.5");
-  expect_error(with(work + "/fine.npy"), "fine.npy");
-  expect_error(with(work + "/none.npy"), "none.npy");
-  expect_error(with(codes), "is a directory");
+  expect_error(with(work + "/nan.npy"), "nan.npy: mask code nan at voxel 777");
+  expect_error(with(work + "/big.npy"), "big.npy: mask code 2.5 at voxel 5");
+  expect_error(with(work + "/low.npy"), "low.npy: mask code -5.5 at voxel 9");
+  expect_error(with(work + "/inf.npy"), "inf.npy: mask code inf at voxel 11");
+  expect_error(with(work + "/tail.npy"), "tail.npy: mask code nan at voxel " + std::to_string(last));
+  expect_error(with(work + "/grid.npy"), "grid.npy: shape is (59, 36, 60), expected (60, 36, 60)");
+  expect_error(with(work + "/none.npy"), "none.npy: cannot open");
+  expect_error(with(codes), "for one frame, --codes is one .npy file");
   expect_error({"--depth", png, "--bin", bin, "--policy", "dense", "--codes", codes + "/" + nm + ".npy"},
                "--codes is only used with --policy frustum");
   expect_error({"--depth", scenes, "--policy", "frustum", "--codes", codes + "/" + nm + ".npy"}, "is not a directory");
+  expect_error({"--depth", scenes, "--policy", "frustum", "--codes", work + "/no-such-dir"}, "no such directory");
+  // The outputs must not overwrite the codes.
+  {
+    const std::string mine = work + "/mine.npy";
+    fs::copy_file(codes + "/" + nm + ".npy", mine);
+    const auto res = test::run_ssc({"infer", "--model", model, "--depth", png, "--bin", bin, "--policy", "frustum",
+                                    "--codes", mine, "--out", mine});
+    CHECK(res.exit_code != 0);
+    CHECK_MESSAGE(res.err.find("would overwrite the codes") != std::string::npos, res.err);
+    CHECK(slurp(mine) == slurp(codes + "/" + nm + ".npy"));
+  }
+  expect_error({"--depth", scenes, "--policy", "frustum", "--codes", codes, "--logits", codes}, "would overwrite the codes");
+  // Directory mode: every codes file is read and checked before any frame,
+  // so a bad one leaves no output; the codes, not the .bin rooms, give the
+  // regions (codes of the whole grid give every voxel a label).
+  {
+    const std::string dir = work + "/codes-bad";
+    fs::create_directories(dir);
+    for (const std::string& n : names) fs::copy_file(codes + "/" + n + ".npy", dir + "/" + n + ".npy");
+    FloatVolume c = good;
+    c.data[3] = std::nanf("");
+    write_volume(dir + "/" + names[1] + ".npy", c);
+    expect_error({"--depth", scenes, "--policy", "frustum", "--codes", dir}, names[1] + ".npy: mask code nan at voxel 3");
+    write_volume(dir + "/" + names[1] + ".npy", FloatVolume(kGrid60, 0.0f));  // every block scored
+    r = test::run_ssc({"infer", "--model", model, "--depth", scenes, "--policy", "frustum", "--codes", dir, "--out",
+                       work + "/pc", "--logits", work + "/pcl", "--quiet"});
+    REQUIRE_MESSAGE(r.exit_code == 0, r.err);
+    r = test::run_ssc({"infer", "--model", model, "--depth", scenes, "--policy", "frustum", "--out", work + "/pd",
+                       "--logits", work + "/pdl", "--quiet"});
+    REQUIRE_MESSAGE(r.exit_code == 0, r.err);
+    CHECK(slurp(work + "/pcl/" + names[0] + ".npy") == slurp(work + "/pdl/" + names[0] + ".npy"));
+    r = test::run_ssc({"infer", "--model", model, "--depth", scenes + "/" + names[1] + ".png", "--bin",
+                       scenes + "/" + names[1] + ".bin", "--policy", "dense", "--out", work + "/dense1.npy", "--logits",
+                       work + "/dense1l.npy", "--quiet"});
+    REQUIRE_MESSAGE(r.exit_code == 0, r.err);
+    // The whole grid: dense's labels, and logits everywhere (the .bin region's are 0 outside it).
+    CHECK(read_label_volume(work + "/pc/" + names[1] + ".npy").data == read_label_volume(work + "/dense1.npy").data);
+    const auto whole = floats(read_npy(work + "/pcl/" + names[1] + ".npy")), dense1 = floats(read_npy(work + "/dense1l.npy"));
+    const auto room = floats(read_npy(work + "/pdl/" + names[1] + ".npy"));
+    REQUIRE(whole.size() == dense1.size());
+    float scale = 1.f, diff = 0.f;
+    int64_t zeros_whole = 0, zeros_room = 0;
+    for (size_t e = 0; e < whole.size(); ++e) {
+      scale = std::max(scale, std::abs(dense1[e]));
+      diff = std::max(diff, std::abs(whole[e] - dense1[e]));
+      zeros_whole += whole[e] == 0.f, zeros_room += room[e] == 0.f;
+    }
+    CHECK(diff <= 1e-5f * scale);
+    CHECK(zeros_room > zeros_whole + int64_t(whole.size()) / 2);
+  }
+  // --include-free through the CLI: the all-free blocks too, as the engine's region says.
+  {
+    r = test::run_ssc({"infer", "--model", model, "--depth", png, "--bin", bin, "--policy", "frustum", "--include-free",
+                       "--out", work + "/free-bin.npy", "--logits", work + "/free-bin-l.npy", "--quiet"});
+    REQUIRE_MESSAGE(r.exit_code == 0, r.err);
+    r = test::run_ssc({"infer", "--model", model, "--depth", png, "--bin", bin, "--policy", "frustum", "--include-free",
+                       "--codes", codes + "/" + nm + ".npy", "--out", work + "/free-codes.npy", "--logits",
+                       work + "/free-codes-l.npy", "--quiet"});
+    REQUIRE_MESSAGE(r.exit_code == 0, r.err);
+    CHECK(slurp(work + "/free-bin.npy") == slurp(work + "/free-codes.npy"));
+    CHECK(slurp(work + "/free-bin-l.npy") == slurp(work + "/free-codes-l.npy"));
+    CHECK(slurp(work + "/free-bin-l.npy") != slurp(work + "/wl0.npy"));  // more blocks than without --include-free
+  }
   fs::remove(codes + "/" + names[1] + ".npy");
   expect_error({"--depth", scenes, "--policy", "frustum", "--codes", codes}, names[1] + ".npy: missing");
 }

@@ -92,6 +92,24 @@ std::optional<Sample> load_sample() {
   return s;
 }
 
+// The squared distance to the nearest mask voxel, kEdtFar above cap, by
+// trying every mask voxel.
+std::vector<uint16_t> brute_force_edt(const std::vector<uint8_t>& mask, ssc::GridDims dims, int cap) {
+  std::vector<uint16_t> out(size_t(dims.count()));
+  for (int z = 0; z < dims.z; ++z)
+    for (int y = 0; y < dims.y; ++y)
+      for (int x = 0; x < dims.x; ++x) {
+        int64_t best = INT64_MAX;
+        for (int zz = 0; zz < dims.z; ++zz)
+          for (int yy = 0; yy < dims.y; ++yy)
+            for (int xx = 0; xx < dims.x; ++xx)
+              if (mask[size_t(dims.index(xx, yy, zz))])
+                best = std::min<int64_t>(best, (x - xx) * (x - xx) + (y - yy) * (y - yy) + (z - zz) * (z - zz));
+        out[size_t(dims.index(x, y, z))] = best <= cap ? uint16_t(best) : ssc::detail::kEdtFar;
+      }
+  return out;
+}
+
 }  // namespace
 
 TEST_CASE("squared_edt_matches_brute_force_on_random_masks") {
@@ -102,36 +120,29 @@ TEST_CASE("squared_edt_matches_brute_force_on_random_masks") {
     std::vector<uint8_t> mask(size_t(dims.count()), 0);
     for (auto& m : mask) m = (rng() % 200) < uint32_t(1 + (trial % 3) * 3);
     const int cap = trial == 2 ? 1000 : trial == 3 ? 8 : trial == 4 ? 24 : 143;
-    const auto d = ssc::detail::squared_edt(mask, dims, cap);
-    for (int z = 0; z < dims.z; ++z)
-      for (int y = 0; y < dims.y; ++y)
-        for (int x = 0; x < dims.x; ++x) {
-          int64_t best = INT64_MAX;
-          for (int zz = 0; zz < dims.z; ++zz)
-            for (int yy = 0; yy < dims.y; ++yy)
-              for (int xx = 0; xx < dims.x; ++xx)
-                if (mask[size_t(dims.index(xx, yy, zz))])
-                  best = std::min<int64_t>(best, (x - xx) * (x - xx) + (y - yy) * (y - yy) + (z - zz) * (z - zz));
-          const int64_t want = best <= cap ? best : ssc::detail::kEdtFar;
-          REQUIRE(int64_t(d[size_t(dims.index(x, y, z))]) == want);
-        }
+    REQUIRE(ssc::detail::squared_edt(mask, dims, cap) == brute_force_edt(mask, dims, cap));
   }
   for (int cap : {143, 8}) {
     const auto empty = ssc::detail::squared_edt(std::vector<uint8_t>(size_t(dims.count()), 0), dims, cap);
     CHECK(std::all_of(empty.begin(), empty.end(), [](uint16_t v) { return v == ssc::detail::kEdtFar; }));
   }
-  // The same values with 1, 2 and 3 threads (the windows' z pass splits the
-  // grid into one share per thread).
-  std::vector<uint8_t> mask(size_t(dims.count()), 0);
-  for (auto& m : mask) m = (rng() % 50) == 0;
+  // The same values with 1, 2, 3 and 8 threads (the windows' z pass splits
+  // the grid into one share per thread), also on grids with fewer planes or
+  // voxels than threads; 1 thread against brute force on the tiny ones.
   const int threads = omp_get_max_threads();
-  for (int cap : {8, 24, 143}) {
-    const auto two = ssc::detail::squared_edt(mask, dims, cap);
-    for (int t : {1, 3}) {
-      omp_set_num_threads(t);
-      const auto other = ssc::detail::squared_edt(mask, dims, cap);
+  for (const ssc::GridDims g : {dims, ssc::GridDims{5, 4, 2}, ssc::GridDims{1, 1, 7}}) {
+    std::vector<uint8_t> mask(size_t(g.count()), 0);
+    for (auto& m : mask) m = (rng() % (g.count() > 100 ? 50 : 4)) == 0;
+    for (int cap : {8, 24, 143}) {
+      omp_set_num_threads(1);
+      const auto one = ssc::detail::squared_edt(mask, g, cap);
+      if (g.count() < 100) REQUIRE(one == brute_force_edt(mask, g, cap));
+      for (int t : {2, 3, 8}) {
+        omp_set_num_threads(t);
+        const auto other = ssc::detail::squared_edt(mask, g, cap);
+        CHECK(other == one);
+      }
       omp_set_num_threads(threads);
-      CHECK(other == two);
     }
   }
 }

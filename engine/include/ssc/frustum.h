@@ -57,13 +57,14 @@ FrustumRegion frustum_region(const DepthImage& depth, const Intrinsics& intrinsi
                              const std::array<float, 3>& origin, const FrustumOptions& options = {});
 
 // From evaluation codes computed earlier at the output grid (`ssc masks --res
-// 60`, i.e. compute_eval_codes(..., 60), or a dataset's own block-mean codes
-// such as SSCNet's _vol_d4): the same rule as the first overload, -1 <= code < 1
-// (<= 1 with include_free), so on codes from compute_eval_codes it gives that
-// overload's mask bit for bit, with no depth and no ray. The codes must be this
-// frame's; nothing here can check that. Refuses (ssc::Error naming
-// options.mask.name) codes whose grid is not the output grid, and a NaN or a
-// value outside [-5, 1] (not a mean of mask codes).
+// 60`, i.e. compute_eval_codes(..., 60) with the same intrinsics and mask
+// options, or other block-mean codes of that layout, e.g. by SSCNet's own
+// rule): the same rule as the first overload, -1 <= code < 1 (<= 1 with
+// include_free), so on codes from compute_eval_codes it gives that overload's
+// mask bit for bit, with no depth and no ray. The codes must be this frame's;
+// nothing here can check that. Refuses (ssc::Error naming options.mask.name)
+// an output grid the other two refuse, codes whose grid is not the output
+// grid, and a NaN or a value outside [-5, 1] (not a mean of mask codes).
 FrustumRegion frustum_region_from_codes(const FloatVolume& codes, const FrustumOptions& options = {});
 
 }  // namespace ssc
