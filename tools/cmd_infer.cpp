@@ -156,7 +156,7 @@ class Inferer {
       ssc::FrustumOptions fo;
       fo.output_grid = out_grid_;
       fo.include_free = o_.include_free;
-      fo.mask.name = f.codes.empty() ? f.depth : f.codes;
+      fo.mask.name = f.depth;
       if (o_.no_match_check) fo.mask.min_room_agreement = 0;
       if (!f.codes.empty()) region = region_from_codes(f.codes, codes, o_);
       else if (need_room) region = ssc::frustum_region(depth, intr, scene, fo);

@@ -22,10 +22,6 @@ std::string join_dims(const std::vector<int64_t>& d) {
   return s + "]";
 }
 
-std::string grid_str(const ssc::GridDims& g) {
-  return std::to_string(g.x) + "x" + std::to_string(g.y) + "x" + std::to_string(g.z);
-}
-
 std::string num(double v) {
   char b[64];
   std::snprintf(b, sizeof b, "%.17g", v);
@@ -150,9 +146,9 @@ void run(const Options& o) {
               h.table_offset, h.table_size, h.graph_offset, h.graph_size, h.metadata_offset, h.metadata_size,
               h.data_offset, h.data_size, h.header_crc32c);
   std::printf("metadata:\n  arch %s (version %d)\n", m.arch.c_str(), m.arch_version);
-  std::printf("  input grid %s @ %.4g m, truncation %d voxels, F-TSDF %s\n", grid_str(m.input_grid).c_str(),
+  std::printf("  input grid %s @ %.4g m, truncation %d voxels, F-TSDF %s\n", ssc::dims_text(m.input_grid).c_str(),
               double(m.input_voxel_size), m.truncation_voxels, variant_name(m.tsdf_variant));
-  std::printf("  output grid %s\n", grid_str(m.output_grid).c_str());
+  std::printf("  output grid %s\n", ssc::dims_text(m.output_grid).c_str());
   std::string ranks;
   for (int32_t r : m.cgs_ranks) ranks += (ranks.empty() ? "" : ",") + std::to_string(r);
   std::printf("  CGS ranks %s\n", ranks.empty() ? "none" : ranks.c_str());

@@ -13,10 +13,6 @@ namespace {
 
 constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
 
-std::string dims_text(const GridDims& d) {
-  return std::to_string(d.x) + "x" + std::to_string(d.y) + "x" + std::to_string(d.z);
-}
-
 double ratio_or_nan(int64_t num, int64_t den) { return den > 0 ? double(num) / double(den) : kNaN; }
 
 std::string json_number(double v) {

@@ -17,8 +17,7 @@ int block_factor(const FrustumOptions& o) {
   const GridDims g = o.output_grid;
   for (int f : {1, 2, 4, 8})
     if (g.x * f == kGrid240.x && g.y * f == kGrid240.y && g.z * f == kGrid240.z) return f;
-  fail(label_for(o), "output grid " + std::to_string(g.x) + "x" + std::to_string(g.y) + "x" + std::to_string(g.z) +
-                         " is not 240x144x240 divided by 1, 2, 4 or 8");
+  fail(label_for(o), "output grid " + dims_text(g) + " is not 240x144x240 divided by 1, 2, 4 or 8");
 }
 
 // The voxels with mask 1 (the mask holds 0 and 1). A local sum: summed into
@@ -50,11 +49,17 @@ __attribute__((optimize("no-trapping-math"))) bool codes_valid(const float* c, s
   return bad == 0;
 }
 
-// The region rule on valid codes: -1 <= c < top.
-__attribute__((optimize("no-trapping-math"))) void threshold_codes(const float* __restrict c, size_t n, float top,
-                                                                   uint8_t* __restrict m) {
-#pragma omp simd
-  for (size_t i = 0; i < n; ++i) m[i] = uint8_t(int32_t(c[i] >= -1.0f) & int32_t(c[i] < top));
+// The region rule on valid codes, -1 <= c < top, into m; returns the ones.
+__attribute__((optimize("no-trapping-math"))) int64_t threshold_codes(const float* __restrict c, size_t n, float top,
+                                                                      uint8_t* __restrict m) {
+  int64_t ones = 0;
+#pragma omp simd reduction(+ : ones)
+  for (size_t i = 0; i < n; ++i) {
+    const int32_t in = int32_t(c[i] >= -1.0f) & int32_t(c[i] < top);
+    m[i] = uint8_t(in);
+    ones += in;
+  }
+  return ones;
 }
 
 }  // namespace
@@ -94,9 +99,7 @@ FrustumRegion frustum_region_from_codes(const FloatVolume& codes, const FrustumO
   block_factor(options);  // the output grids the other two take
   const GridDims g = options.output_grid;
   if (!(codes.dims == g))
-    fail(who, "mask codes are " + std::to_string(codes.dims.x) + "x" + std::to_string(codes.dims.y) + "x" +
-                  std::to_string(codes.dims.z) + " but the model's output grid is " + std::to_string(g.x) + "x" +
-                  std::to_string(g.y) + "x" + std::to_string(g.z));
+    fail(who, "mask codes are " + dims_text(codes.dims) + " but the model's output grid is " + dims_text(g));
   const size_t n = size_t(g.count());
   if (codes.data.size() != n) fail(who, "mask code data does not match its dimensions");
   FrustumRegion r;
@@ -111,8 +114,7 @@ FrustumRegion frustum_region_from_codes(const FloatVolume& codes, const FrustumO
     fail(who, std::string("mask code ") + value + " at voxel " + std::to_string(i) +
                   " is not a mean of evaluation codes (-5..1)");
   }
-  threshold_codes(c, n, options.include_free ? 2.0f : 1.0f, r.mask.data.data());  // include_free: also c == 1
-  r.active = ones(r.mask);
+  r.active = threshold_codes(c, n, options.include_free ? 2.0f : 1.0f, r.mask.data.data());  // include_free: also c == 1
   return r;
 }
 

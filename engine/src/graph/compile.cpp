@@ -465,10 +465,6 @@ std::shared_ptr<CompiledModel> compile_graph(const GraphDef& graph, const Weight
   return m;
 }
 
-static std::string dims_str(GridDims d) {
-  return std::to_string(d.x) + "x" + std::to_string(d.y) + "x" + std::to_string(d.z);
-}
-
 std::vector<GridDims> infer_dims(const CompiledModel& m, GridDims input) {
   std::vector<GridDims> dims(m.values.size());
   for (size_t i = 0; i < m.values.size(); ++i) {
@@ -487,13 +483,13 @@ std::vector<GridDims> infer_dims(const CompiledModel& m, GridDims input) {
     for (int x : n.inputs)
       if (n.op == OpKind::add || n.op == OpKind::concat)
         if (!(dims[size_t(x)] == in))
-          throw Error("graph node '" + n.name + "' (" + op_kind_name(n.op) + "): inputs have grids " + dims_str(in) +
-                      " and " + dims_str(dims[size_t(x)]) + " (input grid " + dims_str(input) + ")");
+          throw Error("graph node '" + n.name + "' (" + op_kind_name(n.op) + "): inputs have grids " + dims_text(in) +
+                      " and " + dims_text(dims[size_t(x)]) + " (input grid " + dims_text(input) + ")");
     if (n.residual >= 0 && !(dims[size_t(n.residual)] == dims[i]))
-      throw Error("graph node '" + n.name + "': residual grid " + dims_str(dims[size_t(n.residual)]) +
-                  " differs from the output grid " + dims_str(dims[i]));
+      throw Error("graph node '" + n.name + "': residual grid " + dims_text(dims[size_t(n.residual)]) +
+                  " differs from the output grid " + dims_text(dims[i]));
     if (dims[i].x <= 0 || dims[i].y <= 0 || dims[i].z <= 0)
-      throw Error("graph node '" + n.name + "' (" + op_kind_name(n.op) + "): the input grid " + dims_str(input) +
+      throw Error("graph node '" + n.name + "' (" + op_kind_name(n.op) + "): the input grid " + dims_text(input) +
                   " is too small (this layer's output would be empty)");
   }
   return dims;

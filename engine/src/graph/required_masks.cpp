@@ -13,8 +13,7 @@ namespace ssc::engine {
 namespace {
 
 [[noreturn]] void region_mismatch(GridDims r, const std::string& role, GridDims o) {
-  auto str = [](GridDims d) { return std::to_string(d.x) + "x" + std::to_string(d.y) + "x" + std::to_string(d.z); };
-  throw Error("frustum policy: the evaluated region is " + str(r) + " but output '" + role + "' is " + str(o));
+  throw Error("frustum policy: the evaluated region is " + dims_text(r) + " but output '" + role + "' is " + dims_text(o));
 }
 
 // The input index that output o reads through tap k of g along one axis, or -1.

@@ -2,6 +2,7 @@
 #pragma once
 #include <cstddef>
 #include <cstdint>
+#include <string>
 #include <vector>
 
 namespace ssc {
@@ -17,6 +18,11 @@ struct GridDims {
   }
   friend bool operator==(const GridDims&, const GridDims&) = default;
 };
+
+// "XxYxZ", as errors and tables print a grid.
+inline std::string dims_text(const GridDims& d) {
+  return std::to_string(d.x) + "x" + std::to_string(d.y) + "x" + std::to_string(d.z);
+}
 
 inline constexpr GridDims kGrid240{240, 144, 240};  // 0.02 m voxels, the SSCNet input grid
 inline constexpr GridDims kGrid60{60, 36, 60};      // 0.08 m voxels, the label / output grid
