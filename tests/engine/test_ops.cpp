@@ -1,6 +1,9 @@
 // Every op's optimised path against its reference kernel, over awkward shapes.
 #include <doctest/doctest.h>
 
+#include <algorithm>
+#include <random>
+
 #include "engine_test_util.h"
 #include "kernels/conv_kernel.h"
 #include "kernels/reference.h"
@@ -197,6 +200,91 @@ TEST_CASE("deconv3d_matches_the_scatter_form_reference_including_generative_outp
     auto sfast = fast_conv(sin, CoordSet::full(fine), w, b, cout, g, false);
     auto sref = reference::deconv3d(sin, CoordSet::full(fine), w.data(), b.data(), cout, 2, 2, 1, 0, false);
     CHECK(test::rel_diff(sfast.features, sref.features) < 1e-5f);
+  }
+}
+
+// A transposed conv whose kernel equals its stride, between full grids, runs
+// as 1x1 calls per output line and offset (ops.cpp, run_disjoint_transposed).
+// Against the table path (the same kernel through the transposed map's
+// table: the same products in the same order, so the same bits), the
+// contract's reference, every thread count, rows given as ranges, and a
+// residual that is the output itself (as the engine runs Real-Time's `up`).
+TEST_CASE("disjoint_transposed_conv_gives_the_table_paths_bits_with_ranges_residual_and_any_thread_count") {
+  struct Shape {
+    int cin, cout, s;
+    GridDims coarse;
+  };
+  for (const Shape& sh : {Shape{1, 13, 2, {4, 3, 5}}, Shape{16, 17, 2, {5, 3, 2}}, Shape{32, 16, 2, {15, 9, 4}},
+                          Shape{64, 32, 2, {3, 4, 3}}, Shape{17, 5, 3, {3, 2, 3}}, Shape{128, 64, 2, {2, 3, 2}}}) {
+    CAPTURE(sh.cin);
+    CAPTURE(sh.cout);
+    CAPTURE(sh.s);
+    const MapGeometry g{sh.s, sh.s, 1, 0, true};
+    const GridDims fine = map_output_dims(sh.coarse, g);
+    REQUIRE(fine == GridDims{sh.coarse.x * sh.s, sh.coarse.y * sh.s, sh.coarse.z * sh.s});
+    const int K = g.volume();
+    auto w = test::random_values(size_t(sh.cin * sh.cout * K), 81);
+    auto b = test::random_values(size_t(sh.cout), 82);
+    auto in = test::random_tensor(CoordSet::full(sh.coarse), sh.cin, 83);
+    auto res = test::random_tensor(CoordSet::full(fine), sh.cout, 84);
+    const auto packed = pack_deconv_weights(w.data(), sh.cin, sh.cout, sh.s);
+    KernelMap map(in.set, CoordSet::full(fine), g);
+    const int64_t rows = fine.count();
+    // The table path and the reference, over the whole grid in one call each.
+    std::vector<int32_t> table(size_t(rows * K));
+    const int32_t* t = map.range(0, rows, table.data());
+    std::vector<float> scratch(conv_kernel_scratch_floats(sh.cin, K, sh.cout));
+    auto table_call = [&](std::vector<float>& out, void (*kernel)(const ConvKernelArgs&)) {
+      ConvKernelArgs a;
+      a.in = in.features.data(), a.in_stride = sh.cin, a.cin = sh.cin;
+      a.nbr = t, a.K = K, a.n_out = rows;
+      a.weights = packed.data(), a.bias = b.data();
+      a.residual = res.features.data(), a.residual_stride = sh.cout;
+      a.out = out.data(), a.out_stride = sh.cout, a.cout = sh.cout, a.relu = true;
+      a.scratch = scratch.data();
+      kernel(a);
+    };
+    std::vector<float> by_table(size_t(rows * sh.cout)), ref(size_t(rows * sh.cout));
+    table_call(by_table, &conv_kernel);
+    table_call(ref, &conv_kernel_reference);
+    for (int threads : {1, 2, 3}) {
+      CAPTURE(threads);
+      SparseTensor out = res;  // the residual is the output, overwritten row by row
+      Scratch sc;
+      OpScratch os = sc.make(threads, sh.cin, K, sh.cout);
+      const ConstFeatureView rv = out.view();
+      run_conv(map, in.view(), packed.data(), b.data(), &rv, out.view(), true, os);
+      CHECK(out.features == by_table);
+      CHECK(test::rel_diff(out.features, ref) < 1e-5f);
+      // Only some rows (runs of 1 to 7 voxels, any parity, on some lines):
+      // those get the same bits, the others stay as they were.
+      std::mt19937 rng(uint32_t(85 + threads));
+      std::vector<uint8_t> mask(size_t(rows), 0);
+      for (int64_t r = 0; r < rows;) {
+        const int64_t n = 1 + int64_t(rng() % 7);
+        const bool on = rng() % 2;
+        for (int64_t i = r; i < std::min(rows, r + n); ++i) mask[size_t(i)] = on;
+        r += n;
+      }
+      const auto rr = RowRanges::from_mask(fine, mask.data(), 1);
+      SparseTensor part(CoordSet::full(fine), sh.cout);
+      std::fill(part.features.begin(), part.features.end(), 7.0f);
+      os.ranges = rr.get();
+      run_conv(map, in.view(), packed.data(), b.data(), nullptr, part.view(), false, os);
+      std::vector<float> plain(size_t(rows * sh.cout));
+      ConvKernelArgs a;
+      a.in = in.features.data(), a.in_stride = sh.cin, a.cin = sh.cin;
+      a.nbr = t, a.K = K, a.n_out = rows, a.weights = packed.data(), a.bias = b.data();
+      a.out = plain.data(), a.out_stride = sh.cout, a.cout = sh.cout, a.scratch = scratch.data();
+      conv_kernel(a);
+      int64_t wrong = 0;
+      for (int64_t r = 0; r < rows; ++r)
+        for (int c = 0; c < sh.cout; ++c) {
+          const float got = part.features[size_t(r * sh.cout + c)];
+          wrong += mask[size_t(r)] ? got != plain[size_t(r * sh.cout + c)] : got != 7.0f;
+        }
+      CHECK(wrong == 0);
+    }
   }
 }
 

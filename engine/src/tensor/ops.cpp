@@ -225,9 +225,74 @@ int64_t RowRanges::present_entries(const KernelMap& map, int32_t* scratch) const
   return n;
 }
 
+// A transposed conv whose kernel equals its stride s (no dilation, no
+// padding) between full grids: every output voxel (x, y, z) has exactly one
+// tap, offset k = ((z % s) * s + y % s) * s + x % s on input voxel (x / s,
+// y / s, z / s). So the outputs of one offset on one output line read
+// consecutive input rows and lie s rows apart: a 1x1 call of the kernel over
+// the identity table with weights [k] and output (and residual) stride s rows.
+// Each output is then the kernel's fixed sum over the input channels of its
+// one tap (the table path's sum, without its seven empty offsets and the
+// table), whatever the rows of the call and the thread count.
+static bool disjoint_transposed(const KernelMap& map) {
+  const MapGeometry& g = map.geometry();
+  if (!g.transposed || g.kernel != g.stride || g.dilation != 1 || g.padding != 0 || !map.input().is_full() ||
+      !map.output().is_full())
+    return false;
+  const GridDims id = map.input().dims(), od = map.output().dims();
+  return od.x == id.x * g.stride && od.y == id.y * g.stride && od.z == id.z * g.stride;
+}
+
+static void run_disjoint_transposed(const KernelMap& map, ConstFeatureView in, const float* packed_weights,
+                                    const float* bias, const ConstFeatureView* residual, FeatureView out, bool relu,
+                                    const OpScratch& sc) {
+  const int s = map.geometry().stride;
+  const GridDims id = map.input().dims(), od = map.output().dims();
+  const int64_t X = od.x, taps = int64_t(in.channels) * out.channels;
+  DenseConvGeometry lines;  // whole output lines per dense call (dense_call_rows)
+  lines.out_x = od.x, lines.out_y = od.y, lines.out_z = od.z;
+  for_rows(sc.ranges, out.rows, sc.threads, [&](int thread, int64_t begin, int64_t end) {
+    using clock = std::chrono::steady_clock;
+    clock::time_point t0;
+    if (sc.times) t0 = clock::now();
+    for (int64_t line_begin = begin; line_begin < end;) {
+      const int64_t line = line_begin / X, x0 = line_begin % X, x1 = std::min(end - line * X, X);
+      const int64_t y = line % od.y, z = line / od.y;
+      const int64_t in_line = (z / s * id.y + y / s) * id.x;
+      for (int px = 0; px < s; ++px) {
+        const int64_t first = x0 + ((px - x0 % s) % s + s) % s;  // the line's first x >= x0 of this offset
+        if (first >= x1) continue;
+        const int k = int((z % s * s + y % s) * s + px);
+        const int64_t o = line * X + first;
+        ConvKernelArgs a;
+        a.in = in.data + (in_line + first / s) * in.stride;
+        a.in_stride = in.stride;
+        a.cin = in.channels;
+        a.K = 1;
+        a.n_out = (x1 - 1 - first) / s + 1;
+        a.weights = packed_weights + size_t(k) * size_t(taps);
+        a.bias = bias;
+        if (residual) {
+          a.residual = residual->data + o * residual->stride;
+          a.residual_stride = s * residual->stride;
+        }
+        a.out = out.data + o * out.stride;
+        a.out_stride = s * out.stride;
+        a.cout = out.channels;
+        a.relu = relu;
+        a.scratch = sc.floats + size_t(thread) * sc.floats_per_thread;
+        conv_kernel(a);
+      }
+      line_begin = line * X + x1;
+    }
+    if (sc.times) sc.times[thread].arith += since(t0, clock::now());
+  }, dense_call_rows(lines, kOpTileRows));
+}
+
 void run_conv(const KernelMap& map, ConstFeatureView in, const float* packed_weights, const float* bias,
               const ConstFeatureView* residual, FeatureView out, bool relu, const OpScratch& sc,
               const uint32_t* weights_bf16, const float* weights_wino) {
+  if (disjoint_transposed(map)) return run_disjoint_transposed(map, in, packed_weights, bias, residual, out, relu, sc);
   const int K = map.volume();
   // A forward conv between full grids: the kernel derives its taps from the
   // geometry (ConvKernelArgs::dense), so no table is built or read.
