@@ -89,8 +89,8 @@ class Inferer {
       ssc::fail(o.model, "takes " + std::to_string(model_.input_channels()) + " input channels; ssc infer feeds one F-TSDF channel");
     out_grid_ = model_.output_grid(info.input_grid);
     if (!(out_grid_ == ssc::kGrid60))
-      ssc::fail(o.model, "predicts a " + std::to_string(out_grid_.x) + "x" + std::to_string(out_grid_.y) + "x" +
-                             std::to_string(out_grid_.z) + " grid; ssc infer writes the 60x36x60 grid ssc eval scores");
+      ssc::fail(o.model, "predicts a " + ssc::dims_text(out_grid_) +
+                             " grid; ssc infer writes the 60x36x60 grid ssc eval scores");
     topt_.dims = info.input_grid;
     topt_.voxel_size = info.input_voxel_size;
     topt_.truncation_voxels = info.truncation_voxels;

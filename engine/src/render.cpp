@@ -446,7 +446,7 @@ PictureLabels load_picture_labels(const std::string& path, const std::string& bi
   for (int f : {1, 2, 4, 8})
     if (d == GridDims{240 / f, 144 / f, 240 / f}) factor = f;
   if (!factor)
-    fail(path, "grid " + std::to_string(d.x) + "x" + std::to_string(d.y) + "x" + std::to_string(d.z) +
+    fail(path, "grid " + dims_text(d) +
                    " is not the .bin's 240x144x240 divided by 1, 2, 4 or 8");
   if (!(room240.dims == kGrid240)) fail(bin_path.empty() ? path : bin_path, "ground truth is not 240x144x240");
   out.origin = origin;

@@ -467,9 +467,7 @@ FloatVolume compute_mask_codes(const DepthImage& depth, const Intrinsics& in, co
   const std::string who = label_for(o);
   const GridDims g = o.dims;
   if (!(labels.dims == g) || labels.data.size() != size_t(g.count()))
-    fail(who, "ground truth is " + std::to_string(labels.dims.x) + "x" + std::to_string(labels.dims.y) + "x" +
-                  std::to_string(labels.dims.z) + ", expected " + std::to_string(g.x) + "x" + std::to_string(g.y) + "x" +
-                  std::to_string(g.z));
+    fail(who, "ground truth is " + dims_text(labels.dims) + ", expected " + dims_text(g));
   laps.lap(&MaskTimings::checks);
   const float unit = o.voxel_size;
   // R (row-major) and t of camera-to-world.
@@ -1382,14 +1380,11 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
   const std::string who = label_for(o);
   const GridDims g = o.dims;
   if (labels && (!(labels->dims == g) || labels->data.size() != size_t(g.count())))
-    fail(who, "ground truth is " + std::to_string(labels->dims.x) + "x" + std::to_string(labels->dims.y) + "x" +
-                  std::to_string(labels->dims.z) + ", expected " + std::to_string(g.x) + "x" + std::to_string(g.y) +
-                  "x" + std::to_string(g.z));
+    fail(who, "ground truth is " + dims_text(labels->dims) + ", expected " + dims_text(g));
   const int f = factor;
   if ((f != 1 && f != 2 && f != 4 && f != 8) || g.x % f || g.y % f || g.z % f)
-    fail(who, "cannot decide " + std::to_string(f) + "^3 blocks of a " + std::to_string(g.x) + "x" +
-                  std::to_string(g.y) + "x" + std::to_string(g.z) + " grid (the factor must be 1, 2, 4 or 8 and "
-                  "divide every side)");
+    fail(who, "cannot decide " + std::to_string(f) + "^3 blocks of a " + dims_text(g) +
+                  " grid (the factor must be 1, 2, 4 or 8 and divide every side)");
   const GridDims bg{g.x / f, g.y / f, g.z / f};
   const int64_t n3 = int64_t(f) * f * f;
   const bool observed = rule == BlockRule::observed;
@@ -1799,7 +1794,7 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
 FloatVolume downsample_codes(const FloatVolume& codes, int factor) {
   const GridDims d = codes.dims;
   if (factor < 1 || d.x % factor || d.y % factor || d.z % factor)
-    fail("masks", "cannot downsample a " + std::to_string(d.x) + "x" + std::to_string(d.y) + "x" + std::to_string(d.z) +
+    fail("masks", "cannot downsample a " + dims_text(d) +
                       " code volume by " + std::to_string(factor));
   const GridDims o{d.x / factor, d.y / factor, d.z / factor};
   FloatVolume out(o, 0.0f);

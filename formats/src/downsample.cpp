@@ -12,8 +12,8 @@ namespace {
 
 GridDims coarse_dims(const char* what, GridDims fine, int factor) {
   if (factor < 1 || fine.x % factor || fine.y % factor || fine.z % factor || fine.count() == 0)
-    throw Error(std::string(what) + ": grid " + std::to_string(fine.x) + "x" + std::to_string(fine.y) + "x" +
-                std::to_string(fine.z) + " is not divisible by factor " + std::to_string(factor));
+    throw Error(std::string(what) + ": grid " + dims_text(fine) + " is not divisible by factor " +
+                std::to_string(factor));
   return {fine.x / factor, fine.y / factor, fine.z / factor};
 }
 

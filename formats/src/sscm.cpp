@@ -343,8 +343,8 @@ void validate_meta(const std::string& file, const ModelMetadata& m) {
   if (m.arch.empty()) bad("architecture name is empty");
   auto check_grid = [&](const GridDims& g, const char* which) {
     if (g.x < 1 || g.y < 1 || g.z < 1 || g.x > kMaxGridAxis || g.y > kMaxGridAxis || g.z > kMaxGridAxis)
-      bad(std::string(which) + " grid " + std::to_string(g.x) + "x" + std::to_string(g.y) + "x" +
-          std::to_string(g.z) + " is outside 1.." + std::to_string(kMaxGridAxis) + " per axis");
+      bad(std::string(which) + " grid " + dims_text(g) + " is outside 1.." + std::to_string(kMaxGridAxis) +
+          " per axis");
   };
   check_grid(m.input_grid, "input");
   check_grid(m.output_grid, "output");

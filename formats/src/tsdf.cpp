@@ -157,7 +157,7 @@ tsdf_row(int n, const uint8_t* __restrict surface, const int32_t* __restrict pix
 void check_options(const TsdfOptions& o) {
   const GridDims d = o.dims;
   if (d.x < 1 || d.y < 1 || d.z < 1 || d.x > 2048 || d.y > 2048 || d.z > 2048 || d.count() > (int64_t(1) << 31))
-    throw Error("tsdf: grid " + std::to_string(d.x) + "x" + std::to_string(d.y) + "x" + std::to_string(d.z) +
+    throw Error("tsdf: grid " + dims_text(d) +
                 " is out of range (each side 1..2048, at most 2^31 voxels)");
   if (!std::isfinite(o.voxel_size) || !(o.voxel_size > 0.0f) || o.voxel_size > 10.0f)
     throw Error("tsdf: voxel size must be in (0, 10] metres");

@@ -599,8 +599,7 @@ void execute(const CompiledModel& m, std::span<const float> input, const std::ve
     if (shape[size_t(i)] <= 0 || shape[size_t(i)] > 4096) throw Error("input: absurd grid in shape " + shape_text());
   const GridDims grid{int(shape[3]), int(shape[2]), int(shape[1])};
   if (m.info.input_grid.count() > 0 && !(grid == m.info.input_grid))
-    throw Error("input: the model expects a " + std::to_string(m.info.input_grid.x) + "x" +
-                std::to_string(m.info.input_grid.y) + "x" + std::to_string(m.info.input_grid.z) +
+    throw Error("input: the model expects a " + dims_text(m.info.input_grid) +
                 " (x,y,z) grid, got shape " + shape_text());
   if (int64_t(input.size()) != grid.count() * channels)
     throw Error("input: shape " + shape_text() + " needs " + std::to_string(grid.count() * channels) +

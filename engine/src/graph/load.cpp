@@ -28,9 +28,8 @@ Model Model::load(const std::string& path) {
     Model m = compile(view.graph(), weights, std::move(info));
     const GridDims out = m.output_grid(meta.input_grid);
     if (meta.output_grid.count() > 0 && !(out == meta.output_grid))
-      fail(path, "the graph maps the input grid to " + std::to_string(out.x) + "x" + std::to_string(out.y) + "x" +
-                     std::to_string(out.z) + ", the metadata says " + std::to_string(meta.output_grid.x) + "x" +
-                     std::to_string(meta.output_grid.y) + "x" + std::to_string(meta.output_grid.z));
+      fail(path, "the graph maps the input grid to " + dims_text(out) + ", the metadata says " +
+                     dims_text(meta.output_grid));
     return m;
   } catch (const Error& e) {
     const std::string msg = e.what();

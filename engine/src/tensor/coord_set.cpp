@@ -46,8 +46,7 @@ bool HashGrid::insert(uint64_t key, int32_t value) {
 void CoordSet::check_dims(GridDims dims) {
   if (dims.x <= 0 || dims.y <= 0 || dims.z <= 0 || dims.x > kMaxAxis || dims.y > kMaxAxis || dims.z > kMaxAxis ||
       dims.count() > int64_t(INT32_MAX))
-    throw Error("coordinate set: grid " + std::to_string(dims.x) + "x" + std::to_string(dims.y) + "x" +
-                std::to_string(dims.z) + " is empty or too large (at most 2^31-1 voxels)");
+    throw Error("coordinate set: grid " + dims_text(dims) + " is empty or too large (at most 2^31-1 voxels)");
 }
 
 CoordSetPtr CoordSet::full(GridDims dims) {
