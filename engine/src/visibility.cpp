@@ -1161,7 +1161,6 @@ struct RegionBuffers {
   ValidCounts valid_counts;
   std::vector<float> group_lattice;     // by validity: the groups' corners (z, u, v planes)
   std::vector<uint8_t> group_verdict;   // and their verdicts
-  detail::QuadTable quad_table;
 };
 
 // Per block of f^3 voxels of the room's grid: its voxels outside the room
@@ -1541,8 +1540,6 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
   // Blocks of 4^3 voxels go through the AVX-512 evaluation where the CPU has it.
   const bool avx512 = detail::block_codes_available();
   const bool simd = f == 4 && avx512;
-  const detail::QuadTable& quad_table = buffers.quad_table;  // this thread's, also in the threads below
-  if (simd && !observed) buffers.quad_table.build(depth.metres.data(), w, h);  // observed: not read
 #pragma omp parallel
   {
     std::vector<PendingRay> mine;
@@ -1641,7 +1638,7 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
           seen = true;  // a surface voxel: 0 (observed: in; not free)
         } else {
           // Stopped early: observed, or not free (the verdict either way).
-          seen = detail::block_codes_avx512(geo, quad_table, sx, sy, sz, live, stop, bc);
+          seen = detail::block_codes_avx512(geo, sx, sy, sz, live, stop, bc);
           const auto pop = [](uint64_t m) { return engine::popcount(m); };  // SWAR: no libgcc call
           if (!observed)  // (the observed rule reads no sum)
             sum = -4 * pop(outside) - 5 * pop(above) + pop(bc.free_space & live) - pop(bc.occluded & live) -

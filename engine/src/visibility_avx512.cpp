@@ -2,7 +2,7 @@
 // (visibility.cpp): 16 voxels (one z plane of the block) per vector, the
 // same IEEE operations per lane as project_voxel_row and
 // VoxelGeometry::code_from (no contraction: fp-contract=off below), the
-// quad's depth bounds from a per-frame QuadTable, and for voxels whose
+// quad's depth bounds from its corners' depths, and for voxels whose
 // nearest pixel has no depth VoxelGeometry::analytic's first test: missing
 // depth (-2) unless the projection lies within kQuadEdge of a pixel quad's
 // centre. Everything else that code_from leaves pending is handed back
@@ -113,45 +113,8 @@ inline Nearest nearest_pixel(const VoxelCamera& G, const Centre& c, __mmask16 la
 
 }  // namespace
 
-void QuadTable::build(const float* d, int w, int h) {
-  lohi.resize(2 * size_t(w) * size_t(h));
-  const __m512 inf = _mm512_set1_ps(__builtin_inff()), ninf = _mm512_set1_ps(-__builtin_inff());
-#pragma omp parallel for schedule(static)
-  for (int v = 0; v < h; ++v) {
-    const float* r0 = d + size_t(v) * size_t(w);
-    const float* r1 = d + size_t(v + 1 < h ? v + 1 : h - 1) * size_t(w);
-    float* LH = lohi.data() + 2 * size_t(v) * size_t(w);
-    for (int u = 0; u < w; u += 16) {
-      // Lanes u .. u + 15 (masked at the row's end); the right corner of the
-      // last column is the column itself.
-      const int n = w - u < 16 ? w - u : 16;
-      const __mmask16 all = __mmask16((1u << n) - 1);
-      const int nr = w - 1 - u < 16 ? (w - 1 - u > 0 ? w - 1 - u : 0) : 16;  // lanes with u + 1 < w
-      const __mmask16 right = __mmask16((1u << nr) - 1);
-      const __m512 a = _mm512_maskz_loadu_ps(all, r0 + u), c = _mm512_maskz_loadu_ps(all, r1 + u);
-      const __m512 b = _mm512_mask_loadu_ps(a, right, r0 + u + 1), e = _mm512_mask_loadu_ps(c, right, r1 + u + 1);
-      const __mmask16 va = valid_lanes(all, a), vb = valid_lanes(all, b), vc = valid_lanes(all, c),
-                      ve = valid_lanes(all, e);
-      __m512 mn = inf, mx = ninf;
-      mn = _mm512_mask_min_ps(mn, va, mn, a), mx = _mm512_mask_max_ps(mx, va, mx, a);
-      mn = _mm512_mask_min_ps(mn, vb, mn, b), mx = _mm512_mask_max_ps(mx, vb, mx, b);
-      mn = _mm512_mask_min_ps(mn, vc, mn, c), mx = _mm512_mask_max_ps(mx, vc, mx, c);
-      mn = _mm512_mask_min_ps(mn, ve, mn, e), mx = _mm512_mask_max_ps(mx, ve, mx, e);
-      // Interleaved: lo, hi of lane 0, then lane 1, ...
-      const __m512i first = _mm512_setr_epi32(0, 16, 1, 17, 2, 18, 3, 19, 4, 20, 5, 21, 6, 22, 7, 23);
-      const __m512i second = _mm512_setr_epi32(8, 24, 9, 25, 10, 26, 11, 27, 12, 28, 13, 29, 14, 30, 15, 31);
-      const int n2 = 2 * n;
-      _mm512_mask_storeu_ps(LH + 2 * u, __mmask16(n2 >= 16 ? 0xffff : (1u << n2) - 1),
-                            _mm512_permutex2var_ps(mn, first, mx));
-      if (n2 > 16)
-        _mm512_mask_storeu_ps(LH + 2 * u + 16, __mmask16(n2 >= 32 ? 0xffff : (1u << (n2 - 16)) - 1),
-                              _mm512_permutex2var_ps(mn, second, mx));
-    }
-  }
-}
-
-bool block_codes_avx512(const VoxelCamera& G, const QuadTable& Q, int sx, int sy, int sz, uint64_t live,
-                        BlockStop stop, BlockCodes& out) {
+bool block_codes_avx512(const VoxelCamera& G, int sx, int sy, int sz, uint64_t live, BlockStop stop,
+                        BlockCodes& out) {
   out.out_of_view = out.free_space = out.occluded = out.missing = out.pending = out.pending_valid = 0;
   const __m512i lane = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
   const __m512i vx = _mm512_add_epi32(_mm512_set1_epi32(sx), _mm512_and_si512(lane, _mm512_set1_epi32(3)));
@@ -193,18 +156,21 @@ bool block_codes_avx512(const VoxelCamera& G, const QuadTable& Q, int sx, int sy
     if (stop == BlockStop::observed) {
       pend_valid = dn_valid;  // free, occluded or decided by a ray: observed in every case
     } else if (dn_valid) {
-      // Each pixel's (lo, hi) pair as one 64-bit element: two 8-lane gathers
-      // instead of two 16-lane ones, then split into lo and hi.
-      const __m512i idx = pixel_index(u0, v0, wi);
-      const double* pairs = reinterpret_cast<const double*>(Q.lohi.data());
-      const __m512 p0 = _mm512_castpd_ps(_mm512_mask_i32gather_pd(_mm512_setzero_pd(), __mmask8(dn_valid),
-                                                                  _mm512_castsi512_si256(idx), pairs, 8));
-      const __m512 p1 = _mm512_castpd_ps(_mm512_mask_i32gather_pd(_mm512_setzero_pd(), __mmask8(dn_valid >> 8),
-                                                                  _mm512_extracti64x4_epi64(idx, 1), pairs, 8));
-      const __m512 qlo = _mm512_permutex2var_ps(
-          p0, _mm512_setr_epi32(0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30), p1);
-      const __m512 qhi = _mm512_permutex2var_ps(
-          p0, _mm512_setr_epi32(1, 3, 5, 7, 9, 11, 13, 15, 17, 19, 21, 23, 25, 27, 29, 31), p1);
+      // The depth bounds of the clamped quad's valid corners (u0 or u1,
+      // v0 or v1; u1 = min(u0 + 1, w - 1), v1 likewise: the last column's and
+      // row's right and lower corners are themselves), gathered from the
+      // depth: the lines the nearest pixel's gather reads and the next row's.
+      const __m512i u1 = _mm512_min_epi32(_mm512_add_epi32(u0, one_i), wm1);
+      const __m512i v1 = _mm512_min_epi32(_mm512_add_epi32(v0, one_i), hm1);
+      const __m512 c00 = gather(dn_valid, u0, v0, wi, G.d), c10 = gather(dn_valid, u1, v0, wi, G.d);
+      const __m512 c01 = gather(dn_valid, u0, v1, wi, G.d), c11 = gather(dn_valid, u1, v1, wi, G.d);
+      const __mmask16 k00 = valid_lanes(dn_valid, c00), k10 = valid_lanes(dn_valid, c10),
+                      k01 = valid_lanes(dn_valid, c01), k11 = valid_lanes(dn_valid, c11);
+      __m512 qlo = _mm512_set1_ps(__builtin_inff()), qhi = _mm512_set1_ps(-__builtin_inff());
+      qlo = _mm512_mask_min_ps(qlo, k00, qlo, c00), qhi = _mm512_mask_max_ps(qhi, k00, qhi, c00);
+      qlo = _mm512_mask_min_ps(qlo, k10, qlo, c10), qhi = _mm512_mask_max_ps(qhi, k10, qhi, c10);
+      qlo = _mm512_mask_min_ps(qlo, k01, qlo, c01), qhi = _mm512_mask_max_ps(qhi, k01, qhi, c01);
+      qlo = _mm512_mask_min_ps(qlo, k11, qlo, c11), qhi = _mm512_mask_max_ps(qhi, k11, qhi, c11);
       const __m512 lo = _mm512_min_ps(dn, qlo), hi = _mm512_max_ps(dn, qhi);
       fr = _mm512_mask_cmp_ps_mask(dn_valid, ccz, lo, _CMP_LT_OQ);
       oc = _mm512_mask_cmp_ps_mask(__mmask16(dn_valid & ~fr), ccz, hi, _CMP_GT_OQ);

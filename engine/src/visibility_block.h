@@ -45,18 +45,6 @@ struct BlockCodes {
   float x[64], y[64], z[64];
 };
 
-// Per pixel quad with top-left corner (u, v), clamped to the image as
-// VoxelGeometry::code_from clamps it (corners u..min(u + 1, w - 1) and
-// v..min(v + 1, h - 1)): the min and max of its valid corner depths (+inf
-// and -inf without any).
-struct QuadTable {
-  // Per pixel its quad's lo and hi, side by side (one 64-bit element, which
-  // block_codes_avx512 gathers as one): 2.4 MiB at 640x480, huge pages for
-  // the first frame.
-  engine::ScratchVector<float> lohi;
-  void build(const float* d, int w, int h);
-};
-
 // Whether this build and CPU run block_codes_avx512 (AVX-512 F/BW/DQ/VL,
 // capped by SSC_ISA like the convolution kernels).
 bool block_codes_available();
@@ -74,8 +62,8 @@ bool block_codes_available();
 // pending_valid (free, occluded or pending: observed in every case), without
 // telling which.
 enum class BlockStop { none, observed, not_free };
-bool block_codes_avx512(const VoxelCamera& cam, const QuadTable& quads, int sx, int sy, int sz, uint64_t live,
-                        BlockStop stop, BlockCodes& out);
+bool block_codes_avx512(const VoxelCamera& cam, int sx, int sy, int sz, uint64_t live, BlockStop stop,
+                        BlockCodes& out);
 
 // block_region's verdicts by validity (observed, no room) before the voxels:
 // 0 (out) and 1 (in) are final; an undecided block is evaluated voxel by
