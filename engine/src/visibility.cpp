@@ -627,27 +627,30 @@ surface_row(
 }
 
 // Camera z, u and v of the block corners (i0 + i, j, k), i = 0 .. n-1, in
-// double (block_region's tests keep margins far above the float error), into
-// three rows (the lattice's z, u and v planes).
+// float (16 lanes, no double division; session 18, the region without ground
+// truth 4-5% faster, the same masks): block_region's tests keep margins far
+// above its error (about 1e-4 px and 1e-6 m at NYU's scale against 0.05 px
+// and 1e-4 m + 1e-5 relative), into three rows (the lattice's z, u and v
+// planes). The plane offsets wx, wz are formed in double, then rounded.
 __attribute__((target_clones("arch=x86-64-v4", "default"), optimize("no-trapping-math", "fp-contract=off"))) void
 lattice_row(int k, int j, int i0, int n, int f, float unit, const float* pose, const float* origin,
             const Intrinsics& in, float* __restrict rz, float* __restrict ru, float* __restrict rv) {
-  const double wx = double(k) * f * unit + origin[0] - pose[3];
-  const double wz = double(j) * f * unit + origin[2] - pose[11];
-  const double fu = in.fx, fv = in.fy, cu = in.cx, cv = in.cy, step = double(f) * unit;
-  const double oy = double(origin[1]) - pose[7];
-  const double p0 = pose[0], p1 = pose[1], p2 = pose[2], p4 = pose[4], p5 = pose[5], p6 = pose[6], p8 = pose[8],
+  const float wx = float(double(k) * f * unit + origin[0] - pose[3]);
+  const float wz = float(double(j) * f * unit + origin[2] - pose[11]);
+  const float fu = in.fx, fv = in.fy, cu = in.cx, cv = in.cy, step = float(f) * unit;
+  const float oy = origin[1] - pose[7];
+  const float p0 = pose[0], p1 = pose[1], p2 = pose[2], p4 = pose[4], p5 = pose[5], p6 = pose[6], p8 = pose[8],
                p9 = pose[9], p10 = pose[10];
 #pragma omp simd
   for (int i = 0; i < n; ++i) {
-    const double wy = double(i0 + i) * step + oy;
-    const double cx = p0 * wx + p4 * wy + p8 * wz;
-    const double cy = p1 * wx + p5 * wy + p9 * wz;
-    const double cz = p2 * wx + p6 * wy + p10 * wz;
-    const double iz = cz > 0 ? 1.0 / cz : 0.0;
-    rz[i] = float(cz);
-    ru[i] = float(fu * cx * iz + cu);
-    rv[i] = float(fv * cy * iz + cv);
+    const float wy = float(i0 + i) * step + oy;
+    const float cx = p0 * wx + p4 * wy + p8 * wz;
+    const float cy = p1 * wx + p5 * wy + p9 * wz;
+    const float cz = p2 * wx + p6 * wy + p10 * wz;
+    const float iz = cz > 0 ? 1.0f / cz : 0.0f;
+    rz[i] = cz;
+    ru[i] = fu * cx * iz + cu;
+    rv[i] = fv * cy * iz + cv;
   }
 }
 
@@ -1449,8 +1452,8 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
   }
   laps.lap(&MaskTimings::surface);
 
-  // Block corners in the camera (double precision; the tests below keep
-  // margins far above the float error of the per-voxel arithmetic).
+  // Block corners in the camera (lattice_row, float; the tests below keep
+  // margins far above its error and the per-voxel arithmetic's).
   // (By validity each test computes the corners it reads: CornerRows.)
   const int lx = bg.x + 1, ly = bg.y + 1, lz = bg.z + 1;
   const size_t corners = by_validity ? 0 : size_t(lx) * size_t(ly) * size_t(lz);
