@@ -1240,6 +1240,7 @@ SurfaceCounts mark_surface_voxels(const DepthImage& depth, const Intrinsics& in,
   int64_t valid = 0, inside = 0;
   int n3_shift = 0;  // n3 = 2^n3_shift (f is 1, 2, 4 or 8)
   while ((int64_t(1) << n3_shift) < n3) ++n3_shift;
+  const bool avx512 = detail::block_codes_available();  // the runs by compress-stores (compact_runs_avx512)
 #pragma omp parallel for schedule(static) reduction(+ : valid, inside)
   for (int v = 0; v < h; ++v) {
     const float* row = depth.metres.data() + size_t(v) * size_t(w);
@@ -1251,15 +1252,20 @@ SurfaceCounts mark_surface_voxels(const DepthImage& depth, const Intrinsics& in,
     // run's voxel as b * n3 + i, or -1; blk[j]: its first pixel; n <= u, so
     // nothing is overwritten before it is read).
     int n = 0;
-    int32_t prev = -2, nvalid = 0;
-    for (int u = 0; u < w; ++u) {
-      nvalid += int32_t(valid_depth(row[u]));
-      const int32_t i = loc[u];
-      const int32_t key = i < 0 ? -1 : blk[u] * int32_t(n3) + i;
-      loc[n] = key;
-      blk[n] = u;
-      n += int(key != prev);
-      prev = key;
+    int32_t nvalid = 0;
+    if (avx512) {
+      n = detail::compact_runs_avx512(row, w, n3_shift, loc, blk, nvalid);
+    } else {
+      int32_t prev = -2;
+      for (int u = 0; u < w; ++u) {
+        nvalid += int32_t(valid_depth(row[u]));
+        const int32_t i = loc[u];
+        const int32_t key = i < 0 ? -1 : blk[u] * int32_t(n3) + i;
+        loc[n] = key;
+        blk[n] = u;
+        n += int(key != prev);
+        prev = key;
+      }
     }
     valid += nvalid;
     // Then one atomic or per run, only for a bit not set yet (the same bits

@@ -372,6 +372,33 @@ void observed_row_avx512(const float* const* zr, const float* const* ur, const f
   }
 }
 
+int compact_runs_avx512(const float* d, int w, int n3_shift, int32_t* loc, int32_t* blk, int32_t& valid) {
+  const __m512i lane = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+  const __m512i minus1 = _mm512_set1_epi32(-1), izero = _mm512_setzero_si512();
+  __m512i prev = _mm512_set1_epi32(-2);  // lane 15: the previous pixel's key (none before the first)
+  int n = 0;
+  int32_t nvalid = 0;
+  for (int u = 0; u < w; u += 16) {
+    const int m = w - u < 16 ? w - u : 16;
+    const __mmask16 k = __mmask16(m >= 16 ? 0xFFFF : (1u << m) - 1);
+    nvalid += __builtin_popcount(unsigned(valid_lanes(k, _mm512_maskz_loadu_ps(k, d + u))));
+    const __m512i i = _mm512_maskz_loadu_epi32(k, loc + u), b = _mm512_maskz_loadu_epi32(k, blk + u);
+    const __mmask16 none = _mm512_cmplt_epi32_mask(i, izero);
+    const __m512i key =
+        _mm512_mask_mov_epi32(_mm512_add_epi32(_mm512_sll_epi32(b, _mm_cvtsi32_si128(n3_shift)), i), none, minus1);
+    // Each lane's previous pixel's key: lanes 0..14 shifted up, lane 0 from prev's lane 15.
+    const __m512i before = _mm512_alignr_epi32(key, prev, 15);
+    const __mmask16 starts = __mmask16(_mm512_cmpneq_epi32_mask(key, before) & k);
+    // (Stores at loc + n, blk + n with n <= u: only lanes already read.)
+    _mm512_mask_compressstoreu_epi32(loc + n, starts, key);
+    _mm512_mask_compressstoreu_epi32(blk + n, starts, _mm512_add_epi32(_mm512_set1_epi32(u), lane));
+    n += __builtin_popcount(unsigned(starts));
+    prev = key;
+  }
+  valid += nvalid;
+  return n;
+}
+
 }  // namespace ssc::detail
 
 #pragma GCC diagnostic pop

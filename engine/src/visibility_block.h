@@ -97,4 +97,13 @@ void valid_prefix_row_avx512(const float* d, int w, const uint16_t* up, uint16_t
 // the first and the last such u. Only when block_codes_available().
 bool depth_span_avx512(const float* d, int u0, int u1, float lo, float hi, int& first, int& last);
 
+// mark_surface_voxels' compaction of one image row (w pixels): the runs of
+// consecutive pixels with the same key (-1 where loc[u] < 0, else
+// (blk[u] << n3_shift) + loc[u]), in place: loc[j] = the j-th run's key and
+// blk[j] = its first pixel, a run starting at every pixel whose key differs
+// from the previous pixel's (the first pixel always); returns the number of
+// runs, and adds to `valid` the pixels of d[0 .. w) with a valid depth. The
+// scalar loop's results exactly. Only when block_codes_available().
+int compact_runs_avx512(const float* d, int w, int n3_shift, int32_t* loc, int32_t* blk, int32_t& valid);
+
 }  // namespace ssc::detail
