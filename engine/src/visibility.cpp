@@ -1710,52 +1710,69 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
       opens.clear();
       pend.clear();
       for (int by = 0; by < bg.y; ++by)
-        for (int bx = 0; bx < bg.x; ++bx) {
-          const size_t bi = size_t(bg.index(bx, by, bz));
+        for (int bx0 = 0; bx0 < bg.x; bx0 += 64) {
+          // The blocks of this row left to decide, found branch-free first (most
+          // are not: by validity, those the verdicts settled; otherwise those
+          // the room alone puts out, its voxels outside the room or above the
+          // ceiling: a sum below -n3 whatever the others' codes are; the room
+          // never puts a block in). The others keep the mask's 0 or verdict.
+          const int nb = std::min(64, bg.x - bx0);
+          const size_t b0 = size_t(bg.index(bx0, by, bz));
+          uint64_t todo = 0;
           if (by_validity) {
-            if (mask.data[bi] >= kUndecided) {
+            for (int q = 0; q < nb; ++q) todo |= uint64_t(mask.data[b0 + size_t(q)] >= kUndecided) << q;
+          } else {
+            for (int q = 0; q < nb; ++q) {
+              const int64_t nout = n_outside[b0 + size_t(q)], nab = n_above[b0 + size_t(q)], nact = n3 - nout - nab;
+              todo |= uint64_t(observed ? nact != 0 : -4 * nout - 5 * nab + nact >= -n3) << q;
+            }
+          }
+          for (; todo; todo &= todo - 1) {
+            const int bx = bx0 + __builtin_ctzll(todo);
+            const size_t bi = size_t(bg.index(bx, by, bz));
+            if (by_validity) {
               ++n_by_voxel;
               const int verdict = by_voxel(bi, bx, by, bz, 0, false, n_analytic, opens, pend);
               mask.data[bi] = uint8_t(verdict > 0);  // an open block waits for its rays
+              continue;
             }
-            continue;
-          }
-          const int64_t nout = n_outside[bi], nab = n_above[bi], nact = n3 - nout - nab;
-          const int64_t known = -4 * nout - 5 * nab;
-          int verdict = -1;
-          if (observed) {
-            if (nact == 0) verdict = 0;
-          } else {
-            verdict = decide_sum(rule, known - 3 * nact, known + nact, n3);
-          }
-          // One code for every active voxel, from the block's projection; or
-          // codes that can only be 0, 1 or -1.
-          bool all_valid = false;
-          if (verdict < 0) {
-            const int x[2] = {bx, bx + 1}, y[2] = {by, by + 1}, z[2] = {bz, bz + 1};
-            size_t cs[8];
-            for (int c = 0; c < 8; ++c) cs[c] = corner_index(x, y, z, c);
-            float c = 0.0f;
-            const GroupTest& gt = groups[size_t(gg.index(bx / kGroup, by / kGroup, bz / kGroup))];
-            bool one;
-            if (gt.one || (observed && gt.all_valid)) one = gt.one, c = gt.code, all_valid = gt.all_valid;
-            else one = uniform(cs, c, all_valid), ++n_tested;
-            if (one && !block_surface[bi]) {
-              if (observed) verdict = (c == mask_code::free_space || c == mask_code::occluded) ? 1 : 0;
-              else verdict = decide_sum(rule, known + int64_t(c) * nact, known + int64_t(c) * nact, n3);
-            } else if (all_valid && observed) {
-              verdict = 1;  // some voxel is 0, 1 or -1
-            } else if (all_valid && nact == n3) {
-              // Every code in {0, 1, -1}: the sum is in [-n3, n3], so the rule
-              // holds unless (scored) every voxel is free; a surface voxel
-              // settles that.
-              if (rule == BlockRule::scored_or_free || block_surface[bi]) verdict = 1;
+            const int64_t nout = n_outside[bi], nab = n_above[bi], nact = n3 - nout - nab;
+            const int64_t known = -4 * nout - 5 * nab;
+            int verdict = -1;
+            if (observed) {
+              if (nact == 0) verdict = 0;
             } else {
-              all_valid = false;
+              verdict = decide_sum(rule, known - 3 * nact, known + nact, n3);
             }
+            // One code for every active voxel, from the block's projection; or
+            // codes that can only be 0, 1 or -1.
+            bool all_valid = false;
+            if (verdict < 0) {
+              const int x[2] = {bx, bx + 1}, y[2] = {by, by + 1}, z[2] = {bz, bz + 1};
+              size_t cs[8];
+              for (int c = 0; c < 8; ++c) cs[c] = corner_index(x, y, z, c);
+              float c = 0.0f;
+              const GroupTest& gt = groups[size_t(gg.index(bx / kGroup, by / kGroup, bz / kGroup))];
+              bool one;
+              if (gt.one || (observed && gt.all_valid)) one = gt.one, c = gt.code, all_valid = gt.all_valid;
+              else one = uniform(cs, c, all_valid), ++n_tested;
+              if (one && !block_surface[bi]) {
+                if (observed) verdict = (c == mask_code::free_space || c == mask_code::occluded) ? 1 : 0;
+                else verdict = decide_sum(rule, known + int64_t(c) * nact, known + int64_t(c) * nact, n3);
+              } else if (all_valid && observed) {
+                verdict = 1;  // some voxel is 0, 1 or -1
+              } else if (all_valid && nact == n3) {
+                // Every code in {0, 1, -1}: the sum is in [-n3, n3], so the rule
+                // holds unless (scored) every voxel is free; a surface voxel
+                // settles that.
+                if (rule == BlockRule::scored_or_free || block_surface[bi]) verdict = 1;
+              } else {
+                all_valid = false;
+              }
+            }
+            if (verdict < 0) ++n_by_voxel, verdict = by_voxel(bi, bx, by, bz, nout, all_valid, n_analytic, opens, pend);
+            if (verdict >= 0) mask.data[bi] = uint8_t(verdict);
           }
-          if (verdict < 0) ++n_by_voxel, verdict = by_voxel(bi, bx, by, bz, nout, all_valid, n_analytic, opens, pend);
-          if (verdict >= 0) mask.data[bi] = uint8_t(verdict);
         }
     }
   }
