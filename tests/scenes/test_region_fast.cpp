@@ -196,6 +196,32 @@ TEST_CASE("fast_region_equals_the_code_definition_with_isolated_pixels_next_to_t
   check_frame("isolated pixels", sparse, Intrinsics{}, s->bin);
 }
 
+// Crops of the real frame (the intrinsics' centre moved with them) as narrow
+// and tiny images: the quads of the last column and row are clamped onto
+// themselves, one and two pixels wide everywhere (the 64-pixel strips along
+// the right and lower edges hold .bin blocks).
+TEST_CASE("fast_region_equals_the_code_definition_on_narrow_and_tiny_images") {
+  const Sample* s = sample();
+  if (!s) return;
+  struct Crop {
+    int u0, w, v0, h;
+  };
+  for (const Crop c : {Crop{300, 1, 0, 480}, Crop{300, 2, 0, 480}, Crop{0, 640, 200, 1}, Crop{0, 640, 200, 2},
+                       Crop{311, 3, 225, 5}, Crop{639, 1, 479, 1}, Crop{576, 64, 0, 480},
+                       Crop{0, 640, 416, 64}}) {
+    DepthImage d;
+    d.width = c.w, d.height = c.h;
+    for (int v = c.v0; v < c.v0 + c.h; ++v)
+      for (int u = c.u0; u < c.u0 + c.w; ++u) d.metres.push_back(s->depth.metres[size_t(v) * 640 + size_t(u)]);
+    Intrinsics in;
+    in.width = c.w, in.height = c.h;
+    in.cx -= float(c.u0), in.cy -= float(c.v0);
+    check_frame("NYU0001_0000 cropped to " + std::to_string(c.w) + "x" + std::to_string(c.h) + " at (" +
+                    std::to_string(c.u0) + ", " + std::to_string(c.v0) + ")",
+                d, in, s->bin);
+  }
+}
+
 TEST_CASE("fast_region_equals_the_code_definition_on_synthetic_scenes") {
   for (int i = 1; i <= 3; ++i) {
     const synth::Scene sc = synth::generate_scene(7, i, i == 3 ? synth::Style::nyucad : synth::Style::nyu);
@@ -339,7 +365,8 @@ TEST_CASE("fast_region_equals_the_code_definition_on_the_scalar_path") {
   if (!detail::block_codes_available()) return;  // this process already runs the scalar path
   const test::RunResult r = run_on_scalar_path(
       "fast_region_equals_the_code_definition_on_the_nyu_sample,fast_region_equals_the_code_definition_with_holes*,"
-      "fast_region_equals_the_code_definition_with_isolated*,fast_region_is_identical*,block_region_counts*");
+      "fast_region_equals_the_code_definition_with_isolated*,fast_region_equals_the_code_definition_on_narrow*,"
+      "fast_region_is_identical*,block_region_counts*");
   INFO(r.out);
   CHECK(r.exit_code == 0);
   CHECK(r.out.find("Status: SUCCESS") != std::string::npos);
