@@ -1353,9 +1353,10 @@ struct BoundsTest {
     if (!(ulo - margin_px >= 0.0f && vlo - margin_px >= 0.0f && uhi + margin_px <= float(w - 1) &&
           vhi + margin_px <= float(h - 1)))
       return false;
-    const int u0 = int(std::floor(ulo - margin_px)), v0 = int(std::floor(vlo - margin_px));
-    const int u1 = std::min(int(std::floor(uhi + margin_px)) + 1, w - 1),
-              v1 = std::min(int(std::floor(vhi + margin_px)) + 1, h - 1);
+    // Every bound is in [0, w - 1] or [0, h - 1] here: floor is the int
+    // conversion (std::floor is a libm call in the baseline x86-64 build).
+    const int u0 = int(ulo - margin_px), v0 = int(vlo - margin_px);
+    const int u1 = std::min(int(uhi + margin_px) + 1, w - 1), v1 = std::min(int(vhi + margin_px) + 1, h - 1);
     const DepthPyramid::Summary q = pyramid.query(u0, v0, u1, v1);
     all_valid = q.all;
     if (q.all && depth_above(zhi) < q.lo) {
