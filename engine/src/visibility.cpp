@@ -2,6 +2,8 @@
 
 #include <omp.h>
 
+#include <emmintrin.h>
+
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -1381,6 +1383,46 @@ struct BoundsTest {
 
 }  // namespace
 
+namespace {
+
+// block_region's blocks left to decide among n <= 64 consecutive blocks of a
+// row, as bits: with `verdicts` (by validity) those undecided (kUndecided or
+// kUndecidedNear); otherwise those the room does not put out: any voxel
+// active (observed), or (scored) a sum that can reach -n3: -4 nout - 5 nab +
+// nact >= -n3, i.e. 5 nout + 6 nab <= 2 n3. SSE2 (every x86-64) 8 or 16 at a
+// time, the rest one by one.
+uint64_t open_blocks(const uint8_t* verdicts, const uint16_t* n_out, const uint16_t* n_ab, int n, bool observed,
+                     int64_t n3) {
+  uint64_t bits = 0;
+  int q = 0;
+  if (verdicts) {
+    const __m128i one = _mm_set1_epi8(1);  // verdicts are 0..3: kUndecided and kUndecidedNear are > 1
+    for (; q + 16 <= n; q += 16) {
+      const __m128i v = _mm_loadu_si128(reinterpret_cast<const __m128i*>(verdicts + q));
+      bits |= uint64_t(uint32_t(_mm_movemask_epi8(_mm_cmpgt_epi8(v, one)))) << q;
+    }
+    for (; q < n; ++q) bits |= uint64_t(verdicts[q] >= kUndecided) << q;
+    return bits;
+  }
+  // 16-bit lanes: counts <= n3 <= 512, so 6 * 512 + 5 * 512 fits.
+  const __m128i k5 = _mm_set1_epi16(5), k6 = _mm_set1_epi16(6), all = _mm_set1_epi16(short(n3)),
+                lim = _mm_set1_epi16(short(2 * n3 + 1));
+  for (; q + 8 <= n; q += 8) {
+    const __m128i o = _mm_loadu_si128(reinterpret_cast<const __m128i*>(n_out + q));
+    const __m128i a = _mm_loadu_si128(reinterpret_cast<const __m128i*>(n_ab + q));
+    const __m128i open = observed ? _mm_cmplt_epi16(_mm_add_epi16(o, a), all)  // nact != 0
+                                  : _mm_cmplt_epi16(_mm_add_epi16(_mm_mullo_epi16(o, k5), _mm_mullo_epi16(a, k6)), lim);
+    bits |= uint64_t(uint32_t(_mm_movemask_epi8(_mm_packs_epi16(open, _mm_setzero_si128())) & 0xFF)) << q;
+  }
+  for (; q < n; ++q) {
+    const int64_t nout = n_out[q], nab = n_ab[q];
+    bits |= uint64_t(observed ? nout + nab != n3 : 5 * nout + 6 * nab <= 2 * n3) << q;
+  }
+  return bits;
+}
+
+}  // namespace
+
 LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Pose& pose,
                          const std::array<float, 3>& origin, const LabelVolume* labels, int factor, BlockRule rule,
                          const MaskOptions& o) {
@@ -1719,15 +1761,8 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
           // never puts a block in). The others keep the mask's 0 or verdict.
           const int nb = std::min(64, bg.x - bx0);
           const size_t b0 = size_t(bg.index(bx0, by, bz));
-          uint64_t todo = 0;
-          if (by_validity) {
-            for (int q = 0; q < nb; ++q) todo |= uint64_t(mask.data[b0 + size_t(q)] >= kUndecided) << q;
-          } else {
-            for (int q = 0; q < nb; ++q) {
-              const int64_t nout = n_outside[b0 + size_t(q)], nab = n_above[b0 + size_t(q)], nact = n3 - nout - nab;
-              todo |= uint64_t(observed ? nact != 0 : -4 * nout - 5 * nab + nact >= -n3) << q;
-            }
-          }
+          uint64_t todo = by_validity ? open_blocks(mask.data.data() + b0, nullptr, nullptr, nb, observed, n3)
+                                      : open_blocks(nullptr, n_outside.data() + b0, n_above.data() + b0, nb, observed, n3);
           for (; todo; todo &= todo - 1) {
             const int bx = bx0 + __builtin_ctzll(todo);
             const size_t bi = size_t(bg.index(bx, by, bz));
