@@ -81,9 +81,11 @@ for entry in Haswell:avx2 Nehalem:portable qemu64:portable; do
   cases=("test_formats -tc=*tsdf*,*edt* 10"
          "test_scenes -tc=fast_region_equals_the_code_definition_on_the_nyu_sample,fast_region_is_identical* 2")
   if [ "$cpu" = Haswell ]; then
-    # Blocks near the camera plane (the sample voxel and the surface marks), and
-    # the convolution kernels against their references (AVX2 here).
+    # Blocks near the camera plane (the sample voxel and the surface marks),
+    # images down to one pixel (the clamped last column and row; about 30 s
+    # under TCG), and the convolution kernels against their references (AVX2 here).
     cases+=("test_scenes -tc=fast_region_equals_the_code_definition_with_isolated* 1"
+            "test_scenes -tc=fast_region_equals_the_code_definition_on_narrow* 1"
             "test_kernels -tce=$skip 20")
   fi
   for c in "${cases[@]}"; do
