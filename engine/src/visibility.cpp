@@ -1389,8 +1389,11 @@ namespace {
 // row, as bits: with `verdicts` (by validity) those undecided (kUndecided or
 // kUndecidedNear); otherwise those the room does not put out: any voxel
 // active (observed), or (scored) a sum that can reach -n3: -4 nout - 5 nab +
-// nact >= -n3, i.e. 5 nout + 6 nab <= 2 n3. SSE2 (every x86-64) 8 or 16 at a
-// time, the rest one by one.
+// nact >= -n3, i.e. 5 nout + 6 nab <= 2 n3. This is the room's whole
+// verdict: its lowest sum, -4 nout - 5 nab - 3 nact, is below -n3 for every
+// block, so the room never puts one in (decide_sum over the room's bounds is
+// 0 for the others, -1 for these). SSE2 (every x86-64) 8 or 16 at a time, the
+// rest one by one.
 uint64_t open_blocks(const uint8_t* verdicts, const uint16_t* n_out, const uint16_t* n_ab, int n, bool observed,
                      int64_t n3) {
   uint64_t bits = 0;
@@ -1774,37 +1777,31 @@ LabelVolume block_region(const DepthImage& depth, const Intrinsics& in, const Po
             }
             const int64_t nout = n_outside[bi], nab = n_above[bi], nact = n3 - nout - nab;
             const int64_t known = -4 * nout - 5 * nab;
+            // (open_blocks left it open: the room alone decides it neither way.)
             int verdict = -1;
-            if (observed) {
-              if (nact == 0) verdict = 0;
-            } else {
-              verdict = decide_sum(rule, known - 3 * nact, known + nact, n3);
-            }
             // One code for every active voxel, from the block's projection; or
             // codes that can only be 0, 1 or -1.
             bool all_valid = false;
-            if (verdict < 0) {
-              const int x[2] = {bx, bx + 1}, y[2] = {by, by + 1}, z[2] = {bz, bz + 1};
-              size_t cs[8];
-              for (int c = 0; c < 8; ++c) cs[c] = corner_index(x, y, z, c);
-              float c = 0.0f;
-              const GroupTest& gt = groups[size_t(gg.index(bx / kGroup, by / kGroup, bz / kGroup))];
-              bool one;
-              if (gt.one || (observed && gt.all_valid)) one = gt.one, c = gt.code, all_valid = gt.all_valid;
-              else one = uniform(cs, c, all_valid), ++n_tested;
-              if (one && !block_surface[bi]) {
-                if (observed) verdict = (c == mask_code::free_space || c == mask_code::occluded) ? 1 : 0;
-                else verdict = decide_sum(rule, known + int64_t(c) * nact, known + int64_t(c) * nact, n3);
-              } else if (all_valid && observed) {
-                verdict = 1;  // some voxel is 0, 1 or -1
-              } else if (all_valid && nact == n3) {
-                // Every code in {0, 1, -1}: the sum is in [-n3, n3], so the rule
-                // holds unless (scored) every voxel is free; a surface voxel
-                // settles that.
-                if (rule == BlockRule::scored_or_free || block_surface[bi]) verdict = 1;
-              } else {
-                all_valid = false;
-              }
+            const int x[2] = {bx, bx + 1}, y[2] = {by, by + 1}, z[2] = {bz, bz + 1};
+            size_t cs[8];
+            for (int c = 0; c < 8; ++c) cs[c] = corner_index(x, y, z, c);
+            float c = 0.0f;
+            const GroupTest& gt = groups[size_t(gg.index(bx / kGroup, by / kGroup, bz / kGroup))];
+            bool one;
+            if (gt.one || (observed && gt.all_valid)) one = gt.one, c = gt.code, all_valid = gt.all_valid;
+            else one = uniform(cs, c, all_valid), ++n_tested;
+            if (one && !block_surface[bi]) {
+              if (observed) verdict = (c == mask_code::free_space || c == mask_code::occluded) ? 1 : 0;
+              else verdict = decide_sum(rule, known + int64_t(c) * nact, known + int64_t(c) * nact, n3);
+            } else if (all_valid && observed) {
+              verdict = 1;  // some voxel is 0, 1 or -1
+            } else if (all_valid && nact == n3) {
+              // Every code in {0, 1, -1}: the sum is in [-n3, n3], so the rule
+              // holds unless (scored) every voxel is free; a surface voxel
+              // settles that.
+              if (rule == BlockRule::scored_or_free || block_surface[bi]) verdict = 1;
+            } else {
+              all_valid = false;
             }
             if (verdict < 0) ++n_by_voxel, verdict = by_voxel(bi, bx, by, bz, nout, all_valid, n_analytic, opens, pend);
             if (verdict >= 0) mask.data[bi] = uint8_t(verdict);

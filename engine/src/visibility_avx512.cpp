@@ -144,37 +144,43 @@ bool block_codes_avx512(const VoxelCamera& G, int sx, int sy, int sz, uint64_t l
     const __m512i tu = np.tu, tv = np.tv, ru = np.ru, rv = np.rv;
     const __m512 fu = np.fu, fv = np.fv;
     const __mmask16 in_image = np.in_image;
-    const __m512 dn = gather(in_image, ru, rv, wi, G.d);
-    const __mmask16 dn_valid = valid_lanes(in_image, dn);
-    // Nearest pixel valid: its depth and the valid corners of the clamped quad
-    // under the projection bound the surface; nearer is free, farther occluded.
     const __m512i u0 = _mm512_min_epi32(
         _mm512_max_epi32(_mm512_mask_sub_epi32(tu, _mm512_cmp_ps_mask(fu, zero, _CMP_LT_OQ), tu, one_i), zero_i), wm1);
     const __m512i v0 = _mm512_min_epi32(
         _mm512_max_epi32(_mm512_mask_sub_epi32(tv, _mm512_cmp_ps_mask(fv, zero, _CMP_LT_OQ), tv, one_i), zero_i), hm1);
-    __mmask16 fr = 0, oc = 0, pend_valid = 0;
+    __mmask16 fr = 0, oc = 0, pend_valid = 0, dn_valid;
     if (stop == BlockStop::observed) {
+      dn_valid = valid_lanes(in_image, gather(in_image, ru, rv, wi, G.d));
       pend_valid = dn_valid;  // free, occluded or decided by a ray: observed in every case
-    } else if (dn_valid) {
-      // The depth bounds of the clamped quad's valid corners (u0 or u1,
-      // v0 or v1; u1 = min(u0 + 1, w - 1), v1 likewise: the last column's and
-      // row's right and lower corners are themselves), gathered from the
-      // depth: the lines the nearest pixel's gather reads and the next row's.
+    } else {
+      // The clamped quad under the projection (u0 or u1, v0 or v1; u1 =
+      // min(u0 + 1, w - 1), v1 likewise: the last column's and row's right
+      // and lower corners are themselves), its corners' depths gathered from
+      // the depth image. On every lane inside the image the nearest pixel is
+      // one of them (ru is u0 or u0 + 1, rv is v0 or v0 + 1), so its depth is
+      // selected, not gathered again, and the corners' bounds hold it.
       const __m512i u1 = _mm512_min_epi32(_mm512_add_epi32(u0, one_i), wm1);
       const __m512i v1 = _mm512_min_epi32(_mm512_add_epi32(v0, one_i), hm1);
-      const __m512 c00 = gather(dn_valid, u0, v0, wi, G.d), c10 = gather(dn_valid, u1, v0, wi, G.d);
-      const __m512 c01 = gather(dn_valid, u0, v1, wi, G.d), c11 = gather(dn_valid, u1, v1, wi, G.d);
-      const __mmask16 k00 = valid_lanes(dn_valid, c00), k10 = valid_lanes(dn_valid, c10),
-                      k01 = valid_lanes(dn_valid, c01), k11 = valid_lanes(dn_valid, c11);
-      __m512 qlo = _mm512_set1_ps(__builtin_inff()), qhi = _mm512_set1_ps(-__builtin_inff());
-      qlo = _mm512_mask_min_ps(qlo, k00, qlo, c00), qhi = _mm512_mask_max_ps(qhi, k00, qhi, c00);
-      qlo = _mm512_mask_min_ps(qlo, k10, qlo, c10), qhi = _mm512_mask_max_ps(qhi, k10, qhi, c10);
-      qlo = _mm512_mask_min_ps(qlo, k01, qlo, c01), qhi = _mm512_mask_max_ps(qhi, k01, qhi, c01);
-      qlo = _mm512_mask_min_ps(qlo, k11, qlo, c11), qhi = _mm512_mask_max_ps(qhi, k11, qhi, c11);
-      const __m512 lo = _mm512_min_ps(dn, qlo), hi = _mm512_max_ps(dn, qhi);
-      fr = _mm512_mask_cmp_ps_mask(dn_valid, ccz, lo, _CMP_LT_OQ);
-      oc = _mm512_mask_cmp_ps_mask(__mmask16(dn_valid & ~fr), ccz, hi, _CMP_GT_OQ);
-      pend_valid = __mmask16(dn_valid & ~fr & ~oc);
+      const __m512 c00 = gather(in_image, u0, v0, wi, G.d), c10 = gather(in_image, u1, v0, wi, G.d);
+      const __m512 c01 = gather(in_image, u0, v1, wi, G.d), c11 = gather(in_image, u1, v1, wi, G.d);
+      const __mmask16 right = _mm512_cmpneq_epi32_mask(ru, u0), below = _mm512_cmpneq_epi32_mask(rv, v0);
+      const __m512 dn =
+          _mm512_mask_mov_ps(_mm512_mask_mov_ps(c00, right, c10), below, _mm512_mask_mov_ps(c01, right, c11));
+      dn_valid = valid_lanes(in_image, dn);
+      if (dn_valid) {
+        // Nearest pixel valid: the valid corners of the quad bound the
+        // surface; nearer is free, farther occluded.
+        const __mmask16 k00 = valid_lanes(dn_valid, c00), k10 = valid_lanes(dn_valid, c10),
+                        k01 = valid_lanes(dn_valid, c01), k11 = valid_lanes(dn_valid, c11);
+        __m512 lo = _mm512_set1_ps(__builtin_inff()), hi = _mm512_set1_ps(-__builtin_inff());
+        lo = _mm512_mask_min_ps(lo, k00, lo, c00), hi = _mm512_mask_max_ps(hi, k00, hi, c00);
+        lo = _mm512_mask_min_ps(lo, k10, lo, c10), hi = _mm512_mask_max_ps(hi, k10, hi, c10);
+        lo = _mm512_mask_min_ps(lo, k01, lo, c01), hi = _mm512_mask_max_ps(hi, k01, hi, c01);
+        lo = _mm512_mask_min_ps(lo, k11, lo, c11), hi = _mm512_mask_max_ps(hi, k11, hi, c11);
+        fr = _mm512_mask_cmp_ps_mask(dn_valid, ccz, lo, _CMP_LT_OQ);
+        oc = _mm512_mask_cmp_ps_mask(__mmask16(dn_valid & ~fr), ccz, hi, _CMP_GT_OQ);
+        pend_valid = __mmask16(dn_valid & ~fr & ~oc);
+      }
     }
     // Nearest pixel without depth: missing depth unless the projection lies
     // within kQuadEdge of a pixel quad's centre in both coordinates
