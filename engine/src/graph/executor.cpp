@@ -18,6 +18,7 @@
 
 #include "graph/compiled.h"
 #include "graph/far_field.h"
+#include "graph/refine.h"
 #include "kernels/cpu_features.h"
 #include "ssc/formats/error.h"
 #include "tensor/huge_alloc.h"
@@ -525,55 +526,23 @@ static bool plan_matches(const Plan& p, const CompiledModel& m, GridDims input, 
   return true;
 }
 
-static void refine_labels(const CompiledModel& m, WorkspaceState& ws, const std::vector<int>& ranks,
-                          const LabelVolume* region, int threads) {
-  auto fit = m.outputs.find("fine");
+static void write_labels(const CompiledModel& m, WorkspaceState& ws, const std::vector<int>& ranks,
+                         const LabelVolume* region, int threads) {
   const auto& fine = ws.outputs.at("fine");
-  const int classes = int(fine.first[0]);
+  RefineInput in;
+  in.fine = fine.second.data();
+  in.classes = int(fine.first[0]);
   const GridDims g{int(fine.first[3]), int(fine.first[2]), int(fine.first[1])};
-  const int64_t n = g.count();
-  (void)fit;
-  std::vector<std::pair<int, const float*>> rank_data;
-  for (int r : ranks) {
-    const auto& t = ws.outputs.at("rank" + std::to_string(r));
-    rank_data.emplace_back(r, t.second.data());
-  }
-  const Taxonomy* tax = m.info.taxonomy ? &*m.info.taxonomy : nullptr;
+  in.n = g.count();
+  for (int r : ranks) in.ranks.emplace_back(r, ws.outputs.at("rank" + std::to_string(r)).second.data());
+  in.taxonomy = m.info.taxonomy ? &*m.info.taxonomy : nullptr;
+  in.region = region ? region->data.data() : nullptr;
   if (ws.labels.dims != g) ws.labels = LabelVolume(g, 0);
   uint8_t* out = ws.labels.data.data();
-  const float* f = fine.second.data();
   const int64_t chunk = 4096;
-  const int64_t chunks = (n + chunk - 1) / chunk;
+  const int64_t chunks = (in.n + chunk - 1) / chunk;
 #pragma omp parallel for schedule(static) num_threads(threads) if (threads > 1)
-  for (int64_t ci = 0; ci < chunks; ++ci) {
-    float x[256];
-    for (int64_t v = ci * chunk; v < std::min(n, (ci + 1) * chunk); ++v) {
-      if (region && !region->data[size_t(v)]) {
-        out[v] = 255;
-        continue;
-      }
-      float mx = f[v];
-      for (int c = 1; c < classes; ++c) mx = std::max(mx, f[c * n + v]);
-      float sum = 0.f;
-      for (int c = 0; c < classes; ++c) {
-        x[c] = std::exp(f[c * n + v] - mx);
-        sum += x[c];
-      }
-      const float inv = 1.f / sum;
-      for (int c = 0; c < classes; ++c) x[c] *= inv;
-      for (auto& [r, logits] : rank_data) {
-        const int rc = tax->num_classes[size_t(r)];
-        float rm = logits[v];
-        for (int c = 1; c < rc; ++c) rm = std::max(rm, logits[c * n + v]);
-        for (int c = 0; c < classes; ++c)
-          if (logits[int64_t(tax->from_fine[size_t(r)][size_t(c)]) * n + v] == rm) x[c] += 1.f;
-      }
-      int best = 0;
-      for (int c = 1; c < classes; ++c)
-        if (x[c] > x[best]) best = c;
-      out[v] = uint8_t(best);
-    }
-  }
+  for (int64_t ci = 0; ci < chunks; ++ci) refine_labels(in, ci * chunk, std::min(in.n, (ci + 1) * chunk), out);
 }
 
 void execute(const CompiledModel& m, std::span<const float> input, const std::vector<int64_t>& shape_in,
@@ -937,7 +906,7 @@ void execute(const CompiledModel& m, std::span<const float> input, const std::ve
     ws.outputs_zero_outside = opt.region->data;
     for (const auto& [role, o] : m.outputs) ws.outputs_zero_roles.push_back(role);
   }
-  if (opt.labels) refine_labels(m, ws, ranks, opt.policy == Policy::frustum ? opt.region : nullptr, threads);
+  if (opt.labels) write_labels(m, ws, ranks, opt.policy == Policy::frustum ? opt.region : nullptr, threads);
   if (prof) {
     const Clock::time_point t_end = Clock::now();
     prof->outputs_s = seconds(t_out, t_end);

@@ -11,6 +11,7 @@
 #include <type_traits>
 
 #include "ssc/formats/error.h"
+#include "tensor/exp.h"
 
 namespace ssc::engine {
 
@@ -437,19 +438,43 @@ void run_copy(ConstFeatureView in, FeatureView out, int threads,
 
 void run_softmax(ConstFeatureView in, FeatureView out, int threads,
     const RowRanges* ranges) {
+  // Per chunk of rows: the differences to each row's max, then one loop of
+  // exponentials (it vectorises), then each row's sum in class order.
+  const int ch = out.channels;
+  constexpr int64_t kValues = 1024;
   for_rows(ranges, out.rows, threads, [&](int, int64_t begin, int64_t end) {
-    for (int64_t r = begin; r < end; ++r) {
-      const float* s = in.row(r);
-      float* d = out.row(r);
-      float m = s[0];
-      for (int c = 1; c < out.channels; ++c) m = std::max(m, s[c]);
-      float sum = 0.f;
-      for (int c = 0; c < out.channels; ++c) {
-        d[c] = std::exp(s[c] - m);
-        sum += d[c];
+    float d[kValues];
+    const int64_t step = std::max<int64_t>(1, kValues / ch);
+    for (int64_t r0 = begin; r0 < end; r0 += step) {
+      const int64_t r1 = std::min(end, r0 + step);
+      if (ch > kValues) {  // a row longer than the buffer: in place
+        float* o = out.row(r0);
+        const float* s = in.row(r0);
+        float m = s[0];
+        for (int c = 1; c < ch; ++c) m = std::max(m, s[c]);
+        float sum = 0.f;
+        for (int c = 0; c < ch; ++c) sum += (o[c] = exp_nonpositive(s[c] - m));
+        const float inv = 1.f / sum;
+        for (int c = 0; c < ch; ++c) o[c] *= inv;
+        continue;
       }
-      const float inv = 1.f / sum;
-      for (int c = 0; c < out.channels; ++c) d[c] *= inv;
+      int64_t k = 0;
+      for (int64_t r = r0; r < r1; ++r) {
+        const float* s = in.row(r);
+        float m = s[0];
+        for (int c = 1; c < ch; ++c) m = std::max(m, s[c]);
+        for (int c = 0; c < ch; ++c) d[k++] = s[c] - m;
+      }
+#pragma omp simd
+      for (int64_t i = 0; i < k; ++i) d[i] = exp_nonpositive(d[i]);
+      k = 0;
+      for (int64_t r = r0; r < r1; ++r, k += ch) {
+        float* o = out.row(r);
+        float sum = 0.f;
+        for (int c = 0; c < ch; ++c) sum += d[k + c];
+        const float inv = 1.f / sum;
+        for (int c = 0; c < ch; ++c) o[c] = d[k + c] * inv;
+      }
     }
   });
 }

@@ -1,0 +1,53 @@
+// The labels of a run: the refinement of paper eqs. 5-7 (docs/engine.md,
+// "Labels and the refinement").
+//
+// refine_label_exact is the definition, in float: p = softmax(fine) with
+// std::exp, x_c = p_c + one per listed rank whose arg-max class is c's parent,
+// label = the first class with the largest x. refine_labels gives exactly its
+// labels, faster: per block of voxels (vectorised across voxels) it computes
+// x with exp_nonpositive, an exponential within a few ulps of std::exp, and keeps
+// the winner where it leads every other class by more than kRefineMargin, a
+// bound on how far the two computations' x can differ (below). Every other
+// voxel (near-ties, non-finite logits) gets refine_label_exact.
+//
+// Why the margin suffices: the two computations share mx and d_c = f_c - mx
+// bit for bit; |exp_nonpositive(d) - exp(d)| <= 2e-6 exp(d) + 1e-37 (tested over
+// [-88, 0]); the 12-32 term sum, 1/sum and the product with it add at most
+// 2e-6 more, so |p~ - p| <= 5e-6 (p <= 1); each of the up to three "+ 1"
+// roundings of x (below 4) moves them apart by at most one ulp of 4 (4.8e-7);
+// so |x~ - x| <= 6.5e-6 and a lead over 2 x 6.5e-6 in x~ is a strict lead in x.
+#pragma once
+
+#include <cstdint>
+#include <utility>
+#include <vector>
+
+#include "ssc/formats/taxonomy.h"
+#include "tensor/exp.h"
+
+namespace ssc::engine {
+
+inline constexpr float kRefineMargin = 0x1p-15f;  // 3.05e-5, over twice the 1.3e-5 bound
+inline constexpr int kRefineFastClasses = 32;     // more fine classes: every voxel exact
+
+struct RefineInput {
+  const float* fine = nullptr;  // [classes][n], channel-major (the dense output)
+  int classes = 0;
+  int64_t n = 0;
+  std::vector<std::pair<int, const float*>> ranks;  // rank id, its [num_classes[rank]][n] logits
+  const Taxonomy* taxonomy = nullptr;               // needed when ranks is not empty
+  const uint8_t* region = nullptr;                  // [n]; 0 -> label 255; nullptr = every voxel
+};
+
+// Voxel v's label by the definition.
+uint8_t refine_label_exact(const RefineInput& in, int64_t v);
+
+// Labels of voxels [begin, end) into out[begin, end): refine_label_exact's, or
+// 255 outside the region. Returns how many went to refine_label_exact.
+// (margin: tests only; below 0 every finite voxel keeps the fast path's winner.)
+int64_t refine_labels(const RefineInput& in, int64_t begin, int64_t end, uint8_t* out,
+                      float margin = kRefineMargin);
+
+// The filter's exponential is exp_nonpositive (tensor/exp.h).
+
+}  // namespace ssc::engine
