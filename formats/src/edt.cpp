@@ -99,25 +99,61 @@ __attribute__((target_clones("arch=x86-64-v4", "default"))) void window_row_x(co
   }
 }
 
+// Along x for rows [r0, r1) of length X (mask m and output o: the whole
+// grid's): one long run per d over the rows together, where a window near a
+// row's end reads the next or previous row's voxels, then those 2 * limit
+// voxels of each row again with window_row_x's bounds. The same values as
+// window_row_x row by row, without a call and five short loops per row.
+__attribute__((target_clones("arch=x86-64-v4", "default"))) void window_rows_x(const uint8_t* __restrict m, int64_t N,
+                                                                               int X, int limit, int64_t r0, int64_t r1,
+                                                                               uint16_t* __restrict o) {
+  const int64_t k0 = r0 * X, k1 = r1 * X;
+  for (int64_t i = k0; i < k1; ++i) o[i] = kEdtFar;
+  for (int d = -limit; d <= limit; ++d) {
+    const int64_t lo = std::max<int64_t>(k0, -d), hi = std::min<int64_t>(k1, N - d);
+    const uint16_t dd = uint16_t(d * d);
+#pragma omp simd
+    for (int64_t i = lo; i < hi; ++i) o[i] = m[i + d] && dd < o[i] ? dd : o[i];
+  }
+  for (int64_t r = r0; r < r1; ++r) {
+    const uint8_t* mr = m + r * X;
+    uint16_t* orow = o + r * X;
+    const auto exact = [&](int x) {
+      uint16_t best = kEdtFar;
+      for (int d = -limit; d <= limit; ++d)
+        if (x + d >= 0 && x + d < X && mr[x + d] && uint16_t(d * d) < best) best = uint16_t(d * d);
+      orow[x] = best;
+    };
+    for (int x = 0; x < limit; ++x) exact(x);
+    for (int x = X - limit; x < X; ++x) exact(x);
+  }
+}
+
 void windowed_edt(const std::vector<uint8_t>& mask, GridDims dims, int limit, int cap, std::vector<uint16_t>& g) {
   const int X = dims.x, Y = dims.y, Z = dims.z;
   const int64_t plane = int64_t(X) * Y, N = plane * Z;
-  // Along x, row by row (mask -> g); along y, a z slice per iteration (g ->
+  // Along x, each thread's rows as one run (mask -> g); along y, a z slice per iteration (g ->
   // tmp); along z, the grid in one static share per thread (tmp -> g). Each
   // pass reads what the one before wrote, across the threads' shares: the
-  // implicit barriers at the end of the two omp for loops (no nowait).
+  // barrier after the x pass and the implicit one at the end of the omp for loop (no nowait).
   thread_local std::vector<uint16_t> tmp_storage;
   std::vector<uint16_t>& tmp = tmp_storage;
   detail::reserve_huge(tmp, g.size());
   tmp.resize(g.size());  // every element is written by the y pass
 #pragma omp parallel
   {
+    const int nt = omp_get_num_threads(), t = omp_get_thread_num();
+    const int64_t rows = int64_t(Y) * Z;
+    if (X >= 2 * limit) {  // the edges of a row do not overlap
+      window_rows_x(mask.data(), N, X, limit, rows * t / nt, rows * (t + 1) / nt, g.data());
+#pragma omp barrier
+    } else {
 #pragma omp for schedule(static)
-    for (int64_t row = 0; row < int64_t(Y) * Z; ++row) window_row_x(mask.data() + row * X, X, limit, g.data() + row * X);
+      for (int64_t row = 0; row < rows; ++row) window_row_x(mask.data() + row * X, X, limit, g.data() + row * X);
+    }
 #pragma omp for schedule(static)
     for (int64_t z = 0; z < Z; ++z)
       window_min_span(g.data() + z * plane, plane, X, limit, cap, 0, plane, tmp.data() + z * plane);
-    const int nt = omp_get_num_threads(), t = omp_get_thread_num();
     const int64_t k0 = N * t / nt, k1 = N * (t + 1) / nt;
     window_min_span(tmp.data(), N, plane, limit, cap, k0, k1, g.data() + k0);
   }
