@@ -14,8 +14,9 @@ using namespace ssc::engine;
 
 TEST_CASE("exp_nonpositive_is_within_its_stated_bound_of_std_exp_on_every_sampled_float_in_minus_88_to_0") {
   // Every 61st float bit pattern from -0 down to -88 (about 18 million values;
-  // a whole sweep, 1.1e9 values, gave the same worst error), and every float
-  // within 4096 ulps of 0 and of -2^-20 (where the d of near-ties lie).
+  // a first version that also took every float in [-2^-10, 0], 1.0e9 values
+  // in all, gave the same worst error), and every float within 4096 ulps of 0
+  // and of -2^-20 (where the d of near-ties lie).
   double worst = 0;
   int64_t checked = 0, over = 0;
   auto check = [&](float d) {

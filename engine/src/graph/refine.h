@@ -11,11 +11,14 @@
 // voxel (near-ties, non-finite logits) gets refine_label_exact.
 //
 // Why the margin suffices: the two computations share mx and d_c = f_c - mx
-// bit for bit; |exp_nonpositive(d) - exp(d)| <= 2e-6 exp(d) + 1e-37 (tested over
-// [-88, 0]); the 12-32 term sum, 1/sum and the product with it add at most
-// 2e-6 more, so |p~ - p| <= 5e-6 (p <= 1); each of the up to three "+ 1"
-// roundings of x (below 4) moves them apart by at most one ulp of 4 (4.8e-7);
-// so |x~ - x| <= 6.5e-6 and a lead over 2 x 6.5e-6 in x~ is a strict lead in x.
+// bit for bit. |exp_nonpositive(d) - exp(d)| <= 2e-6 exp(d) + 1e-37 (checked
+// on 18 million samples of [-88, 0]; the worst seen is 2.53e-7). A float sum
+// of n <= 32 nonnegative terms is within (n - 1) u (u = 2^-24) of the exact
+// sum, relatively, so the two sums differ by at most 2e-6 + 2 x 31 u = 5.7e-6
+// relatively; 1/sum and the product add 2 u each, so |p~ - p| <= 8e-6 (p <= 1).
+// Each of the up to three "+ 1" roundings of x (below 4) moves them apart by
+// at most one ulp of 4 (4.8e-7). So |x~ - x| <= 9.5e-6, and a lead of more
+// than 1.9e-5 in x~ is a strict lead in x.
 #pragma once
 
 #include <cstdint>
@@ -27,7 +30,7 @@
 
 namespace ssc::engine {
 
-inline constexpr float kRefineMargin = 0x1p-15f;  // 3.05e-5, over twice the 1.3e-5 bound
+inline constexpr float kRefineMargin = 0x1p-15f;  // 3.05e-5, over the 1.9e-5 the bound needs
 inline constexpr int kRefineFastClasses = 32;     // more fine classes: every voxel exact
 
 struct RefineInput {

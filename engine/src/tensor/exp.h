@@ -1,6 +1,6 @@
 // e^d for d <= 0, in float arithmetic only, so that loops of it vectorise
 // (std::exp is a libm call per value). Its error against std::exp is at most
-// 2.6e-7 relative (about 4 ulps) over [-87, 0] (test_refine.cpp measures it);
+// 2.53e-7 relative (about 4 ulps) on test_refine.cpp's samples of [-87, 0];
 // below -87 it returns e^-87 (1.6e-38) instead of a subnormal or 0. Used where
 // d is x - max(x): the softmax op and the refinement's filter (graph/refine.h).
 // Built without FMA contraction (a*b + c rounds twice) wherever it is used,
