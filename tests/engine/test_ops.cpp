@@ -318,6 +318,19 @@ TEST_CASE("elementwise_ops_match_reference_on_strided_views") {
   CHECK(out.features == reference::add(a, b, false).features);
   run_softmax(a.view(), out.view(), 2);
   CHECK(test::max_abs_diff(out.features, reference::softmax(a).features) < 1e-6f);
+  // In place, and rows longer than run_softmax's 1,024-value chunk; the same
+  // bits for 1 and 2 threads.
+  for (int ch : {13, 1030}) {
+    auto w = test::random_tensor(set, ch, 70 + uint32_t(ch));
+    for (size_t i = 0; i < w.features.size(); i += 7) w.features[i] *= 30.f;  // spread: exponentials far below 1
+    const auto want = reference::softmax(w).features;
+    SparseTensor two = w;
+    run_softmax(w.view(), w.view(), 1);
+    run_softmax(two.view(), two.view(), 2);
+    CAPTURE(ch);
+    CHECK(test::max_abs_diff(w.features, want) < 1e-6f);
+    CHECK(two.features == w.features);
+  }
   // Concat into slices of a wider matrix.
   SparseTensor cat(set, 26);
   run_copy(a.view(), FeatureView{cat.features.data(), cat.rows(), 13, 26}, 1);

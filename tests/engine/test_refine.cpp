@@ -3,20 +3,21 @@
 #include <doctest/doctest.h>
 
 #include <cmath>
+#include <cstdlib>
 #include <cstring>
 #include <random>
 
 #include "engine_test_util.h"
 #include "graph/refine.h"
+#include "test_support.h"
 
 using namespace ssc;
 using namespace ssc::engine;
 
 TEST_CASE("exp_nonpositive_is_within_its_stated_bound_of_std_exp_on_every_sampled_float_in_minus_88_to_0") {
   // Every 61st float bit pattern from -0 down to -88 (about 18 million values;
-  // a first version that also took every float in [-2^-10, 0], 1.0e9 values
-  // in all, gave the same worst error), and every float within 4096 ulps of 0
-  // and of -2^-20 (where the d of near-ties lie).
+  // the case below, every float there, gives the same worst error), and every
+  // float within 4096 ulps of 0 and of -2^-20 (where the d of near-ties lie).
   double worst = 0;
   int64_t checked = 0, over = 0;
   auto check = [&](float d) {
@@ -44,6 +45,30 @@ TEST_CASE("exp_nonpositive_is_within_its_stated_bound_of_std_exp_on_every_sample
   CHECK(exp_nonpositive(0.f) == 1.f);  // the arg-max class's term is exactly 1, as std::exp's
   CHECK(exp_nonpositive(-INFINITY) >= 0.f);
   CHECK(exp_nonpositive(-INFINITY) < 1e-37f);
+}
+
+TEST_CASE("exp_nonpositive_on_every_float_in_minus_88_to_0_with_SSC_TEST_EXHAUSTIVE") {
+  // 1.12e9 values: 9.5 s on the project's VM (one thread, release), so only on request.
+  if (!std::getenv("SSC_TEST_EXHAUSTIVE")) {
+    test::skip("set SSC_TEST_EXHAUSTIVE=1 to check all 1.12e9 floats");
+    return;
+  }
+  const float lo = -88.0f;
+  uint32_t lo_bits;
+  std::memcpy(&lo_bits, &lo, 4);
+  double worst = 0;
+  int64_t over = 0;
+  for (uint32_t b = 0x80000000u; b <= lo_bits; ++b) {
+    float d;
+    std::memcpy(&d, &b, 4);
+    const float a = exp_nonpositive(d), e = std::exp(d);
+    const double err = std::fabs(double(a) - double(e));
+    over += err > 2e-6 * double(e) + 1e-37;
+    if (e > 1e-37f) worst = std::max(worst, err / double(e));
+  }
+  MESSAGE("exp_nonpositive: every float in [-88, -0], worst relative error " << worst);
+  CHECK(over == 0);
+  CHECK(worst < 1e-6);
 }
 
 namespace {

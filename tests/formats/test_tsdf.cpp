@@ -130,7 +130,7 @@ TEST_CASE("squared_edt_matches_brute_force_on_random_masks") {
   // the grid into one share per thread), also on grids with fewer planes or
   // voxels than threads; 1 thread against brute force on the tiny ones.
   const int threads = omp_get_max_threads();
-  for (const ssc::GridDims g : {dims, ssc::GridDims{5, 4, 2}, ssc::GridDims{1, 1, 7}}) {
+  for (const ssc::GridDims g : {dims, ssc::GridDims{5, 4, 2}, ssc::GridDims{4, 3, 5}, ssc::GridDims{1, 1, 7}}) {
     std::vector<uint8_t> mask(size_t(g.count()), 0);
     for (auto& m : mask) m = (rng() % (g.count() > 100 ? 50 : 4)) == 0;
     for (int cap : {8, 24, 143}) {

@@ -532,6 +532,8 @@ static void write_labels(const CompiledModel& m, WorkspaceState& ws, const std::
   RefineInput in;
   in.fine = fine.second.data();
   in.classes = int(fine.first[0]);
+  if (in.classes < 1 || in.classes > 255)
+    throw Error("labels: the 'fine' output has " + std::to_string(in.classes) + " channels; labels need 1 to 255 classes");
   const GridDims g{int(fine.first[3]), int(fine.first[2]), int(fine.first[1])};
   in.n = g.count();
   for (int r : ranks) in.ranks.emplace_back(r, ws.outputs.at("rank" + std::to_string(r)).second.data());

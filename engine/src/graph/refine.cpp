@@ -108,7 +108,8 @@ void refine_block(const RefineInput& in, int64_t v0, int len, float margin, uint
 
 int64_t refine_labels(const RefineInput& in, int64_t begin, int64_t end, uint8_t* out, float margin) {
   int64_t exact = 0;
-  const bool fast = in.classes >= 1 && in.classes <= kRefineFastClasses;
+  // (The margin's account assumes at most three "+ 1"s: the executor's three ranks.)
+  const bool fast = in.classes >= 1 && in.classes <= kRefineFastClasses && in.ranks.size() <= 3;
   uint8_t keep[kBlock];
   for (int64_t v0 = begin; v0 < end; v0 += kBlock) {
     const int len = int(std::min<int64_t>(kBlock, end - v0));

@@ -12,7 +12,7 @@
 //
 // Why the margin suffices: the two computations share mx and d_c = f_c - mx
 // bit for bit. |exp_nonpositive(d) - exp(d)| <= 2e-6 exp(d) + 1e-37 (checked
-// on 18 million samples of [-88, 0]; the worst seen is 2.53e-7). A float sum
+// on every float in [-88, 0]; the worst is 2.53e-7). A float sum
 // of n <= 32 nonnegative terms is within (n - 1) u (u = 2^-24) of the exact
 // sum, relatively, so the two sums differ by at most 2e-6 + 2 x 31 u = 5.7e-6
 // relatively; 1/sum and the product add 2 u each, so |p~ - p| <= 8e-6 (p <= 1).
@@ -35,9 +35,9 @@ inline constexpr int kRefineFastClasses = 32;     // more fine classes: every vo
 
 struct RefineInput {
   const float* fine = nullptr;  // [classes][n], channel-major (the dense output)
-  int classes = 0;
+  int classes = 0;  // 1..255 (labels are bytes, 255 the outside of the region)
   int64_t n = 0;
-  std::vector<std::pair<int, const float*>> ranks;  // rank id, its [num_classes[rank]][n] logits
+  std::vector<std::pair<int, const float*>> ranks;  // rank id, its [num_classes[rank]][n] logits; more than 3: all exact
   const Taxonomy* taxonomy = nullptr;               // needed when ranks is not empty
   const uint8_t* region = nullptr;                  // [n]; 0 -> label 255; nullptr = every voxel
 };

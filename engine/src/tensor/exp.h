@@ -1,10 +1,13 @@
 // e^d for d <= 0, in float arithmetic only, so that loops of it vectorise
 // (std::exp is a libm call per value). Its error against std::exp is at most
-// 2.53e-7 relative (about 4 ulps) on test_refine.cpp's samples of [-87, 0];
-// below -87 it returns e^-87 (1.6e-38) instead of a subnormal or 0. Used where
+// 2.53e-7 relative (about 4 ulps) on every float in [-85, 0], and under 1e-37
+// absolute below (test_refine.cpp checks every float in [-88, 0]): below -87
+// it returns e^-87 (1.6e-38) instead of a subnormal or 0. Used where
 // d is x - max(x): the softmax op and the refinement's filter (graph/refine.h).
 // Built without FMA contraction (a*b + c rounds twice) wherever it is used,
-// so that every instruction set gives the same bits.
+// so that every instruction set gives the same bits. Not under -ffast-math
+// (or -fassociative-math): the rounding by 1.5 * 2^23 needs the two
+// operations as written.
 #pragma once
 
 #include <cstdint>

@@ -441,6 +441,7 @@ void run_softmax(ConstFeatureView in, FeatureView out, int threads,
   // Per chunk of rows: the differences to each row's max, then one loop of
   // exponentials (it vectorises), then each row's sum in class order.
   const int ch = out.channels;
+  if (ch <= 0) return;
   constexpr int64_t kValues = 1024;
   for_rows(ranges, out.rows, threads, [&](int, int64_t begin, int64_t end) {
     float d[kValues];
