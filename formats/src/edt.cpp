@@ -87,23 +87,12 @@ __attribute__((target_clones("arch=x86-64-v4", "default"))) void window_min_span
   for (int64_t i = 0; i < len; ++i) out[i] = int(out[i]) > cap ? kEdtFar : out[i];
 }
 
-// Along x for one row: d^2 to the nearest mask voxel within the window.
-__attribute__((target_clones("arch=x86-64-v4", "default"))) void window_row_x(const uint8_t* __restrict m, int X,
-                                                                              int limit, uint16_t* __restrict o) {
-  for (int x = 0; x < X; ++x) o[x] = kEdtFar;
-  for (int d = -limit; d <= limit; ++d) {
-    const int x0 = std::max(0, -d), x1 = std::min(X, X - d);
-    const uint16_t dd = uint16_t(d * d);
-#pragma omp simd
-    for (int x = x0; x < x1; ++x) o[x] = m[x + d] && dd < o[x] ? dd : o[x];
-  }
-}
-
-// Along x for rows [r0, r1) of length X (mask m and output o: the whole
-// grid's): one long run per d over the rows together, where a window near a
-// row's end reads the next or previous row's voxels, then those 2 * limit
-// voxels of each row again with window_row_x's bounds. The same values as
-// window_row_x row by row, without a call and five short loops per row.
+// Along x, d^2 to the nearest mask voxel within the window, for rows [r0, r1)
+// of length X (mask m and output o: the whole grid's): one long run per d over
+// the rows together, where a window near a row's end reads the next or
+// previous row's voxels, then those voxels (the first and last `limit` of each
+// row, every voxel of a row shorter than 2 * limit) again within the row's
+// bounds. Without a call and 2 * limit + 1 short loops per row.
 __attribute__((target_clones("arch=x86-64-v4", "default"))) void window_rows_x(const uint8_t* __restrict m, int64_t N,
                                                                                int X, int limit, int64_t r0, int64_t r1,
                                                                                uint16_t* __restrict o) {
@@ -115,6 +104,7 @@ __attribute__((target_clones("arch=x86-64-v4", "default"))) void window_rows_x(c
 #pragma omp simd
     for (int64_t i = lo; i < hi; ++i) o[i] = m[i + d] && dd < o[i] ? dd : o[i];
   }
+  const int head = std::min(limit, X), tail = std::max(head, X - limit);
   for (int64_t r = r0; r < r1; ++r) {
     const uint8_t* mr = m + r * X;
     uint16_t* orow = o + r * X;
@@ -124,8 +114,8 @@ __attribute__((target_clones("arch=x86-64-v4", "default"))) void window_rows_x(c
         if (x + d >= 0 && x + d < X && mr[x + d] && uint16_t(d * d) < best) best = uint16_t(d * d);
       orow[x] = best;
     };
-    for (int x = 0; x < limit; ++x) exact(x);
-    for (int x = X - limit; x < X; ++x) exact(x);
+    for (int x = 0; x < head; ++x) exact(x);
+    for (int x = tail; x < X; ++x) exact(x);
   }
 }
 
@@ -144,13 +134,8 @@ void windowed_edt(const std::vector<uint8_t>& mask, GridDims dims, int limit, in
   {
     const int nt = omp_get_num_threads(), t = omp_get_thread_num();
     const int64_t rows = int64_t(Y) * Z;
-    if (X >= 2 * limit) {  // the edges of a row do not overlap
-      window_rows_x(mask.data(), N, X, limit, rows * t / nt, rows * (t + 1) / nt, g.data());
+    window_rows_x(mask.data(), N, X, limit, rows * t / nt, rows * (t + 1) / nt, g.data());
 #pragma omp barrier
-    } else {
-#pragma omp for schedule(static)
-      for (int64_t row = 0; row < rows; ++row) window_row_x(mask.data() + row * X, X, limit, g.data() + row * X);
-    }
 #pragma omp for schedule(static)
     for (int64_t z = 0; z < Z; ++z)
       window_min_span(g.data() + z * plane, plane, X, limit, cap, 0, plane, tmp.data() + z * plane);
