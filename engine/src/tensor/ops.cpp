@@ -439,26 +439,19 @@ void run_copy(ConstFeatureView in, FeatureView out, int threads,
 void run_softmax(ConstFeatureView in, FeatureView out, int threads,
     const RowRanges* ranges) {
   // Per chunk of rows: the differences to each row's max, then one loop of
-  // exponentials (it vectorises), then each row's sum in class order.
+  // exponentials (it vectorises), then each row's sum in class order. The
+  // chunk lives in a stack buffer, or for a row longer than that buffer in
+  // the output row itself (in == out is fine either way: a row is read before
+  // it is written).
   const int ch = out.channels;
   if (ch <= 0) return;
   constexpr int64_t kValues = 1024;
   for_rows(ranges, out.rows, threads, [&](int, int64_t begin, int64_t end) {
-    float d[kValues];
+    float buffer[kValues];
     const int64_t step = std::max<int64_t>(1, kValues / ch);
     for (int64_t r0 = begin; r0 < end; r0 += step) {
       const int64_t r1 = std::min(end, r0 + step);
-      if (ch > kValues) {  // a row longer than the buffer: in place
-        float* o = out.row(r0);
-        const float* s = in.row(r0);
-        float m = s[0];
-        for (int c = 1; c < ch; ++c) m = std::max(m, s[c]);
-        float sum = 0.f;
-        for (int c = 0; c < ch; ++c) sum += (o[c] = exp_nonpositive(s[c] - m));
-        const float inv = 1.f / sum;
-        for (int c = 0; c < ch; ++c) o[c] *= inv;
-        continue;
-      }
+      float* d = ch > kValues ? out.row(r0) : buffer;
       int64_t k = 0;
       for (int64_t r = r0; r < r1; ++r) {
         const float* s = in.row(r);
