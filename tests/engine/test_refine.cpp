@@ -9,6 +9,7 @@
 
 #include "engine_test_util.h"
 #include "graph/refine.h"
+#include "ssc/formats/error.h"
 #include "test_support.h"
 
 using namespace ssc;
@@ -160,9 +161,9 @@ TEST_CASE("refine_labels_equals_the_exact_definition_on_every_voxel_with_ties_ra
       in.classes = 12;
       in.n = n;
       in.taxonomy = &t;
-      if (subset & 1) in.ranks.emplace_back(1, r1.data());
-      if (subset & 2) in.ranks.emplace_back(2, r2.data());
-      if (subset & 4) in.ranks.emplace_back(3, r3.data());
+      if (subset & 1) in.add_rank(1, r1.data());
+      if (subset & 2) in.add_rank(2, r2.data());
+      if (subset & 4) in.add_rank(3, r3.data());
       if (with_region) in.region = region.data();
       int64_t exact = 0;
       CAPTURE(subset);
@@ -201,7 +202,13 @@ TEST_CASE("refine_labels_needs_its_margin_where_coarse_votes_round_close_probabi
   in.classes = 12;
   in.n = n;
   in.taxonomy = &t;
-  in.ranks = {{2, r2.data()}, {3, r3.data()}};
+  in.add_rank(2, r2.data());
+  in.add_rank(3, r3.data());
+  {
+    RefineInput four = in;
+    four.add_rank(1, r2.data());
+    CHECK_THROWS_AS(four.add_rank(3, r3.data()), Error);  // the margin's account covers three ranks
+  }
   int64_t exact = 0;
   const int64_t unfiltered = compare_with_exact(in, exact, -1.f);
   MESSAGE("without the margin " << unfiltered << " of " << n << " voxels differ from the definition");

@@ -536,7 +536,7 @@ static void write_labels(const CompiledModel& m, WorkspaceState& ws, const std::
     throw Error("labels: the 'fine' output has " + std::to_string(in.classes) + " channels; labels need 1 to 255 classes");
   const GridDims g{int(fine.first[3]), int(fine.first[2]), int(fine.first[1])};
   in.n = g.count();
-  for (int r : ranks) in.ranks.emplace_back(r, ws.outputs.at("rank" + std::to_string(r)).second.data());
+  for (int r : ranks) in.add_rank(r, ws.outputs.at("rank" + std::to_string(r)).second.data());
   in.taxonomy = m.info.taxonomy ? &*m.info.taxonomy : nullptr;
   in.region = region ? region->data.data() : nullptr;
   if (ws.labels.dims != g) ws.labels = LabelVolume(g, 0);

@@ -5,7 +5,14 @@
 #include <algorithm>
 #include <cmath>
 
+#include "ssc/formats/error.h"
+
 namespace ssc::engine {
+
+void RefineInput::add_rank(int rank, const float* logits) {
+  if (num_ranks == int(ranks.size())) throw Error("refine: more than three coarse ranks");
+  ranks[size_t(num_ranks++)] = Rank{rank, logits};
+}
 
 uint8_t refine_label_exact(const RefineInput& in, int64_t v) {
   const int64_t n = in.n;
@@ -20,7 +27,7 @@ uint8_t refine_label_exact(const RefineInput& in, int64_t v) {
   }
   const float inv = 1.f / sum;
   for (int c = 0; c < in.classes; ++c) x[c] *= inv;
-  for (const auto& [r, logits] : in.ranks) {
+  for (const auto& [r, logits] : in.listed()) {
     const int rc = in.taxonomy->num_classes[size_t(r)];
     float rm = logits[v];
     for (int c = 1; c < rc; ++c) rm = std::max(rm, logits[c * n + v]);
@@ -73,7 +80,7 @@ void refine_block(const RefineInput& in, int64_t v0, int len, float margin, uint
     for (int c = 0; c < classes; ++c)
       for (int j = 0; j < len; ++j) x[c][j] *= sum[j];
   }
-  for (const auto& [r, logits] : in.ranks) {
+  for (const auto& [r, logits] : in.listed()) {
     const int rc = in.taxonomy->num_classes[size_t(r)];
     const float* l = logits + v0;
     float* rm = b1;  // scratch until the winner search
@@ -108,8 +115,7 @@ void refine_block(const RefineInput& in, int64_t v0, int len, float margin, uint
 
 int64_t refine_labels(const RefineInput& in, int64_t begin, int64_t end, uint8_t* out, float margin) {
   int64_t exact = 0;
-  // (The margin's account assumes at most three "+ 1"s: the executor's three ranks.)
-  const bool fast = in.classes >= 1 && in.classes <= kRefineFastClasses && in.ranks.size() <= 3;
+  const bool fast = in.classes >= 1 && in.classes <= kRefineFastClasses;
   uint8_t keep[kBlock];
   for (int64_t v0 = begin; v0 < end; v0 += kBlock) {
     const int len = int(std::min<int64_t>(kBlock, end - v0));

@@ -21,9 +21,9 @@
 // than 1.9e-5 in x~ is a strict lead in x.
 #pragma once
 
+#include <array>
 #include <cstdint>
-#include <utility>
-#include <vector>
+#include <span>
 
 #include "ssc/formats/taxonomy.h"
 #include "tensor/exp.h"
@@ -37,8 +37,17 @@ struct RefineInput {
   const float* fine = nullptr;  // [classes][n], channel-major (the dense output)
   int classes = 0;  // 1..255 (labels are bytes, 255 the outside of the region)
   int64_t n = 0;
-  std::vector<std::pair<int, const float*>> ranks;  // rank id, its [num_classes[rank]][n] logits; more than 3: all exact
-  const Taxonomy* taxonomy = nullptr;               // needed when ranks is not empty
+  struct Rank {
+    int rank = 0;                  // 1..3
+    const float* logits = nullptr;  // [num_classes[rank]][n]
+  };
+  // The coarse ranks that vote, at most three (the margin's account assumes
+  // at most three "+ 1"s); a fixed array, so that a run allocates nothing.
+  std::array<Rank, 3> ranks{};
+  int num_ranks = 0;
+  void add_rank(int rank, const float* logits);  // ssc::Error past three
+  std::span<const Rank> listed() const { return {ranks.data(), size_t(num_ranks)}; }
+  const Taxonomy* taxonomy = nullptr;  // needed when a rank is listed
   const uint8_t* region = nullptr;                  // [n]; 0 -> label 255; nullptr = every voxel
 };
 
