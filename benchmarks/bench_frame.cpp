@@ -19,45 +19,27 @@
 #include <cstdio>
 #include <cstdlib>
 #include <ctime>
-#include <filesystem>
 #include <string>
 #include <vector>
 
+#include "bench_common.h"
 #include "ssc/engine.h"
 #include "ssc/formats/error.h"
 #include "ssc/formats/sscnet.h"
 #include "ssc/formats/tsdf.h"
 #include "ssc/frustum.h"
 
-namespace fs = std::filesystem;
 using namespace ssc;
 using Clock = std::chrono::steady_clock;
 
 namespace {
 
 double ms(Clock::time_point a, Clock::time_point b) { return std::chrono::duration<double, std::milli>(b - a).count(); }
-double median(std::vector<double> v) {
-  std::sort(v.begin(), v.end());
-  const size_t n = v.size();
-  return n % 2 ? v[n / 2] : 0.5 * (v[n / 2 - 1] + v[n / 2]);
-}
-
-std::string find_first(const char* env, const std::vector<fs::path>& candidates, const char* probe) {
-  if (const char* e = env ? std::getenv(env) : nullptr) return e;
-  for (const fs::path& p : candidates)
-    if (fs::exists(p / probe)) return p.string();
-  return candidates.front().string();
-}
 
 }  // namespace
 
 int main(int argc, char** argv) {
-  const fs::path here = fs::path(__FILE__).parent_path();
-  std::string dir = find_first("SSC_NYU_SAMPLE",
-                               {"../shared/data/nyu-sample", "../../shared/data/nyu-sample",
-                                here.parent_path().parent_path() / "shared/data/nyu-sample"},
-                               "NYU0001_0000.bin");
-  std::string frame = "NYU0001_0000", model_path;
+  std::string dir = bench::find_sample(), frame = "NYU0001_0000", model_path;
   int frames = 200, warmup = 5, threads = 2;
   bool with_bin = false, dense = false, json = false;
   for (int i = 1; i < argc; ++i) {
@@ -83,9 +65,7 @@ int main(int argc, char** argv) {
       return 2;
     }
   }
-  if (model_path.empty())
-    model_path = find_first(nullptr, {"models", "../models", here.parent_path() / "models"}, "realtime.sscm") +
-                 "/realtime.sscm";
+  if (model_path.empty()) model_path = bench::find_model();
   try {
     omp_set_num_threads(threads);
     const Model model = Model::load(model_path);
@@ -130,7 +110,7 @@ int main(int argc, char** argv) {
       if (!json && (f % 20 == 19 || f + 1 == total)) std::fprintf(stderr, "\rbench_frame: frame %d/%d", f + 1, total);
     }
     if (!json) std::fprintf(stderr, "\n");
-    const double a = median(t_tsdf), b = median(t_region), c = median(t_forward);
+    const double a = bench::median(t_tsdf), b = bench::median(t_region), c = bench::median(t_forward);
     const double fraction = (a + b) / (a + b + c);
     char when[64];
     const std::time_t now = std::time(nullptr);
@@ -149,7 +129,7 @@ int main(int argc, char** argv) {
     std::printf("%s; %d threads; %d frames after %d warm-up, medians (min..max)\n\n", when, threads, frames, warmup);
     std::printf("| stage | ms |\n|---|---:|\n");
     const auto row = [](const char* name, const std::vector<double>& v) {
-      std::printf("| %s | %.3f (%.3f..%.3f) |\n", name, median(v), *std::min_element(v.begin(), v.end()),
+      std::printf("| %s | %.3f (%.3f..%.3f) |\n", name, bench::median(v), *std::min_element(v.begin(), v.end()),
                   *std::max_element(v.begin(), v.end()));
     };
     row("F-TSDF", t_tsdf);

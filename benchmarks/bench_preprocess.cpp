@@ -23,11 +23,11 @@
 #include <cstdlib>
 #include <cstring>
 #include <ctime>
-#include <filesystem>
 #include <string>
 #include <utility>
 #include <vector>
 
+#include "bench_common.h"
 #include "kernels/cpu_features.h"
 #include "ssc/engine.h"
 #include "ssc/formats/error.h"
@@ -36,8 +36,10 @@
 #include "ssc/frustum.h"
 #include "ssc/visibility.h"
 
-namespace fs = std::filesystem;
 using namespace ssc;
+using bench::find_model;
+using bench::find_sample;
+using bench::median;
 
 namespace {
 
@@ -53,12 +55,6 @@ struct Series {
   std::string name;
   std::vector<double> wall, cpu;  // seconds
 };
-double median(std::vector<double> v) {
-  if (v.empty()) return 0;
-  std::sort(v.begin(), v.end());
-  const size_t n = v.size();
-  return n % 2 ? v[n / 2] : 0.5 * (v[n / 2 - 1] + v[n / 2]);
-}
 double vmin(const std::vector<double>& v) { return v.empty() ? 0 : *std::min_element(v.begin(), v.end()); }
 double vmax(const std::vector<double>& v) { return v.empty() ? 0 : *std::max_element(v.begin(), v.end()); }
 
@@ -83,20 +79,6 @@ const Part kParts[] = {{"checks (incl. room agreement)", &MaskTimings::checks},
                        {"ray casting", &MaskTimings::rays},
                        {"codes from hits", &MaskTimings::resolve},
                        {"downsampling + mask", &MaskTimings::downsample}};
-
-std::string find_sample() {
-  if (const char* env = std::getenv("SSC_NYU_SAMPLE")) return env;
-  for (const fs::path& p : {fs::path("../shared/data/nyu-sample"), fs::path("../../shared/data/nyu-sample"),
-                           fs::path(__FILE__).parent_path().parent_path().parent_path() / "shared/data/nyu-sample"})
-    if (fs::exists(p / "NYU0001_0000.bin")) return p.string();
-  return "../shared/data/nyu-sample";
-}
-std::string find_model() {
-  for (const fs::path& p : {fs::path("models/realtime.sscm"), fs::path("../models/realtime.sscm"),
-                           fs::path(__FILE__).parent_path().parent_path() / "models/realtime.sscm"})
-    if (fs::exists(p)) return p.string();
-  return "models/realtime.sscm";
-}
 
 }  // namespace
 
